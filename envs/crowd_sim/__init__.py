@@ -1,0 +1,50 @@
+"""crowd_sim: a batched crowd simulator (ORCA humans) with gymnasium environments.
+
+Importing the package registers the ``CrowdNav/...`` ids with gymnasium::
+
+    import gymnasium as gym
+    import crowd_sim  # noqa: F401  (or gym.make("crowd_sim:CrowdNav/CircleCrossing-v0"))
+
+    env = gym.make("CrowdNav/CircleCrossing-v0")
+"""
+
+from crowd_sim.config import CrowdNavConfig
+from crowd_sim.orca import orca_velocities
+
+__all__ = ["CrowdNavConfig", "orca_velocities", "register_envs", "ENV_IDS"]
+__version__ = "0.1.0"
+
+#: Registered ids and their default kwargs (every other config field keeps SPEC.md's default).
+ENV_IDS = {
+    # Paper Table I: the robot is invisible to the humans, no discomfort penalty.
+    "CrowdNav/CircleCrossing-v0": dict(scenario="circle_crossing", robot_visible=False,
+                                       discomfort_penalty_factor=0.0),
+    # Paper Table II: the humans see and avoid the robot; discomfort penalty on.
+    "CrowdNav/CircleCrossingVisible-v0": dict(scenario="circle_crossing", robot_visible=True,
+                                              discomfort_penalty_factor=0.5),
+    "CrowdNav/SquareCrossing-v0": dict(scenario="square_crossing", robot_visible=False,
+                                       discomfort_penalty_factor=0.0),
+    "CrowdNav/SquareCrossingVisible-v0": dict(scenario="square_crossing", robot_visible=True,
+                                              discomfort_penalty_factor=0.5),
+    # The reference code's training mix (static and crossing crowds of 0-5 humans).
+    "CrowdNav/Mixed-v0": dict(scenario="mixed", robot_visible=False, discomfort_penalty_factor=0.0),
+}
+
+
+def register_envs() -> None:
+    """Register every id of ``ENV_IDS`` with gymnasium (idempotent)."""
+    import gymnasium
+
+    for env_id, kwargs in ENV_IDS.items():
+        if env_id in gymnasium.registry:
+            continue
+        gymnasium.register(
+            id=env_id,
+            entry_point="crowd_sim.env:CrowdNavEnv",
+            vector_entry_point="crowd_sim.env:CrowdNavVectorEnv",
+            kwargs=dict(kwargs),
+            disable_env_checker=False,
+        )
+
+
+register_envs()

@@ -1,0 +1,224 @@
+"""One validated configuration for the crowd world: every default of SPEC.md lives here.
+
+`CrowdNavConfig`'s fields are the keyword arguments of every environment
+(``gymnasium.make("CrowdNav/CircleCrossing-v0", human_num=10)``), so this dataclass is the single
+source of truth for the paper's constants (time step, radii, speeds, rewards, ORCA parameters).
+Construction validates every field and raises a ``ValueError`` (or ``TypeError``) naming it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any, Optional
+
+SCENARIOS = ("circle_crossing", "square_crossing", "mixed")
+KINEMATICS = ("holonomic", "unicycle")
+ACTION_TYPES = ("discrete", "velocity")
+LOOKAHEADS = ("true", "linear")
+COLLISION_CHECKS = ("reference", "exact")
+SPLITS = ("train", "val", "test")
+
+#: Seed offset of each split of the reference cases (SPEC.md): case k of split s uses
+#: ``numpy.random.RandomState(SPLIT_SEED_OFFSET[s] + k)``.
+SPLIT_SEED_OFFSET = {"val": 0, "test": 1000, "train": 2000}
+#: Number of cases of each split that the reference code offers (val and test: 1000 seeds each
+#: before the next split's seeds start; the paper evaluates on the first 500 test cases).
+SPLIT_SIZE = {"val": 1000, "test": 1000, "train": 2**32 - 1 - 2000}
+
+
+@dataclass(frozen=True)
+class CrowdNavConfig:
+    """Settings of a crowd-navigation world (defaults: SPEC.md, i.e. the authors' code).
+
+    World
+        scenario: ``"circle_crossing"``, ``"square_crossing"`` or ``"mixed"`` (the reference
+            code's training mix of static and crossing crowds, 0–5 humans).
+        human_num: number of humans (5 in the paper; CADRL trains with 1).
+        max_humans: observation slots for humans (padding + mask); default ``human_num``
+            (``max(human_num, 5)`` for ``"mixed"``).
+        robot_visible: humans see (and avoid) the robot (paper Table II) or not (Table I).
+        randomize_attributes: human v_pref ~ U(0.5, 1.5) and radius ~ U(0.3, 0.5).
+        time_step: dt in s. time_limit: in s; the episode times out once ``t >= time_limit - 1``
+            (the reference code's rule: 24 s for the default 25 s).
+        circle_radius, square_width: scenario sizes in m.
+        human_radius, human_v_pref, robot_radius, robot_v_pref: in m and m/s.
+    Robot
+        kinematics: ``"holonomic"`` (velocity = action) or ``"unicycle"`` (rotate, then move).
+        action_type: ``"discrete"`` (``Discrete(81)``: stop + 5 speeds × 16 headings) or
+            ``"velocity"`` (``Box``: (vx, vy) for holonomic, (v, rotation) for unicycle).
+        speed_samples, rotation_samples: the discrete action grid (5 and 16).
+        lookahead: what the observation's ``humans_next`` holds: ``"true"`` the simulator's
+            true next human states (the paper's training and tests), ``"linear"`` a
+            constant-velocity propagation (deployable).
+    Reward
+        success_reward (+1), collision_penalty (-0.25), discomfort_dist (0.2 m),
+        discomfort_penalty_factor (0.5; the invisible-setting ids set it to 0 as Table I does).
+        collision_check: ``"reference"`` (relative motion uses the humans' velocities from before
+            the step, as the authors' code does) or ``"exact"`` (their applied velocities).
+    ORCA (humans)
+        orca_neighbor_dist (10 m), orca_max_neighbors (10), orca_time_horizon (5 s),
+        orca_radius_margin (0.01 m added to every radius), human_safety_space (0 m).
+    Episodes
+        case_split: when set (``"train"``, ``"val"``, ``"test"``), a ``reset()`` without options
+            draws the next reference case of that split (as the authors' code does) instead of
+            an episode from the env's own generator.
+    """
+
+    scenario: str = "circle_crossing"
+    human_num: int = 5
+    max_humans: Optional[int] = None
+    robot_visible: bool = False
+    randomize_attributes: bool = False
+    kinematics: str = "holonomic"
+    action_type: str = "discrete"
+    lookahead: str = "true"
+    time_step: float = 0.25
+    time_limit: float = 25.0
+    circle_radius: float = 4.0
+    square_width: float = 10.0
+    human_radius: float = 0.3
+    human_v_pref: float = 1.0
+    robot_radius: float = 0.3
+    robot_v_pref: float = 1.0
+    success_reward: float = 1.0
+    collision_penalty: float = -0.25
+    discomfort_dist: float = 0.2
+    discomfort_penalty_factor: float = 0.5
+    collision_check: str = "reference"
+    speed_samples: int = 5
+    rotation_samples: int = 16
+    orca_neighbor_dist: float = 10.0
+    orca_max_neighbors: int = 10
+    orca_time_horizon: float = 5.0
+    orca_radius_margin: float = 0.01
+    human_safety_space: float = 0.0
+    case_split: Optional[str] = None
+
+    def __post_init__(self) -> None:
+        if self.max_humans is None:
+            default = max(self.human_num, 5) if self.scenario == "mixed" else self.human_num
+            object.__setattr__(self, "max_humans", default)
+        self._validate()
+
+    # -- validation -------------------------------------------------------------------------
+    def _validate(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            expected = _FIELD_TYPES[f.name]
+            if value is None and f.name in ("case_split",):
+                continue
+            if expected is bool:
+                if not isinstance(value, (bool,)) and not _is_np_bool(value):
+                    raise TypeError(f"{f.name} must be a bool, got {value!r}")
+                object.__setattr__(self, f.name, bool(value))
+            elif expected is int:
+                if isinstance(value, bool) or not _is_integral(value):
+                    raise TypeError(f"{f.name} must be an int, got {value!r}")
+                object.__setattr__(self, f.name, int(value))
+            elif expected is float:
+                if isinstance(value, bool) or not _is_real(value):
+                    raise TypeError(f"{f.name} must be a number, got {value!r}")
+                if not math.isfinite(float(value)):
+                    raise ValueError(f"{f.name} must be finite, got {value!r}")
+                object.__setattr__(self, f.name, float(value))
+            elif expected is str:
+                if not isinstance(value, str):
+                    raise TypeError(f"{f.name} must be a str, got {value!r}")
+        _choice("scenario", self.scenario, SCENARIOS)
+        _choice("kinematics", self.kinematics, KINEMATICS)
+        _choice("action_type", self.action_type, ACTION_TYPES)
+        _choice("lookahead", self.lookahead, LOOKAHEADS)
+        _choice("collision_check", self.collision_check, COLLISION_CHECKS)
+        if self.case_split is not None:
+            _choice("case_split", self.case_split, SPLITS)
+        if self.human_num < 0:
+            raise ValueError(f"human_num must be >= 0, got {self.human_num}")
+        if self.max_humans < max(self.human_num, 1):
+            raise ValueError(
+                f"max_humans ({self.max_humans}) must be >= human_num ({self.human_num}) and >= 1"
+            )
+        if self.scenario == "mixed" and self.max_humans < 5:
+            raise ValueError(f"scenario 'mixed' draws up to 5 humans: max_humans must be >= 5, got {self.max_humans}")
+        for name in ("time_step", "time_limit", "circle_radius", "square_width", "human_radius",
+                     "human_v_pref", "robot_radius", "robot_v_pref", "orca_neighbor_dist",
+                     "orca_time_horizon"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("discomfort_dist", "discomfort_penalty_factor", "orca_radius_margin",
+                     "human_safety_space"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.time_limit <= self.time_step:
+            raise ValueError(f"time_limit ({self.time_limit}) must exceed time_step ({self.time_step})")
+        for name in ("speed_samples", "rotation_samples", "orca_max_neighbors"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+    # -- derived quantities -----------------------------------------------------------------
+    @property
+    def timeout_time(self) -> float:
+        """Simulated time at which a step is a timeout: ``time_limit - 1`` (reference code)."""
+        return self.time_limit - 1.0
+
+    @property
+    def n_actions(self) -> int:
+        """Size of the discrete action set: stop + speeds × headings (81 by default)."""
+        return 1 + self.speed_samples * self.rotation_samples
+
+    def replace(self, **changes: Any) -> "CrowdNavConfig":
+        """A copy with some fields changed (validated again)."""
+        if "human_num" in changes and "max_humans" not in changes:
+            changes["max_humans"] = None
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_kwargs(cls, **kwargs: Any) -> "CrowdNavConfig":
+        """Build from env kwargs, with a clear error for an unknown field."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(kwargs) - names)
+        if unknown:
+            raise TypeError(
+                f"unknown CrowdNav config field(s) {unknown}; valid fields: {sorted(names)}"
+            )
+        return cls(**kwargs)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+_FIELD_TYPES = {
+    "scenario": str, "human_num": int, "max_humans": int, "robot_visible": bool,
+    "randomize_attributes": bool, "kinematics": str, "action_type": str, "lookahead": str,
+    "time_step": float, "time_limit": float, "circle_radius": float, "square_width": float,
+    "human_radius": float, "human_v_pref": float, "robot_radius": float, "robot_v_pref": float,
+    "success_reward": float, "collision_penalty": float, "discomfort_dist": float,
+    "discomfort_penalty_factor": float, "collision_check": str, "speed_samples": int,
+    "rotation_samples": int, "orca_neighbor_dist": float, "orca_max_neighbors": int,
+    "orca_time_horizon": float, "orca_radius_margin": float, "human_safety_space": float,
+    "case_split": str,
+}
+
+
+def _choice(name: str, value: str, options: tuple) -> None:
+    if value not in options:
+        raise ValueError(f"{name} must be one of {list(options)}, got {value!r}")
+
+
+def _is_np_bool(value: Any) -> bool:
+    import numpy as np
+
+    return isinstance(value, np.bool_)
+
+
+def _is_integral(value: Any) -> bool:
+    import numbers
+
+    return isinstance(value, numbers.Integral)
+
+
+def _is_real(value: Any) -> bool:
+    import numbers
+
+    return isinstance(value, numbers.Real)

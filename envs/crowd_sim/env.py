@@ -1,0 +1,345 @@
+"""Gymnasium environments over :class:`crowd_sim.world.CrowdWorld`.
+
+``CrowdNavEnv`` is a thin single-world view; ``CrowdNavVectorEnv`` steps ``num_envs`` worlds in one
+call (numpy, no subprocesses) and is every registered id's ``vector_entry_point``, so
+``gymnasium.make_vec(id, num_envs=64, vectorization_mode="vector_entry_point")`` uses it.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Dict, Optional, Sequence, Tuple
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from crowd_sim.config import SPLIT_SIZE, SPLITS, CrowdNavConfig
+from crowd_sim.scenarios import HumanSpec, reference_rng, sample_humans
+from crowd_sim.world import EVENT_NAMES, HUMAN_FIELDS, ROBOT_FIELDS, CrowdWorld
+
+_BIG = np.float32(1e4)
+
+
+def make_spaces(config: CrowdNavConfig) -> Tuple[spaces.Dict, spaces.Space]:
+    """Observation and action spaces of one world under ``config``."""
+    H = config.max_humans
+    obs = spaces.Dict({
+        "robot": spaces.Box(-_BIG, _BIG, (len(ROBOT_FIELDS),), np.float32),
+        "humans": spaces.Box(-_BIG, _BIG, (H, len(HUMAN_FIELDS)), np.float32),
+        "humans_mask": spaces.Box(0.0, 1.0, (H,), np.float32),
+        "humans_next": spaces.Box(-_BIG, _BIG, (H, len(HUMAN_FIELDS)), np.float32),
+    })
+    if config.action_type == "discrete":
+        act: spaces.Space = spaces.Discrete(config.n_actions)
+    elif config.kinematics == "holonomic":
+        v = config.robot_v_pref
+        act = spaces.Box(-v, v, (2,), np.float32)
+    else:
+        act = spaces.Box(np.array([0.0, -np.pi / 4], np.float32),
+                         np.array([config.robot_v_pref, np.pi / 4], np.float32), dtype=np.float32)
+    return obs, act
+
+
+class _CaseSource:
+    """Draws the humans of new episodes: reference cases by split, or a generator's episodes.
+
+    Split mode walks the cases ``start, start + stride, start + 2 stride, ...`` of each split
+    (a vector env's world i uses start i and stride num_envs, so its worlds never repeat a case).
+    """
+
+    def __init__(self, config: CrowdNavConfig, start: int = 0, stride: int = 1):
+        self.config = config
+        self.stride = stride
+        self.counter = {s: start for s in SPLITS}
+
+    def draw(self, np_random: np.random.Generator, options: Optional[dict]) -> Tuple[HumanSpec, Dict[str, Any]]:
+        options = dict(options or {})
+        unknown = set(options) - {"split", "case"}
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; valid: 'split', 'case'")
+        split = options.get("split", self.config.case_split)
+        if split is None:
+            if "case" in options:
+                raise ValueError("reset option 'case' needs a 'split' ('train', 'val' or 'test')")
+            return sample_humans(np_random, self.config), {}
+        if split not in SPLITS:
+            raise ValueError(f"reset option 'split' must be one of {list(SPLITS)}, got {split!r}")
+        case = options.get("case")
+        if case is None:
+            case = self.counter[split]
+        if isinstance(case, bool) or not isinstance(case, (int, np.integer)):
+            raise TypeError(f"reset option 'case' must be an int, got {case!r}")
+        self.counter[split] = (int(case) + self.stride) % SPLIT_SIZE[split]
+        spec = sample_humans(reference_rng(split, int(case)), self.config)
+        return spec, {"split": split, "case": int(case)}
+
+
+def _check_actions(config: CrowdNavConfig, action_space: spaces.Space, actions: np.ndarray, batched: bool) -> np.ndarray:
+    """Validate a (batch of) action(s): a clear error, never a silent clip."""
+    if config.action_type == "discrete":
+        a = np.asarray(actions)
+        if a.dtype.kind not in "iu":
+            if a.dtype.kind == "f" and np.all(np.isfinite(a)) and np.all(a == np.round(a)):
+                a = a.astype(np.int64)
+            else:
+                raise TypeError(f"discrete actions must be integers in [0, {action_space.n}), got {actions!r}")
+        if (a < 0).any() or (a >= action_space.n).any():
+            raise ValueError(f"action out of range: must be in [0, {action_space.n}), got {actions!r}")
+        return a.reshape(-1) if batched else a.reshape(1)
+    a = np.asarray(actions, dtype=np.float64)
+    expected = (2,) if not batched else (a.shape[0] if a.ndim == 2 else -1, 2)
+    if a.ndim != (2 if batched else 1) or a.shape[-1] != 2:
+        raise ValueError(f"velocity actions must have shape {expected}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action contains NaN or inf: {actions!r}")
+    low, high = action_space.low.astype(np.float64), action_space.high.astype(np.float64)
+    tol = 1e-5
+    if (a < low - tol).any() or (a > high + tol).any():
+        raise ValueError(f"action {actions!r} outside the action space [{low}, {high}]")
+    return a.reshape(-1, 2)
+
+
+def _info(result: Dict[str, np.ndarray], i: int) -> Dict[str, Any]:
+    return {
+        "event": EVENT_NAMES[int(result["event"][i])],
+        "min_dist": float(result["min_dist"][i]),
+        "time": float(result["time"][i]),
+    }
+
+
+class CrowdNavEnv(gym.Env):
+    """A robot crossing a crowd of ORCA-driven humans to its goal (Chen et al., ICRA 2019).
+
+    ## Description
+    The robot starts at (0, -4) at rest and must reach (0, 4) among ``human_num`` humans that
+    move with ORCA toward their own goals (circle crossing: the point opposite their start;
+    square crossing: the other side of a square). With ``robot_visible=False`` (paper Table I)
+    the humans ignore the robot; with ``True`` (Table II) they avoid it. All settings are the
+    fields of :class:`crowd_sim.config.CrowdNavConfig`, passed as keyword arguments.
+
+    ## Action Space
+    ``Discrete(81)`` by default: index 0 is stop, index ``1 + 5 h + k`` moves at speed
+    ``(e^{(k+1)/5} - 1)/(e - 1) v_pref`` along heading ``2π h / 16`` (world frame, holonomic) or
+    rotates by the h-th of 16 angles in [-π/4, π/4] first (unicycle).
+    ``action_type="velocity"``: ``Box`` (vx, vy) in [-v_pref, v_pref] (holonomic) or
+    (v, rotation) (unicycle). Out-of-space or NaN actions raise ``ValueError``.
+
+    ## Observation Space
+    A ``Dict`` of float32 Boxes in the world frame (``H = max_humans``):
+    ``robot`` (9,): px, py, vx, vy, radius, gx, gy, v_pref, theta;
+    ``humans`` (H, 5): px, py, vx, vy, radius per human slot (zeros where absent);
+    ``humans_mask`` (H,): 1 for a present human, 0 for padding;
+    ``humans_next`` (H, 5): the humans after this step: their true next states (ORCA, computed
+    before the robot acts) or, with ``lookahead="linear"``, constant-velocity predictions.
+
+    ## Rewards
+    Per step, first case that holds: timeout (t ≥ time_limit - 1) 0; collision (d_min < 0)
+    -0.25; success (robot within its radius of the goal) +1; discomfort (d_min < 0.2 m)
+    (d_min - 0.2) · discomfort_penalty_factor · dt; else 0. d_min is the closest distance
+    between the boundaries of the robot and any human during the step, from their relative
+    straight-line motion; as in the authors' code, the humans' velocities from before the step
+    are used there (``collision_check="exact"`` uses the velocities they then move with).
+
+    ## Starting State
+    The robot at rest at (0, -circle_radius) heading +y, the humans at rest at sampled starts.
+    ``reset(seed=s)`` draws an episode from the env's generator; ``reset(options={"split":
+    "test", "case": k})`` gives reference case k (the paper's test scene k; splits ``"val"``,
+    ``"test"``, ``"train"``); ``reset(options={"split": "test"})`` the split's next case.
+
+    ## Episode End
+    Terminated on collision or success, truncated on timeout (after 24 s with the default
+    ``time_limit=25``, the reference code's rule). ``info`` holds ``event`` (``"success"``,
+    ``"collision"``, ``"timeout"``, ``"discomfort"`` or ``"none"``), ``min_dist`` (d_min in m)
+    and ``time`` (simulated s after the step).
+
+    ## Arguments
+    Any field of :class:`~crowd_sim.config.CrowdNavConfig` (``scenario``, ``human_num``,
+    ``max_humans``, ``robot_visible``, ``randomize_attributes``, ``kinematics``,
+    ``action_type``, ``lookahead``, ``time_step``, ``time_limit``, ...), plus ``render_mode``
+    (``"rgb_array"`` or ``"human"``) or ``config=CrowdNavConfig(...)``.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}
+
+    def __init__(self, render_mode: Optional[str] = None, config: Optional[CrowdNavConfig] = None, **kwargs: Any):
+        if config is not None and kwargs:
+            config = config.replace(**kwargs)
+        elif config is None:
+            config = CrowdNavConfig.from_kwargs(**kwargs)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.config = config
+        self.render_mode = render_mode
+        self.observation_space, self.action_space = make_spaces(config)
+        self.metadata = dict(self.metadata, render_fps=int(round(1.0 / config.time_step)))
+        self.world = CrowdWorld(config, 1)
+        self._cases = _CaseSource(config)
+        self._needs_reset = True
+        self._renderer = None
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        super().reset(seed=seed)
+        spec, case_info = self._cases.draw(self.np_random, options)
+        self.world.reset_worlds([0], [spec])
+        self._needs_reset = False
+        info = {"event": "none", "min_dist": float("inf"), "time": 0.0, **case_info}
+        if self.render_mode == "human":
+            self.render()
+        return self._obs(), info
+
+    def step(self, action):
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step() (the episode has ended or never started)")
+        a = _check_actions(self.config, self.action_space, action, batched=False)
+        vel, theta = self.world.robot_action_velocity(a if self.config.action_type == "discrete" else a.reshape(1, 2),
+                                                      self.config.action_type)
+        result = self.world.step(vel, theta)
+        terminated, truncated = bool(result["terminated"][0]), bool(result["truncated"][0])
+        self._needs_reset = terminated or truncated
+        if self.render_mode == "human":
+            self.render()
+        return self._obs(), float(result["reward"][0]), terminated, truncated, _info(result, 0)
+
+    def _obs(self) -> Dict[str, np.ndarray]:
+        return {k: v[0] for k, v in self.world.observation().items()}
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to make()")
+            return None
+        from crowd_sim.render import FrameRenderer
+
+        if self._renderer is None:
+            self._renderer = FrameRenderer(self.config, human=self.render_mode == "human")
+        return self._renderer.draw(self.world, 0)
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+class CrowdNavVectorEnv(VectorEnv):
+    """``num_envs`` crowd worlds stepped in one numpy call (same-step autoreset).
+
+    Same spaces, rewards and episode rules as :class:`CrowdNavEnv`, batched. When a world's
+    episode ends, it is reset in the same ``step`` call (``metadata["autoreset_mode"]`` is
+    ``SAME_STEP``): the returned observation is the new episode's, the last observation of the
+    ended one is in ``infos["final_obs"]`` and its info in ``infos["final_info"]`` (rows where
+    ``infos["_final_obs"]`` is True). ``reset(seed=s)`` seeds world i with ``s + i``;
+    ``reset(options={"split": "test", "cases": [k0, k1, ...]})`` starts world i on reference
+    case ``k_i`` (then each world draws the split's next cases, ``k_i + num_envs``, ...).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.SAME_STEP, "render_fps": 4}
+
+    def __init__(self, num_envs: int = 1, render_mode: Optional[str] = None,
+                 config: Optional[CrowdNavConfig] = None, **kwargs: Any):
+        if config is not None and kwargs:
+            config = config.replace(**kwargs)
+        elif config is None:
+            config = CrowdNavConfig.from_kwargs(**kwargs)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.config = config
+        self.num_envs = int(num_envs)
+        self.world = CrowdWorld(config, self.num_envs)
+        self.render_mode = render_mode
+        self.single_observation_space, self.single_action_space = make_spaces(config)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._generators = [np.random.default_rng() for _ in range(self.num_envs)]
+        self._cases = [_CaseSource(config, start=i, stride=self.num_envs) for i in range(self.num_envs)]
+        self._split: Optional[str] = config.case_split
+        self._needs_reset = True
+        self._renderer = None
+
+    def reset(self, *, seed: Optional[int | Sequence[int]] = None, options: Optional[dict] = None):
+        super().reset(seed=seed if isinstance(seed, (int, np.integer)) or seed is None else None)
+        if seed is not None:
+            seeds = [int(seed) + i for i in range(self.num_envs)] if isinstance(seed, (int, np.integer)) else list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"got {len(seeds)} seeds for {self.num_envs} worlds")
+            self._generators = [np.random.default_rng(s) for s in seeds]
+        options = dict(options or {})
+        cases = options.pop("cases", None)
+        if "case" in options:
+            raise ValueError("the vector env takes 'cases' (one per world), not 'case'")
+        self._split = options.get("split", self.config.case_split)
+        if cases is not None:
+            cases = [int(c) for c in np.asarray(cases).reshape(-1)]
+            if len(cases) != self.num_envs:
+                raise ValueError(f"got {len(cases)} cases for {self.num_envs} worlds")
+            if self._split is None:
+                raise ValueError("reset option 'cases' needs a 'split' ('train', 'val' or 'test')")
+        specs, infos = [], []
+        for i in range(self.num_envs):
+            opts = dict(options)
+            if cases is not None:
+                opts["case"] = cases[i]
+            spec, case_info = self._cases[i].draw(self._generators[i], opts)
+            specs.append(spec)
+            infos.append(case_info)
+        self.world.reset_worlds(np.arange(self.num_envs), specs)
+        self._needs_reset = False
+        return self.world.observation(), self._batch_reset_info(infos)
+
+    def _batch_reset_info(self, infos: Sequence[dict]) -> Dict[str, Any]:
+        n = self.num_envs
+        out: Dict[str, Any] = {
+            "event": np.array(["none"] * n, dtype=object), "_event": np.ones(n, bool),
+            "min_dist": np.full(n, np.inf), "_min_dist": np.ones(n, bool),
+            "time": np.zeros(n), "_time": np.ones(n, bool),
+        }
+        if infos and "case" in infos[0]:
+            out["case"] = np.array([d["case"] for d in infos])
+            out["_case"] = np.ones(n, bool)
+        return out
+
+    def step(self, actions):
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step()")
+        a = _check_actions(self.config, self.single_action_space, actions, batched=True)
+        if len(a) != self.num_envs:
+            raise ValueError(f"expected {self.num_envs} actions, got {len(a)}")
+        vel, theta = self.world.robot_action_velocity(a, self.config.action_type)
+        result = self.world.step(vel, theta)
+        obs = self.world.observation()
+        n = self.num_envs
+        done = result["terminated"] | result["truncated"]
+        infos: Dict[str, Any] = {
+            "event": np.array([EVENT_NAMES[e] for e in result["event"]], dtype=object),
+            "_event": np.ones(n, bool),
+            "min_dist": result["min_dist"], "_min_dist": np.ones(n, bool),
+            "time": result["time"], "_time": np.ones(n, bool),
+        }
+        if done.any():
+            ended = np.flatnonzero(done)
+            infos["final_obs"] = {k: v.copy() for k, v in obs.items()}
+            infos["_final_obs"] = done.copy()
+            infos["final_info"] = {
+                "event": infos["event"].copy(), "_event": done.copy(),
+                "min_dist": result["min_dist"].copy(), "_min_dist": done.copy(),
+                "time": result["time"].copy(), "_time": done.copy(),
+            }
+            opts = {"split": self._split} if self._split else None
+            specs = [self._cases[i].draw(self._generators[i], opts)[0] for i in ended]
+            self.world.reset_worlds(ended, specs)
+            obs = self.world.observation()
+        return obs, result["reward"].astype(np.float64), result["terminated"], result["truncated"], infos
+
+    def render(self):
+        if self.render_mode is None:
+            return None
+        from crowd_sim.render import FrameRenderer
+
+        if self._renderer is None:
+            self._renderer = FrameRenderer(self.config)
+        return np.stack([self._renderer.draw(self.world, i) for i in range(self.num_envs)])
+
+    def close_extras(self, **kwargs: Any) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -1,0 +1,184 @@
+"""Scenario sampling: where the humans start and where they go.
+
+Pure functions of a random generator, drawing numbers in exactly the order the authors' code
+(``CrowdSim.generate_*_human``) draws them, so that seeding a ``numpy.random.RandomState`` with a
+reference seed (``crowd_sim.config.SPLIT_SEED_OFFSET``) gives the paper's scene. The generator
+may be a ``numpy.random.RandomState`` (reference cases) or a ``numpy.random.Generator`` (ordinary
+``reset(seed=...)`` episodes): only ``random()`` and ``uniform(low, high)`` are used.
+
+Every function returns a :class:`HumanSpec` of ``k`` humans (``k`` is ``human_num``, except for the
+``"mixed"`` scenario, which draws its own number).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import List, Protocol, Sequence, Tuple
+
+import numpy as np
+
+from crowd_sim.config import CrowdNavConfig
+
+#: The reference code's "mixed" training distribution: P(static crowd) and P(number of humans).
+MIXED_STATIC_PROB = 0.2
+MIXED_STATIC_HUMAN_NUM = {0: 0.05, 1: 0.2, 2: 0.2, 3: 0.3, 4: 0.1, 5: 0.15}
+MIXED_DYNAMIC_HUMAN_NUM = {1: 0.3, 2: 0.3, 3: 0.2, 4: 0.1, 5: 0.1}
+#: Size (width, height) in m of the area static humans stand in, in the "mixed" scenario.
+MIXED_STATIC_AREA = (4.0, 8.0)
+#: Where the reference code parks a dummy human when a static "mixed" crowd has none.
+MIXED_DUMMY_POSITION = (0.0, -10.0)
+
+
+class RandomLike(Protocol):
+    def random(self) -> float: ...
+
+    def uniform(self, low: float, high: float) -> float: ...
+
+
+@dataclass
+class HumanSpec:
+    """Initial state of k humans: positions and goals ``[k, 2]`` (m), radius and v_pref ``[k]``."""
+
+    position: np.ndarray
+    goal: np.ndarray
+    radius: np.ndarray
+    v_pref: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return len(self.radius)
+
+
+@dataclass
+class _Agent:
+    px: float
+    py: float
+    gx: float
+    gy: float
+    radius: float
+    v_pref: float
+
+
+def robot_start(config: CrowdNavConfig) -> Tuple[Tuple[float, float], Tuple[float, float]]:
+    """Robot start and goal: (0, -circle_radius) to (0, +circle_radius), as in the reference code."""
+    return (0.0, -config.circle_radius), (0.0, config.circle_radius)
+
+
+def sample_humans(rng: RandomLike, config: CrowdNavConfig) -> HumanSpec:
+    """Draw the humans of one episode of ``config.scenario`` (the robot is placed first)."""
+    (rx, ry), (rgx, rgy) = robot_start(config)
+    agents: List[_Agent] = [_Agent(rx, ry, rgx, rgy, config.robot_radius, config.robot_v_pref)]
+    if config.scenario == "circle_crossing":
+        for _ in range(config.human_num):
+            agents.append(_circle_crossing_human(rng, config, agents))
+    elif config.scenario == "square_crossing":
+        for _ in range(config.human_num):
+            agents.append(_square_crossing_human(rng, config, agents))
+    elif config.scenario == "mixed":
+        _mixed_humans(rng, config, agents)
+    else:  # pragma: no cover - the config validates the scenario
+        raise ValueError(f"unknown scenario {config.scenario!r}")
+    humans = agents[1:]
+    return HumanSpec(
+        position=np.array([[h.px, h.py] for h in humans], dtype=np.float64).reshape(-1, 2),
+        goal=np.array([[h.gx, h.gy] for h in humans], dtype=np.float64).reshape(-1, 2),
+        radius=np.array([h.radius for h in humans], dtype=np.float64),
+        v_pref=np.array([h.v_pref for h in humans], dtype=np.float64),
+    )
+
+
+def _attributes(rng: RandomLike, config: CrowdNavConfig) -> Tuple[float, float]:
+    """(radius, v_pref) of a new human; randomised draws v_pref first, then radius."""
+    if config.randomize_attributes:
+        v_pref = rng.uniform(0.5, 1.5)
+        radius = rng.uniform(0.3, 0.5)
+        return float(radius), float(v_pref)
+    return config.human_radius, config.human_v_pref
+
+
+def _too_close(x: float, y: float, radius: float, agents: Sequence[_Agent], margin: float,
+               against_goal: bool) -> bool:
+    for a in agents:
+        ax, ay = (a.gx, a.gy) if against_goal else (a.px, a.py)
+        if math.hypot(x - ax, y - ay) < radius + a.radius + margin:
+            return True
+    return False
+
+
+def _circle_crossing_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequence[_Agent]) -> _Agent:
+    radius, v_pref = _attributes(rng, config)
+    margin = config.discomfort_dist
+    while True:
+        angle = rng.random() * np.pi * 2
+        px_noise = (rng.random() - 0.5) * v_pref
+        py_noise = (rng.random() - 0.5) * v_pref
+        px = config.circle_radius * np.cos(angle) + px_noise
+        py = config.circle_radius * np.sin(angle) + py_noise
+        if not (_too_close(px, py, radius, agents, margin, against_goal=False)
+                or _too_close(px, py, radius, agents, margin, against_goal=True)):
+            break
+    return _Agent(float(px), float(py), float(-px), float(-py), radius, v_pref)
+
+
+def _square_crossing_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequence[_Agent]) -> _Agent:
+    radius, v_pref = _attributes(rng, config)
+    margin = config.discomfort_dist
+    width = config.square_width
+    sign = -1 if rng.random() > 0.5 else 1
+    while True:
+        px = rng.random() * width * 0.5 * sign
+        py = (rng.random() - 0.5) * width
+        if not _too_close(px, py, radius, agents, margin, against_goal=False):
+            break
+    while True:
+        gx = rng.random() * width * 0.5 * -sign
+        gy = (rng.random() - 0.5) * width
+        if not _too_close(gx, gy, radius, agents, margin, against_goal=True):
+            break
+    return _Agent(float(px), float(py), float(gx), float(gy), radius, v_pref)
+
+
+def _draw_count(rng: RandomLike, table: dict) -> int:
+    prob = rng.random()
+    for key, value in sorted(table.items()):
+        if prob - value <= 0:
+            return key
+        prob -= value
+    return max(table)  # float round-off: the last bin
+
+
+def _mixed_humans(rng: RandomLike, config: CrowdNavConfig, agents: List[_Agent]) -> None:
+    """The reference code's ``rule='mixed'``: a static crowd (20%) or circle + square crossers."""
+    static = rng.random() < MIXED_STATIC_PROB
+    human_num = _draw_count(rng, MIXED_STATIC_HUMAN_NUM if static else MIXED_DYNAMIC_HUMAN_NUM)
+    if static:
+        width, height = MIXED_STATIC_AREA
+        if human_num == 0:
+            x, y = MIXED_DUMMY_POSITION
+            agents.append(_Agent(x, y, x, y, config.human_radius, config.human_v_pref))
+        for _ in range(human_num):
+            # The reference code does not randomise the attributes of static humans.
+            radius, v_pref = config.human_radius, config.human_v_pref
+            sign = -1 if rng.random() > 0.5 else 1
+            while True:
+                px = rng.random() * width * 0.5 * sign
+                py = (rng.random() - 0.5) * height
+                if not _too_close(px, py, radius, agents, config.discomfort_dist, against_goal=False):
+                    break
+            agents.append(_Agent(float(px), float(py), float(px), float(py), radius, v_pref))
+    else:
+        for i in range(human_num):
+            make = _circle_crossing_human if i < 2 else _square_crossing_human
+            agents.append(make(rng, config, agents))
+
+
+def reference_rng(split: str, case: int) -> np.random.RandomState:
+    """The legacy generator of reference case ``case`` of ``split`` (SPEC.md seeds)."""
+    from crowd_sim.config import SPLIT_SEED_OFFSET, SPLIT_SIZE
+
+    if split not in SPLIT_SEED_OFFSET:
+        raise ValueError(f"split must be one of {sorted(SPLIT_SEED_OFFSET)}, got {split!r}")
+    if not (0 <= int(case) < SPLIT_SIZE[split]):
+        raise ValueError(f"case must be in [0, {SPLIT_SIZE[split]}) for split {split!r}, got {case}")
+    return np.random.RandomState(SPLIT_SEED_OFFSET[split] + int(case))

@@ -1,0 +1,59 @@
+"""The ORCA robot baseline with a Stable-Baselines3-style ``predict``."""
+
+from __future__ import annotations
+
+from typing import Any, Dict, Optional, Tuple
+
+import numpy as np
+
+from crowd_sim.config import CrowdNavConfig
+from crowd_sim.orca import orca_velocities
+from crowd_sim.world import preferred_velocities
+
+
+class ORCAPolicy:
+    """The robot runs ORCA itself (SPEC.md, "The ORCA robot baseline").
+
+    It sees every present human (position, velocity, radius from the observation), assumes they
+    are reciprocal ORCA agents, and moves toward its goal with a preferred velocity of length at
+    most 1 and max speed v_pref. Every radius, its own and each human's, is enlarged by
+    ``orca_radius_margin + safety_space`` (the paper's visible-setting row uses
+    ``safety_space=0.1``; imitation demonstrations use 0.15 invisible and 0 visible).
+
+    ``predict(obs)`` takes one observation dict or a batch of them (leading axis) and returns
+    ``(velocity, None)``: actions for ``action_type="velocity"`` holonomic environments.
+    """
+
+    def __init__(self, safety_space: float = 0.0, config: Optional[CrowdNavConfig] = None):
+        if not np.isfinite(safety_space) or safety_space < 0:
+            raise ValueError(f"safety_space must be a finite number >= 0, got {safety_space!r}")
+        self.safety_space = float(safety_space)
+        self.config = config or CrowdNavConfig(action_type="velocity")
+        if self.config.kinematics != "holonomic":
+            raise ValueError("ORCAPolicy drives a holonomic robot (kinematics='holonomic')")
+
+    def predict(self, observation: Dict[str, np.ndarray], state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> Tuple[np.ndarray, None]:
+        robot = np.asarray(observation["robot"], dtype=np.float64)
+        single = robot.ndim == 1
+        robot = robot.reshape(-1, robot.shape[-1])
+        humans = np.asarray(observation["humans"], dtype=np.float64).reshape(len(robot), -1, 5)
+        mask = np.asarray(observation["humans_mask"]).reshape(len(robot), -1) > 0.5
+        c = self.config
+        n, H = humans.shape[:2]
+        pos = np.concatenate([robot[:, None, 0:2], humans[..., 0:2]], axis=1)
+        vel = np.concatenate([robot[:, None, 2:4], humans[..., 2:4]], axis=1)
+        pref = np.zeros_like(pos)
+        pref[:, 0] = preferred_velocities(robot[:, 0:2], robot[:, 5:7])
+        margin = c.orca_radius_margin + self.safety_space
+        radii = np.concatenate([robot[:, 4:5], humans[..., 4]], axis=1) + margin
+        speeds = np.zeros((n, H + 1))
+        speeds[:, 0] = robot[:, 7]
+        speeds[:, 1:] = c.human_v_pref
+        sees = np.zeros((n, H + 1, H + 1), dtype=bool)
+        sees[:, 0, 1:] = mask
+        new = orca_velocities(pos, vel, pref, radii, speeds, time_horizon=c.orca_time_horizon,
+                              dt=c.time_step, neighbor_dist=c.orca_neighbor_dist,
+                              max_neighbors=c.orca_max_neighbors, sees=sees)
+        action = new[:, 0].astype(np.float32)
+        return (action[0] if single else action), None
