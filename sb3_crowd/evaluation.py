@@ -57,9 +57,11 @@ def env_config(env: Union[str, CrowdNavConfig, None] = None, **overrides: Any) -
     env_id = env or "CrowdNav/CircleCrossing-v0"
     if env_id.startswith("crowd_sim:"):
         env_id = env_id.split(":", 1)[1]
-    if env_id not in gymnasium.registry:
+    spec = gymnasium.registry.get(env_id)
+    if spec is None or spec.entry_point != "crowd_sim.env:CrowdNavEnv":
         known = sorted(k for k in gymnasium.registry if k.startswith("CrowdNav/"))
-        raise ValueError(f"unknown env id {env_id!r}; registered CrowdNav ids: {known}")
+        what = "unknown env id" if spec is None else "not a crowd_sim env id"
+        raise ValueError(f"{what} {env_id!r}; registered CrowdNav ids: {known}")
     kwargs = dict(gymnasium.registry[env_id].kwargs)
     kwargs.update(overrides)
     return CrowdNavConfig.from_kwargs(**kwargs)
@@ -130,7 +132,7 @@ def _run_batch(policy, config: CrowdNavConfig, split: str, cases: np.ndarray, ga
     v_pref = venv.world.robot_v_pref.copy()
     dt = config.time_step
     while active.any():
-        actions, _ = policy.predict(obs, deterministic=deterministic)
+        actions = _predict_active(policy, obs, active, deterministic)
         before = venv.world.robot_pos.copy()
         obs, reward, terminated, truncated, info = venv.step(actions)
         moved = np.linalg.norm(_end_positions(venv, info, before) - before, axis=1)
@@ -152,6 +154,17 @@ def _run_batch(policy, config: CrowdNavConfig, split: str, cases: np.ndarray, ga
                       int(discomfort[i]), float(min_sep[i]), float(path[i]))
         for i in range(n)
     ]
+
+
+def _predict_active(policy, obs: Dict[str, np.ndarray], active: np.ndarray, deterministic: bool) -> np.ndarray:
+    """Actions for every world; only the worlds still running are passed to the policy."""
+    if active.all():
+        return policy.predict(obs, deterministic=deterministic)[0]
+    sub, _ = policy.predict({k: v[active] for k, v in obs.items()}, deterministic=deterministic)
+    sub = np.asarray(sub)
+    actions = np.zeros((len(active),) + sub.shape[1:], dtype=sub.dtype)  # ended worlds: stop
+    actions[active] = sub
+    return actions
 
 
 def _end_positions(venv: CrowdNavVectorEnv, info: Dict[str, Any], before: np.ndarray) -> np.ndarray:

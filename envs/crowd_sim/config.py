@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from typing import Any, Optional
 
 SCENARIOS = ("circle_crossing", "square_crossing", "mixed")
@@ -98,7 +98,9 @@ class CrowdNavConfig:
 
     def __post_init__(self) -> None:
         if self.max_humans is None:
-            default = max(self.human_num, 5) if self.scenario == "mixed" else self.human_num
+            if isinstance(self.human_num, bool) or not _is_integral(self.human_num):
+                raise TypeError(f"human_num must be an int, got {self.human_num!r}")
+            default = max(self.human_num, 5) if self.scenario == "mixed" else max(self.human_num, 1)
             object.__setattr__(self, "max_humans", default)
         self._validate()
 

@@ -213,7 +213,8 @@ class CrowdNavEnv(gym.Env):
 
         if self._renderer is None:
             self._renderer = FrameRenderer(self.config, human=self.render_mode == "human")
-        return self._renderer.draw(self.world, 0)
+        frame = self._renderer.draw(self.world, 0)
+        return None if self.render_mode == "human" else frame
 
     def close(self):
         if self._renderer is not None:
@@ -324,6 +325,7 @@ class CrowdNavVectorEnv(VectorEnv):
                 "min_dist": result["min_dist"].copy(), "_min_dist": done.copy(),
                 "time": result["time"].copy(), "_time": done.copy(),
             }
+            infos["_final_info"] = done.copy()
             opts = {"split": self._split} if self._split else None
             specs = [self._cases[i].draw(self._generators[i], opts)[0] for i in ended]
             self.world.reset_worlds(ended, specs)

@@ -67,10 +67,10 @@ def action_velocities(config: CrowdNavConfig, table: np.ndarray, theta: np.ndarr
     speed, angle = table[..., 0], table[..., 1]
     if config.kinematics == "holonomic":
         direction = angle
-        new_theta = np.broadcast_to(theta, speed.shape).astype(np.float64)
+        new_theta = np.broadcast_to(theta, np.broadcast_shapes(np.shape(theta), speed.shape)).astype(np.float64)
     else:
-        direction = theta + angle
-        new_theta = direction
+        new_theta = np.mod(theta + angle, 2 * np.pi)  # the reference code wraps the heading
+        direction = new_theta
     vel = np.stack([speed * np.cos(direction), speed * np.sin(direction)], axis=-1)
     return vel, new_theta
 
@@ -238,7 +238,9 @@ class CrowdWorld:
         pref = np.zeros_like(pos)
         pref[:, 1:] = preferred_velocities(self.human_pos[sl], self.human_goal[sl])
         margin = c.orca_radius_margin + c.human_safety_space
-        radii = np.concatenate([self.robot_radius[sl][:, None] + c.orca_radius_margin,
+        # As in the reference ORCA policy, a human enlarges every agent it sees (the robot too)
+        # by the margin and its own safety space.
+        radii = np.concatenate([self.robot_radius[sl][:, None] + margin,
                                 self.human_radius[sl] + margin], axis=1)
         speeds = np.concatenate([np.zeros((n, 1)), np.where(mask, self.human_v_pref[sl], 0.0)], axis=1)
         sees = np.zeros((n, H + 1, H + 1), dtype=bool)

@@ -1,0 +1,135 @@
+"""The ``sb3-crowd`` command line.
+
+    sb3-crowd train --algo dvl --policy sarl --env CrowdNav/CircleCrossing-v0 --out runs/sarl
+    sb3-crowd eval --model runs/sarl/model.zip --env CrowdNav/CircleCrossing-v0 --episodes 500
+    sb3-crowd eval --policy orca [--safety-space 0.1] --env CrowdNav/CircleCrossing-v0 \\
+        --episodes 500 --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import List, Optional
+
+from sb3_crowd.paper import TEST_EPISODES
+
+
+def _add_eval(sub) -> None:
+    p = sub.add_parser("eval", help="evaluate a policy on the reference test cases (paper protocol)")
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument("--policy", choices=["orca"], help="a built-in baseline policy")
+    who.add_argument("--model", help="path of a saved model (.zip) or the name of a shipped one")
+    p.add_argument("--env", default="CrowdNav/CircleCrossing-v0", help="registered env id")
+    p.add_argument("--episodes", type=int, default=TEST_EPISODES, help="number of reference cases")
+    p.add_argument("--split", default="test", choices=["test", "val", "train"])
+    p.add_argument("--first-case", type=int, default=0)
+    p.add_argument("--safety-space", type=float, default=0.0,
+                   help="ORCA robot: extra virtual radius in m (the paper's visible row uses 0.1)")
+    p.add_argument("--lookahead", choices=["true", "linear"], default=None,
+                   help="what humans_next holds (learned policies): true next states or linear")
+    p.add_argument("--human-num", type=int, default=None, help="number of humans (default: the env's)")
+    p.add_argument("--json", dest="json_path", help="write the result row as JSON here")
+    p.add_argument("--records", help="write every metric and per-episode records as JSON here")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_eval)
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from sb3_crowd.evaluation import TABLE_HEADER, evaluate, format_row, row, write_json
+
+    overrides = {}
+    if args.human_num is not None:
+        overrides["human_num"] = args.human_num
+    if args.lookahead is not None:
+        overrides["lookahead"] = args.lookahead
+    if args.policy == "orca":
+        from sb3_crowd.baselines import ORCAPolicy
+
+        policy = ORCAPolicy(safety_space=args.safety_space)
+        overrides["action_type"] = "velocity"
+        name = "ORCA" + (f" (safety {args.safety_space:g} m)" if args.safety_space else "")
+    else:
+        from sb3_crowd.models import load_model
+
+        policy = load_model(args.model)
+        name = args.model
+    metrics = evaluate(policy, args.env, args.episodes, split=args.split, first_case=args.first_case,
+                       progress=not args.no_progress, **overrides)
+    print(f"{args.env}: {args.episodes} {args.split} cases")
+    print(TABLE_HEADER)
+    print(format_row(name, metrics))
+    if args.json_path:
+        write_json(metrics, args.json_path)
+    if args.records:
+        write_json(metrics, args.records, full=True)
+    return 0
+
+
+def _add_train(sub) -> None:
+    p = sub.add_parser("train", help="train a policy (imitation + deep V-learning), resumable")
+    p.add_argument("--algo", default="dvl", choices=["dvl"])
+    p.add_argument("--policy", default="sarl", help="sarl or lm_sarl (DVL value policies)")
+    p.add_argument("--env", default="CrowdNav/CircleCrossing-v0", help="registered env id")
+    p.add_argument("--out", required=True, help="run directory: model.zip, logs, checkpoints")
+    p.add_argument("--config", default=None,
+                   help="hyperparameter YAML (rl-zoo3 format); default zoo_configs/<algo>.yml; "
+                        "'paper' means zoo_configs/<algo>_paper.yml")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--timesteps", type=float, default=None, help="override n_timesteps (env steps)")
+    p.add_argument("--n-envs", type=int, default=None, help="override n_envs (batched worlds)")
+    p.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="override hyperparameters, e.g. il_episodes=500 batch_size=128")
+    p.add_argument("--val-freq", type=float, default=None, help="validate every N env steps")
+    p.add_argument("--val-cases", type=int, default=300, help="validation cases for model selection")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--verbose", type=int, default=1)
+    p.set_defaults(func=_cmd_train)
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from sb3_crowd.training import train
+
+    overrides = dict(_parse_kv(kv) for kv in args.hyperparams)
+    if args.timesteps is not None:
+        overrides["n_timesteps"] = int(args.timesteps)
+    if args.n_envs is not None:
+        overrides["n_envs"] = args.n_envs
+    summary = train(args.algo, args.policy, args.env, args.out, config=args.config, seed=args.seed,
+                    overrides=overrides, val_freq=args.val_freq, val_cases=args.val_cases,
+                    threads=args.threads, progress_bar=not args.no_progress, verbose=args.verbose)
+    print(json.dumps({k: v for k, v in summary.items() if k != "history"}, indent=2))
+    return 0
+
+
+def _parse_kv(text: str):
+    import yaml
+
+    if "=" not in text:
+        raise ValueError(f"hyperparameter override must be KEY=VALUE, got {text!r}")
+    key, value = text.split("=", 1)
+    return key.strip(), yaml.safe_load(value)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sb3-crowd", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_train(sub)
+    _add_eval(sub)
+    return parser
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, TypeError, FileNotFoundError) as exc:
+        print(f"sb3-crowd {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,242 @@
+"""Value policies for deep V-learning: V(s) networks that act by one-step lookahead.
+
+A :class:`ValuePolicy` holds a value network V (a crowd features extractor followed by the
+planning module f_v) and its target copy. It acts as the paper does (Section III-A): for every
+action a of the discrete set, the robot's next state s'_a is its state propagated by a, the
+humans' next states come from the observation's ``humans_next`` (the simulator's true next states,
+or constant-velocity predictions with ``lookahead="linear"``), the reward R(s, a) comes from the
+simulator's own reward function (:func:`crowd_sim.world.step_reward`), and
+
+    a* = argmax_a  R(s, a) + γ^{dt·v_pref} V(s'_a),
+
+all 81 actions of all observations evaluated in one batched forward pass.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Dict, Optional, Sequence, Type
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BaseModel, BasePolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+from crowd_sim.config import CrowdNavConfig
+from crowd_sim.world import EVENT_COLLISION, EVENT_SUCCESS, action_table, step_reward
+from sb3_crowd.extractors import LMSARLExtractor, SARLExtractor, mlp
+from sb3_crowd.paper import GAMMA
+
+#: Hidden sizes of the planning module f_v (its output layer of size 1 is added).
+PLANNING_DIMS = (150, 100, 100)
+
+
+class ValueNetwork(BaseModel):
+    """V(s): features extractor → planning module f_v → one value per observation ``[batch]``."""
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        net_arch: Sequence[int] = PLANNING_DIMS,
+        normalize_images: bool = False,
+    ):
+        super().__init__(observation_space, action_space, features_extractor=features_extractor,
+                         normalize_images=normalize_images)
+        self.net_arch = list(net_arch)
+        self.planning = mlp(features_dim, [*self.net_arch, 1])  # f_v
+
+    def forward(self, obs: PyTorchObs) -> th.Tensor:
+        return self.planning(self.extract_features(obs, self.features_extractor)).squeeze(-1)
+
+
+class ValuePolicy(BasePolicy):
+    """Deep V-learning policy: value network + target network + one-step lookahead.
+
+    :param observation_space: a ``crowd_sim`` Dict observation space.
+    :param action_space: ``Discrete(n)``: the crowd env's discrete action set.
+    :param lr_schedule: learning-rate schedule (SB3).
+    :param net_arch: hidden sizes of the planning module f_v (150, 100, 100).
+    :param features_extractor_class: the crowd extractor (SARL by default).
+    :param crowd_config: the env's :class:`CrowdNavConfig` (or its dict): action set, time
+        step and reward function of the lookahead. :class:`sb3_crowd.DVL` fills it in from the
+        env and saves it with the model.
+    :param gamma: discount γ (per second at v_pref = 1: the lookahead uses γ^{dt·v_pref}).
+    :param bootstrap_terminal: add γ̄ V(s'_a) also for actions whose reward ends the episode
+        (collision, success), as the authors' code does; ``False`` (default) counts only their
+        reward, which is what the TD targets learn.
+    """
+
+    value_net: ValueNetwork
+    value_net_target: ValueNetwork
+
+    def __init__(
+        self,
+        observation_space: spaces.Dict,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        net_arch: Optional[Sequence[int]] = None,
+        features_extractor_class: Type[BaseFeaturesExtractor] = SARLExtractor,
+        features_extractor_kwargs: Optional[Dict[str, Any]] = None,
+        normalize_images: bool = False,
+        optimizer_class: Type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: Optional[Dict[str, Any]] = None,
+        crowd_config: Optional[Dict[str, Any] | CrowdNavConfig] = None,
+        gamma: float = GAMMA,
+        bootstrap_terminal: bool = False,
+    ):
+        if crowd_config is None:
+            crowd_config = CrowdNavConfig()
+        if isinstance(crowd_config, dict):
+            crowd_config = CrowdNavConfig(**crowd_config)
+        self.crowd_config = crowd_config
+        if not isinstance(action_space, spaces.Discrete) or action_space.n != crowd_config.n_actions:
+            raise ValueError(
+                f"ValuePolicy needs the crowd env's Discrete({crowd_config.n_actions}) action space "
+                f"(action_type='discrete'), got {action_space}"
+            )
+        features_extractor_kwargs = dict(features_extractor_kwargs or {})
+        if issubclass(features_extractor_class, SARLExtractor):
+            features_extractor_kwargs.setdefault("holonomic", crowd_config.kinematics == "holonomic")
+        super().__init__(
+            observation_space, action_space, features_extractor_class, features_extractor_kwargs,
+            optimizer_class=optimizer_class, optimizer_kwargs=optimizer_kwargs,
+            normalize_images=normalize_images,
+        )
+        self.net_arch = list(PLANNING_DIMS if net_arch is None else net_arch)
+        self.gamma = float(gamma)
+        self.bootstrap_terminal = bool(bootstrap_terminal)
+        table = action_table(crowd_config)
+        self.register_buffer("action_speed", th.as_tensor(table[:, 0], dtype=th.float32), persistent=False)
+        self.register_buffer("action_angle", th.as_tensor(table[:, 1], dtype=th.float32), persistent=False)
+        self._build(lr_schedule)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        self.value_net = self.make_value_net()
+        self.value_net_target = self.make_value_net()
+        self.value_net_target.load_state_dict(self.value_net.state_dict())
+        self.value_net_target.set_training_mode(False)
+        self.optimizer = self.optimizer_class(self.value_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    def make_value_net(self) -> ValueNetwork:
+        extractor = self.make_features_extractor()
+        return ValueNetwork(self.observation_space, self.action_space, extractor, extractor.features_dim,
+                            self.net_arch).to(self.device)
+
+    # -- the lookahead ------------------------------------------------------------------------
+    def lookahead(self, obs: PyTorchObs) -> Dict[str, th.Tensor]:
+        """Next states and rewards of every action: ``next_obs`` with ``[batch·A, ...]`` entries,
+        ``reward`` and ``terminal`` ``[batch, A]``, ``discount`` γ^{dt·v_pref} ``[batch, 1]``."""
+        c = self.crowd_config
+        robot, humans_next, mask = obs["robot"], obs["humans_next"], obs["humans_mask"]
+        b, n_a = robot.shape[0], self.action_speed.shape[0]
+        dt = c.time_step
+        speed = self.action_speed.to(robot.dtype)[None, :]  # [1, A]
+        angle = self.action_angle.to(robot.dtype)[None, :]
+        theta = robot[:, 8:9]
+        if c.kinematics == "holonomic":
+            direction, new_theta = angle.expand(b, -1), theta.expand(b, n_a)
+        else:  # turn first, then move along the new heading (wrapped like the simulator's)
+            new_theta = th.remainder(theta + angle, 2 * np.pi)
+            direction = new_theta
+        vel = th.stack([speed * th.cos(direction), speed * th.sin(direction)], dim=2)  # [b, A, 2]
+        pos = robot[:, None, 0:2] + vel * dt
+        rest = robot[:, None, 4:8].expand(b, n_a, 4)  # radius, gx, gy, v_pref
+        robot_next = th.cat([pos, vel, rest, new_theta[..., None]], dim=2)  # [b, A, 9]
+        reward, event = self._rewards(obs, vel)
+        h, f = humans_next.shape[1:]
+        next_obs = {
+            "robot": robot_next.reshape(b * n_a, 9),
+            "humans": humans_next[:, None].expand(b, n_a, h, f).reshape(b * n_a, h, f),
+            "humans_mask": mask[:, None].expand(b, n_a, h).reshape(b * n_a, h),
+        }
+        discount = th.pow(th.as_tensor(self.gamma, dtype=robot.dtype), dt * robot[:, 7:8])
+        terminal = (event == EVENT_COLLISION) | (event == EVENT_SUCCESS)
+        return {"next_obs": next_obs, "reward": reward, "terminal": terminal, "discount": discount}
+
+    def _rewards(self, obs: PyTorchObs, vel: th.Tensor):
+        """R(s, a) ``[batch, A]`` and event codes from the simulator's reward function (numpy)."""
+        c = self.crowd_config
+        robot = obs["robot"].detach().cpu().double().numpy()
+        humans = obs["humans"].detach().cpu().double().numpy()
+        mask = obs["humans_mask"].detach().cpu().numpy() > 0.5
+        if c.collision_check == "exact":
+            check_vel = obs["humans_next"].detach().cpu().double().numpy()[..., 2:4]
+        else:
+            check_vel = humans[..., 2:4]
+        v = vel.detach().cpu().double().numpy()
+        reward, event, _ = step_reward(
+            c, np.zeros(v.shape[:2]), robot[:, None, 0:2], v, robot[:, None, 5:7], robot[:, None, 4],
+            humans[:, None, :, 0:2], check_vel[:, None], humans[:, None, :, 4], mask[:, None],
+        )
+        dev = vel.device
+        return th.as_tensor(reward, dtype=vel.dtype, device=dev), th.as_tensor(event, device=dev)
+
+    def q_values(self, obs: PyTorchObs, target: bool = False) -> th.Tensor:
+        """Q(s, a) = R(s, a) + γ^{dt·v_pref} V(s'_a) for every action: ``[batch, A]``."""
+        look = self.lookahead(obs)
+        net = self.value_net_target if target else self.value_net
+        b, n_a = look["reward"].shape
+        v_next = net(look["next_obs"]).reshape(b, n_a)
+        future = look["discount"] * v_next
+        if not self.bootstrap_terminal:
+            future = th.where(look["terminal"], th.zeros_like(future), future)
+        return look["reward"] + future
+
+    def value(self, obs: PyTorchObs, target: bool = False) -> th.Tensor:
+        """V(s) ``[batch]``."""
+        return (self.value_net_target if target else self.value_net)(obs)
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        return self._predict(obs, deterministic=deterministic)
+
+    def _predict(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        return self.q_values(obs).argmax(dim=1)
+
+    @property
+    def attention_weights(self) -> Optional[th.Tensor]:
+        """The value network's latest attention weights ``[batch, humans]`` (SARL extractors)."""
+        return getattr(self.value_net.features_extractor, "attention_weights", None)
+
+    def _get_constructor_parameters(self) -> Dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            net_arch=self.net_arch,
+            lr_schedule=self._dummy_schedule,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
+            features_extractor_class=self.features_extractor_class,
+            features_extractor_kwargs=self.features_extractor_kwargs,
+            crowd_config=self.crowd_config.to_dict(),
+            gamma=self.gamma,
+            bootstrap_terminal=self.bootstrap_terminal,
+        )
+        return data
+
+    def set_training_mode(self, mode: bool) -> None:
+        self.value_net.set_training_mode(mode)
+        self.training = mode
+
+
+class SARLPolicy(ValuePolicy):
+    """SARL: attention over the humans' joint states (paper Section III-B)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("features_extractor_class", SARLExtractor)
+        super().__init__(*args, **kwargs)
+
+
+class LMSARLPolicy(ValuePolicy):
+    """LM-SARL: SARL with a local map of the crowd around each human."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("features_extractor_class", LMSARLExtractor)
+        super().__init__(*args, **kwargs)
+
+
+#: Any crowd extractor (``features_extractor_class`` in policy_kwargs); SARL by default.
+MultiInputPolicy = ValuePolicy

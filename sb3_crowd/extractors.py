@@ -1,0 +1,114 @@
+"""Stable-Baselines3 features extractors for crowd observations.
+
+``SARLExtractor`` is the paper's SARL (Section III-B) up to the planning module:
+
+- **interaction module**: each human's joint state (robot-centric, 13 numbers, + its 48-number
+  local map for LM-SARL) is embedded by φ_e into e_i, and ψ_h turns e_i into the pairwise
+  interaction feature h_i;
+- **pooling module** (self-attention): ψ_α scores [e_i, mean_k e_k] into α_i; a softmax over the
+  present humans gives the weights, and the crowd feature is c = Σ_i softmax(α)_i h_i;
+- it returns [s, c]: the robot's self state (6) and c (50), ready for the **planning module**
+  f_v (the value head of :class:`sb3_crowd.dvl.policies.ValuePolicy`, or any SB3 policy head).
+
+It plugs into any SB3 algorithm on a crowd env::
+
+    PPO("MultiInputPolicy", env, policy_kwargs=dict(features_extractor_class=SARLExtractor))
+"""
+
+from __future__ import annotations
+
+from typing import Dict, Optional, Sequence
+
+import gymnasium as gym
+import torch as th
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+from sb3_crowd.state import JOINT_STATE_DIM, LOCAL_MAP_DIM, SELF_STATE_DIM, observation_joint_state, self_state
+
+
+def mlp(input_dim: int, dims: Sequence[int], last_relu: bool = False) -> nn.Sequential:
+    """Linear layers of sizes ``dims`` with ReLU between them (and after the last if asked)."""
+    layers = []
+    for i, d in enumerate(dims):
+        layers.append(nn.Linear(input_dim, d))
+        if i < len(dims) - 1 or last_relu:
+            layers.append(nn.ReLU())
+        input_dim = d
+    return nn.Sequential(*layers)
+
+
+def _check_crowd_space(observation_space: gym.Space) -> None:
+    if not isinstance(observation_space, gym.spaces.Dict) or not {"robot", "humans", "humans_mask"} <= set(observation_space.spaces):
+        raise ValueError(
+            "crowd extractors need a crowd_sim Dict observation space with 'robot', 'humans' and "
+            f"'humans_mask'; got {observation_space}"
+        )
+
+
+class SARLExtractor(BaseFeaturesExtractor):
+    """SARL's interaction and pooling modules: obs → [s, c] ``[batch, 6 + interaction_dims[-1]]``.
+
+    :param observation_space: a ``crowd_sim`` Dict observation space.
+    :param local_map: LM-SARL: append each human's 4 × 4 × 3 local map to its joint state.
+    :param embedding_dims: φ_e hidden sizes (150, 100) (ReLU after the last layer too).
+    :param interaction_dims: ψ_h sizes (100, 50).
+    :param attention_dims: ψ_α sizes (100, 100, 1), on [e_i, mean e].
+    :param holonomic: the robot's kinematics (θ of the self state is 0 for holonomic).
+    :param humans_key: which humans the features describe (``"humans"``).
+
+    After each forward pass, ``attention_weights`` holds the softmax weights ``[batch, humans]``
+    (0 for padded slots) for plots.
+    """
+
+    def __init__(
+        self,
+        observation_space: gym.spaces.Dict,
+        local_map: bool = False,
+        embedding_dims: Sequence[int] = (150, 100),
+        interaction_dims: Sequence[int] = (100, 50),
+        attention_dims: Sequence[int] = (100, 100, 1),
+        holonomic: bool = True,
+        humans_key: str = "humans",
+    ):
+        _check_crowd_space(observation_space)
+        if attention_dims[-1] != 1:
+            raise ValueError(f"attention_dims must end with 1 (one score per human), got {attention_dims}")
+        super().__init__(observation_space, features_dim=SELF_STATE_DIM + interaction_dims[-1])
+        self.local_map = bool(local_map)
+        self.holonomic = bool(holonomic)
+        self.humans_key = humans_key
+        input_dim = JOINT_STATE_DIM + (LOCAL_MAP_DIM if local_map else 0)
+        # Interaction module.
+        self.embedding = mlp(input_dim, embedding_dims, last_relu=True)  # φ_e
+        self.interaction = mlp(embedding_dims[-1], interaction_dims)  # ψ_h
+        # Pooling module.
+        self.attention = mlp(2 * embedding_dims[-1], attention_dims)  # ψ_α
+        self.attention_weights: Optional[th.Tensor] = None
+
+    def forward(self, observations: Dict[str, th.Tensor]) -> th.Tensor:
+        state = observation_joint_state(observations, self.humans_key, self.holonomic, self.local_map)
+        mask = observations["humans_mask"] > 0.5
+        s = self_state(observations["robot"], self.holonomic)
+        return th.cat([s, self.pool(state, mask)], dim=1)
+
+    def pool(self, state: th.Tensor, mask: th.Tensor) -> th.Tensor:
+        """Crowd feature c ``[batch, interaction_dims[-1]]`` of joint states ``[batch, humans, in]``."""
+        e = self.embedding(state)  # [b, h, 100]
+        h = self.interaction(e)  # [b, h, 50]
+        m = mask[..., None].to(e.dtype)
+        mean_e = (e * m).sum(dim=1, keepdim=True) / m.sum(dim=1, keepdim=True).clamp(min=1.0)
+        scores = self.attention(th.cat([e, mean_e.expand_as(e)], dim=2)).squeeze(2)  # [b, h]
+        scores = scores.masked_fill(~mask, float("-inf"))
+        weights = th.softmax(scores, dim=1)
+        weights = th.where(mask, weights, th.zeros_like(weights))  # no human at all: c = 0
+        self.attention_weights = weights.detach()
+        return (weights[..., None] * h).sum(dim=1)
+
+
+class LMSARLExtractor(SARLExtractor):
+    """LM-SARL: :class:`SARLExtractor` with local maps (``local_map=True``)."""
+
+    def __init__(self, observation_space: gym.spaces.Dict, **kwargs):
+        kwargs.setdefault("local_map", True)
+        super().__init__(observation_space, **kwargs)

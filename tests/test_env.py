@@ -1,0 +1,548 @@
+"""The gymnasium environments: API checkers, vector env, seeding, bad input, rendering, episodes."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+import crowd_sim
+from crowd_sim.env import CrowdNavEnv, CrowdNavVectorEnv
+
+ENV_IDS = sorted(crowd_sim.ENV_IDS)
+GO = 25  # heading pi/2 (toward the goal) at full speed
+STOP = 0
+
+
+def _run_single(env, actions, **reset_kw):
+    obs, info = env.reset(**reset_kw)
+    out = [(obs, None, None, None, info)]
+    for a in actions:
+        obs, r, term, trunc, info = env.step(a)
+        out.append((obs, r, term, trunc, info))
+        if term or trunc:
+            break
+    return out
+
+
+def _assert_obs_equal(a, b):
+    assert set(a) == set(b)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+# -- API checkers ---------------------------------------------------------------------------
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("kwargs", [{}, {"action_type": "velocity"}, {"kinematics": "unicycle"},
+                                    {"kinematics": "unicycle", "action_type": "velocity"}],
+                         ids=["discrete", "velocity", "unicycle", "unicycle-velocity"])
+def test_gymnasium_env_checker(env_id, kwargs):
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make(env_id, **kwargs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any checker warning is a failure
+        check_env(env.unwrapped, skip_render_check=True)
+
+
+@pytest.mark.filterwarnings("ignore:Your observation humans")  # (H, 5) per-human rows, by design
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("kwargs", [{}, {"action_type": "velocity"}], ids=["discrete", "velocity"])
+def test_sb3_env_checker(env_id, kwargs):
+    from stable_baselines3.common.env_checker import check_env
+
+    check_env(gym.make(env_id, **kwargs), warn=True)
+    check_env(CrowdNavEnv(**crowd_sim.ENV_IDS[env_id], **kwargs), warn=True)
+
+
+def test_human_render_mode_returns_none():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)  # no window, even where a display exists
+    env = CrowdNavEnv(render_mode="human")
+    env.reset(options={"split": "test", "case": 0})
+    try:
+        assert env.render() is None
+    finally:
+        env.close()
+
+
+def test_spaces():
+    env = gym.make("CrowdNav/CircleCrossing-v0")
+    assert env.action_space == spaces.Discrete(81)
+    obs_space = env.observation_space
+    assert obs_space["robot"].shape == (9,)
+    assert obs_space["humans"].shape == (5, 5)
+    assert obs_space["humans_mask"].shape == (5,)
+    assert obs_space["humans_next"].shape == (5, 5)
+    assert all(s.dtype == np.float32 for s in obs_space.values())
+    vel = gym.make("CrowdNav/CircleCrossing-v0", action_type="velocity").action_space
+    assert isinstance(vel, spaces.Box) and vel.shape == (2,)
+    np.testing.assert_array_equal(vel.low, [-1, -1])
+    np.testing.assert_array_equal(vel.high, [1, 1])
+    uni = gym.make("CrowdNav/CircleCrossing-v0", action_type="velocity", kinematics="unicycle").action_space
+    np.testing.assert_allclose(uni.low, [0, -np.pi / 4], rtol=1e-6)
+    np.testing.assert_allclose(uni.high, [1, np.pi / 4], rtol=1e-6)
+
+
+def test_observation_stays_in_space_and_has_robot_layout():
+    env = CrowdNavEnv()
+    out = _run_single(env, [GO] * 200, options={"split": "val", "case": 0})
+    for obs, *_ in out:
+        assert env.observation_space.contains(obs)
+    obs0 = out[0][0]
+    # px, py, vx, vy, radius, gx, gy, v_pref, theta
+    np.testing.assert_allclose(obs0["robot"], [0, -4, 0, 0, 0.3, 0, 4, 1, np.pi / 2], rtol=1e-6)
+    obs1 = out[1][0]
+    np.testing.assert_allclose(obs1["robot"][:4], [0, -3.75, 0, 1], atol=1e-6)
+
+
+# -- vector env -----------------------------------------------------------------------------
+def _make_vec(env_id="CrowdNav/CircleCrossing-v0", n=4, **kw):
+    return gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **kw)
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"action_type": "velocity"}])
+def test_make_vec_returns_the_batched_env_with_batched_spaces(kwargs):
+    venv = _make_vec(**kwargs)
+    assert isinstance(venv.unwrapped, CrowdNavVectorEnv)
+    assert venv.num_envs == 4
+    single = CrowdNavEnv(**crowd_sim.ENV_IDS["CrowdNav/CircleCrossing-v0"], **kwargs)
+    assert venv.single_observation_space == single.observation_space
+    assert venv.single_action_space == single.action_space
+    assert venv.observation_space["robot"].shape == (4, 9)
+    assert venv.observation_space["humans"].shape == (4, 5, 5)
+    assert venv.observation_space["humans_mask"].shape == (4, 5)
+    assert venv.observation_space["humans_next"].shape == (4, 5, 5)
+    if kwargs:
+        assert venv.action_space.shape == (4, 2)
+    else:
+        assert venv.action_space == spaces.MultiDiscrete([81] * 4)
+    obs, info = venv.reset(options={"split": "test", "cases": [0, 1, 2, 3]})
+    assert venv.observation_space.contains(obs)
+    obs, r, term, trunc, info = venv.step(venv.action_space.sample())
+    assert venv.observation_space.contains(obs)
+    assert r.shape == term.shape == trunc.shape == (4,)
+    assert term.dtype == bool and trunc.dtype == bool
+    venv.close()
+
+
+def test_vector_autoreset_mode_is_same_step():
+    from gymnasium.vector import AutoresetMode
+
+    assert _make_vec().metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+
+
+@pytest.mark.parametrize("env_id", ["CrowdNav/CircleCrossing-v0", "CrowdNav/CircleCrossingVisible-v0"])
+def test_vector_env_matches_single_envs_including_autoreset(env_id):
+    n = 4
+    venv = _make_vec(env_id, n)
+    vobs, vinfo = venv.reset(options={"split": "test", "cases": list(range(n))})
+    np.testing.assert_array_equal(vinfo["case"], range(n))
+    singles = [gym.make(env_id) for _ in range(n)]
+    cases = list(range(n))
+    sobs = [e.reset(options={"split": "test", "case": k})[0] for e, k in zip(singles, cases)]
+    for i in range(n):
+        _assert_obs_equal({k: v[i] for k, v in vobs.items()}, sobs[i])
+    rng = np.random.default_rng(0)
+    events, resets = set(), 0
+    for _ in range(160):
+        u = rng.random(n)
+        actions = np.where(u < 0.5, GO, np.where(u < 0.8, STOP, rng.integers(0, 81, size=n)))
+        vobs, vr, vterm, vtrunc, vinfo = venv.step(actions)
+        done = vterm | vtrunc
+        if done.any():
+            np.testing.assert_array_equal(vinfo["_final_obs"], done)
+            np.testing.assert_array_equal(vinfo["final_info"]["_event"], done)
+        else:
+            assert "final_obs" not in vinfo or not np.any(vinfo["_final_obs"])
+        for i, env in enumerate(singles):
+            o, r, term, trunc, info = env.step(int(actions[i]))
+            assert vr[i] == r
+            assert bool(vterm[i]) == term and bool(vtrunc[i]) == trunc
+            assert vinfo["event"][i] == info["event"]
+            assert vinfo["min_dist"][i] == info["min_dist"]
+            assert vinfo["time"][i] == info["time"]
+            if term or trunc:
+                events.add(info["event"])
+                resets += 1
+                _assert_obs_equal({k: v[i] for k, v in vinfo["final_obs"].items()}, o)
+                assert vinfo["final_info"]["event"][i] == info["event"]
+                assert vinfo["final_info"]["time"][i] == info["time"]
+                # the world goes on with its next case of the split: k + num_envs
+                cases[i] += n
+                o, _ = env.reset(options={"split": "test", "case": cases[i]})
+            _assert_obs_equal({k: v[i] for k, v in vobs.items()}, o)
+    assert resets >= 8
+    assert len(events) >= 2  # autoresets after different kinds of episode end
+
+
+def _first_autoreset_info(venv):
+    venv.reset(options={"split": "test", "cases": [0, 1]}) if isinstance(venv.unwrapped, CrowdNavVectorEnv) \
+        else venv.reset(seed=0)
+    for _ in range(200):
+        *_, info = venv.step(np.array([GO, STOP]))
+        if "_final_obs" in info and np.any(info["_final_obs"]):
+            return info
+    raise AssertionError("no episode ended")
+
+
+def test_vector_autoreset_info_keys_match_gymnasium():
+    from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+    ours = _first_autoreset_info(_make_vec(n=2))
+    sync = SyncVectorEnv([lambda: gym.make("CrowdNav/CircleCrossing-v0") for _ in range(2)],
+                         autoreset_mode=AutoresetMode.SAME_STEP)
+    theirs = _first_autoreset_info(sync)
+    assert set(ours) == set(theirs)
+    np.testing.assert_array_equal(ours["_final_info"], ours["_final_obs"])
+
+
+def test_vector_reset_with_seed_matches_single_envs_seeded_per_world():
+    n = 3
+    venv = _make_vec(n=n)
+    vobs, _ = venv.reset(seed=10)
+    for i in range(n):
+        obs, _ = CrowdNavEnv(**crowd_sim.ENV_IDS["CrowdNav/CircleCrossing-v0"]).reset(seed=10 + i)
+        _assert_obs_equal({k: v[i] for k, v in vobs.items()}, obs)
+
+
+def _vector_episode(venv, seed, steps=60):
+    rng = np.random.default_rng(99)
+    obs, _ = venv.reset(seed=seed)
+    out = [obs]
+    for _ in range(steps):
+        obs, r, term, trunc, info = venv.step(rng.integers(0, 81, size=venv.num_envs))
+        out.append((obs, r, term, trunc, info["event"]))
+    return out
+
+
+def test_same_seed_same_vector_episodes():
+    a = _vector_episode(_make_vec(), 5)
+    b = _vector_episode(_make_vec(), 5)
+    c = _vector_episode(_make_vec(), 6)
+    _assert_obs_equal(a[0], b[0])
+    for x, y in zip(a[1:], b[1:]):
+        _assert_obs_equal(x[0], y[0])
+        for u, v in zip(x[1:], y[1:]):
+            np.testing.assert_array_equal(u, v)
+    assert not np.array_equal(a[0]["humans"], c[0]["humans"])
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_same_seed_same_single_episode(env_id):
+    rng = np.random.default_rng(3)
+    actions = rng.integers(0, 81, size=100)
+    a = _run_single(gym.make(env_id), actions, seed=11)
+    b = _run_single(gym.make(env_id), actions, seed=11)
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        _assert_obs_equal(x[0], y[0])
+        assert x[1:4] == y[1:4]
+        assert x[4] == y[4]
+    c = _run_single(gym.make(env_id), actions, seed=12)
+    assert not np.array_equal(a[0][0]["humans"], c[0][0]["humans"])
+
+
+# -- bad input ------------------------------------------------------------------------------
+@pytest.mark.parametrize("make", [lambda: CrowdNavEnv(), lambda: gym.make("CrowdNav/CircleCrossing-v0")],
+                         ids=["raw", "made"])
+def test_bad_discrete_actions_raise(make):
+    env = make()
+    env.reset(seed=0)
+    for bad in (81, -1, 1000, np.int64(81)):
+        with pytest.raises(ValueError):
+            env.step(bad)
+    for bad in (3.5, np.float32(0.1), float("nan"), "3", None):
+        with pytest.raises((TypeError, ValueError)):
+            env.step(bad)
+    with pytest.raises(TypeError):
+        env.step(2.5)
+    # still usable after the rejected actions, and the robot has not moved
+    obs, *_ = env.step(STOP)
+    np.testing.assert_allclose(obs["robot"][:2], [0, -4])
+
+
+def test_integer_valued_actions_of_any_integer_type_are_accepted():
+    results = []
+    for a in (GO, np.int64(GO), np.array(GO), np.uint8(GO), 25.0):
+        env = CrowdNavEnv()
+        env.reset(options={"split": "test", "case": 0})
+        obs, r, *_ = env.step(a)
+        results.append(obs["robot"][:4].tolist())
+    assert all(x == results[0] for x in results)
+    np.testing.assert_allclose(results[0], [0, -3.75, 0, 1], atol=1e-6)
+
+
+@pytest.mark.parametrize("kinematics", ["holonomic", "unicycle"])
+def test_bad_velocity_actions_raise(kinematics):
+    env = CrowdNavEnv(action_type="velocity", kinematics=kinematics)
+    env.reset(seed=0)
+    bad = [[np.nan, 0.0], [0.0, np.inf], [1.5, 0.0], [0.5, 2.0], [0.1, 0.2, 0.3], [[0.1, 0.2]], 0.5]
+    if kinematics == "unicycle":
+        bad += [[-0.2, 0.0], [0.5, np.pi / 4 + 0.01]]
+    else:
+        bad += [[-1.01, 0.0], [0.0, -2.0]]
+    for a in bad:
+        with pytest.raises(ValueError):
+            env.step(np.asarray(a, dtype=np.float64))
+    obs, *_ = env.step(np.array([0.0, 0.0]))
+    np.testing.assert_allclose(obs["robot"][:2], [0, -4])  # nothing was applied (no silent clip)
+    obs, *_ = env.step([0.5, 0.0] if kinematics == "unicycle" else [0.0, 0.5])
+    np.testing.assert_allclose(obs["robot"][:2], [0, -4 + 0.125], atol=1e-6)
+
+
+def test_velocity_action_sets_robot_velocity_exactly():
+    env = CrowdNavEnv(action_type="velocity")
+    env.reset(options={"split": "test", "case": 0})
+    obs, *_ = env.step(np.array([0.3, 0.8], dtype=np.float32))
+    np.testing.assert_allclose(obs["robot"][2:4], [0.3, 0.8], rtol=1e-6)
+    np.testing.assert_allclose(obs["robot"][:2], [0.075, -3.8], rtol=1e-6)
+
+
+def test_bad_vector_actions_raise():
+    venv = _make_vec()
+    venv.reset(seed=0)
+    with pytest.raises(ValueError):
+        venv.step(np.array([0, 1, 2, 81]))
+    with pytest.raises(ValueError):
+        venv.step(np.array([0, 1, 2]))  # one action missing
+    with pytest.raises(TypeError):
+        venv.step(np.array([0.0, 1.0, 2.5, 3.0]))
+    vvel = _make_vec(action_type="velocity")
+    vvel.reset(seed=0)
+    with pytest.raises(ValueError):
+        vvel.step(np.array([[0, 0], [0, 0], [np.nan, 0], [0, 0]]))
+    with pytest.raises(ValueError):
+        vvel.step(np.array([[0, 0], [0, 0], [3, 0], [0, 0]]))
+    with pytest.raises(ValueError):
+        vvel.step(np.zeros(8))
+
+
+def test_step_before_reset_raises():
+    with pytest.raises(RuntimeError):
+        CrowdNavEnv().step(STOP)
+    with pytest.raises(Exception):
+        gym.make("CrowdNav/CircleCrossing-v0").step(STOP)
+    with pytest.raises(RuntimeError):
+        CrowdNavVectorEnv(num_envs=2).step(np.zeros(2, dtype=np.int64))
+
+
+def test_step_after_episode_end_raises_until_reset():
+    env = CrowdNavEnv()
+    out = _run_single(env, [STOP] * 200, options={"split": "test", "case": 0})
+    assert out[-1][3]  # truncated
+    with pytest.raises(RuntimeError):
+        env.step(STOP)
+    env.reset(seed=0)
+    env.step(STOP)
+
+
+def test_bad_reset_options_raise():
+    env = CrowdNavEnv()
+    with pytest.raises(ValueError, match="bogus"):
+        env.reset(options={"bogus": 1})
+    with pytest.raises(ValueError, match="split"):
+        env.reset(options={"split": "validation", "case": 0})
+    with pytest.raises(ValueError, match="split"):
+        env.reset(options={"case": 0})  # a case needs a split
+    with pytest.raises(TypeError, match="case"):
+        env.reset(options={"split": "test", "case": 1.0})
+    with pytest.raises(ValueError, match="case"):
+        env.reset(options={"split": "test", "case": -1})
+    venv = _make_vec()
+    with pytest.raises(ValueError, match="bogus"):
+        venv.reset(options={"bogus": 1})
+    with pytest.raises(ValueError):
+        venv.reset(options={"split": "test", "cases": [0, 1]})  # 4 worlds
+    with pytest.raises(ValueError):
+        venv.reset(options={"cases": [0, 1, 2, 3]})  # no split
+    with pytest.raises(ValueError):
+        venv.reset(options={"split": "test", "case": 0})  # vector env takes "cases"
+
+
+def test_bad_render_mode_raises():
+    with pytest.raises(ValueError, match="render_mode"):
+        CrowdNavEnv(render_mode="ansi")
+
+
+# -- rendering ------------------------------------------------------------------------------
+def test_rgb_array_frames_change_when_the_robot_moves():
+    from crowd_sim.render import ROBOT_COLOR, FrameRenderer
+
+    moved, stopped = CrowdNavEnv(render_mode="rgb_array"), CrowdNavEnv(render_mode="rgb_array")
+    moved.reset(options={"split": "test", "case": 2})
+    stopped.reset(options={"split": "test", "case": 2})
+    first = moved.render()
+    assert isinstance(first, np.ndarray) and first.dtype == np.uint8 and first.shape == (480, 480, 3)
+    np.testing.assert_array_equal(first, stopped.render())
+    for _ in range(4):
+        moved.step(GO)
+        stopped.step(STOP)
+    a, b = moved.render(), stopped.render()
+    assert a.shape == (480, 480, 3) and a.dtype == np.uint8
+    # same humans (invisible robot), same time: only the robot differs
+    assert not np.array_equal(a, b)
+    renderer = FrameRenderer(moved.config)
+    color = np.array([int(ROBOT_COLOR[i:i + 2], 16) for i in (1, 3, 5)])
+    row, col = renderer.to_pixel(0.0, -3.0)  # the moved robot's centre
+    np.testing.assert_array_equal(a[row, col], color)
+    assert not np.array_equal(b[row, col], color)
+    row, col = renderer.to_pixel(0.0, -4.0)  # the stopped robot's centre
+    np.testing.assert_array_equal(b[row, col], color)
+    assert not np.array_equal(a[row, col], color)
+    # a rendered frame is a copy, not a view that later renders overwrite
+    a_copy = a.copy()
+    moved.step(GO)
+    moved.render()
+    np.testing.assert_array_equal(a, a_copy)
+    moved.close()
+    stopped.close()
+
+
+def test_render_without_mode_returns_none():
+    env = CrowdNavEnv()
+    env.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert env.render() is None
+
+
+def test_vector_rgb_array_render():
+    venv = CrowdNavVectorEnv(num_envs=2, render_mode="rgb_array")
+    venv.reset(options={"split": "test", "cases": [0, 1]})
+    frames = venv.render()
+    assert frames.shape == (2, 480, 480, 3) and frames.dtype == np.uint8
+    assert not np.array_equal(frames[0], frames[1])
+    venv.close()
+
+
+_HEADLESS_SCRIPT = """
+import sys
+import gymnasium as gym
+env = gym.make("crowd_sim:CrowdNav/CircleCrossing-v0", render_mode="rgb_array")
+obs, info = env.reset(options={"split": "test", "case": 0})
+frame = env.render()
+obs, r, term, trunc, info = env.step(25)
+assert frame.shape == (480, 480, 3) and str(frame.dtype) == "uint8"
+assert "crowd_sim" in type(env.unwrapped).__module__
+print("OK", round(float(obs["humans"][0, 0]), 4))
+"""
+
+
+def test_module_prefixed_id_and_headless_rendering_in_a_fresh_process():
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MPLBACKEND")}
+    proc = subprocess.run([sys.executable, "-c", _HEADLESS_SCRIPT], capture_output=True, text=True,
+                          env=env, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    line = proc.stdout.strip().splitlines()[-1].split()
+    assert line[0] == "OK"
+    assert float(line[1]) != -2.6626  # the humans moved (test case 0 starts at x = -2.6626)
+
+
+def test_module_prefixed_id_in_process():
+    env = gym.make("crowd_sim:CrowdNav/CircleCrossing-v0")
+    assert isinstance(env.unwrapped, CrowdNavEnv)
+    assert env.unwrapped.config.discomfort_penalty_factor == 0.0
+
+
+def test_registration_is_idempotent():
+    before = {k: gym.registry[k] for k in ENV_IDS}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        crowd_sim.register_envs()
+        crowd_sim.register_envs()
+    for k in ENV_IDS:
+        assert gym.registry[k] is before[k]
+        assert gym.registry[k].entry_point == "crowd_sim.env:CrowdNavEnv"
+        assert gym.registry[k].vector_entry_point == "crowd_sim.env:CrowdNavVectorEnv"
+    gym.make("CrowdNav/CircleCrossing-v0").reset(seed=0)
+    assert sorted(k for k in gym.registry if k.startswith("CrowdNav/")) == ENV_IDS
+
+
+# -- episodes -------------------------------------------------------------------------------
+@pytest.mark.parametrize("case", [0, 1])
+def test_stop_action_times_out_at_24_25(case):
+    env = gym.make("CrowdNav/CircleCrossing-v0")
+    out = _run_single(env, [STOP] * 200, options={"split": "test", "case": case})
+    steps = out[1:]
+    assert len(steps) == 97  # the step taken at t = 24 s is the timeout
+    obs, r, term, trunc, info = steps[-1]
+    assert trunc is True and term is False
+    assert info["event"] == "timeout" and info["time"] == 24.25 and r == 0.0
+    assert all(not (s[2] or s[3]) for s in steps[:-1])
+    assert steps[-2][4]["time"] == 24.0
+    np.testing.assert_allclose(obs["robot"][:2], [0, -4])
+
+
+def test_time_limit_is_configurable():
+    env = CrowdNavEnv(time_limit=5.0)
+    out = _run_single(env, [STOP] * 200, options={"split": "test", "case": 0})
+    assert len(out) - 1 == 17 and out[-1][3] and out[-1][4]["time"] == 4.25
+
+
+def test_episode_ends_with_success_or_collision():
+    # circle crossing: every agent crosses the centre, so going straight at once collides with
+    # the single human; waiting 3 s first lets it pass and the robot reaches its goal
+    env = CrowdNavEnv(human_num=1)
+    for case in range(4):
+        out = _run_single(env, [GO] * 200, options={"split": "test", "case": case})
+        obs, r, term, trunc, info = out[-1]
+        assert term and not trunc
+        assert info["event"] == "collision" and r == -0.25 and info["min_dist"] < 0
+        out = _run_single(env, [STOP] * 12 + [GO] * 200, options={"split": "test", "case": case})
+        obs, r, term, trunc, info = out[-1]
+        assert term and not trunc
+        assert info["event"] == "success" and r == 1.0
+        # 12 stops + 31 moves of 0.25 m: at (0, 3.75), within 0.3 m of the goal
+        assert len(out) - 1 == 43 and info["time"] == 10.75
+        np.testing.assert_allclose(obs["robot"][:2], [0, 3.75], atol=1e-6)
+
+
+def test_unicycle_straight_keeps_heading_and_rotations_turn():
+    env = CrowdNavEnv(kinematics="unicycle", action_type="velocity")
+    obs, _ = env.reset(options={"split": "test", "case": 0})
+    assert obs["robot"][8] == pytest.approx(np.pi / 2)
+    for i in range(3):
+        obs, *_ = env.step(np.array([1.0, 0.0]))
+        assert obs["robot"][8] == pytest.approx(np.pi / 2)
+        np.testing.assert_allclose(obs["robot"][:4], [0, -4 + 0.25 * (i + 1), 0, 1], atol=1e-6)
+    obs, *_ = env.step(np.array([0.5, np.pi / 4]))
+    assert obs["robot"][8] == pytest.approx(3 * np.pi / 4)
+    np.testing.assert_allclose(obs["robot"][2:4], [0.5 * np.cos(3 * np.pi / 4), 0.5 * np.sin(3 * np.pi / 4)], atol=1e-6)
+    obs, *_ = env.step(np.array([0.0, -np.pi / 4]))  # turning in place
+    assert obs["robot"][8] == pytest.approx(np.pi / 2)
+    np.testing.assert_allclose(obs["robot"][2:4], [0, 0], atol=1e-7)
+
+
+def test_unicycle_discrete_rotations():
+    env = CrowdNavEnv(kinematics="unicycle")
+    obs, _ = env.reset(options={"split": "test", "case": 0})
+    rotations = np.linspace(-np.pi / 4, np.pi / 4, 16)
+    theta = np.pi / 2
+    for h, k in [(0, 4), (15, 4), (15, 0), (7, 2)]:
+        obs, *_ = env.step(1 + 5 * h + k)
+        theta += rotations[h]
+        speed = (np.exp((k + 1) / 5) - 1) / (np.e - 1)
+        assert obs["robot"][8] == pytest.approx(theta, abs=1e-6)
+        np.testing.assert_allclose(obs["robot"][2:4], [speed * np.cos(theta), speed * np.sin(theta)], atol=1e-6)
+    before = obs["robot"][8]
+    obs, *_ = env.step(STOP)
+    assert obs["robot"][8] == pytest.approx(before)  # stop keeps the heading
+    np.testing.assert_array_equal(obs["robot"][2:4], [0, 0])
+
+
+def test_holonomic_discrete_headings_are_world_frame():
+    env = CrowdNavEnv()
+    env.reset(options={"split": "test", "case": 0})
+    for h in (0, 4, 8, 12, 3):
+        obs, *_ = env.step(1 + 5 * h + 4)
+        a = 2 * np.pi * h / 16
+        np.testing.assert_allclose(obs["robot"][2:4], [np.cos(a), np.sin(a)], atol=1e-6)
+        assert obs["robot"][8] == pytest.approx(np.pi / 2)
