@@ -20,25 +20,37 @@ def atomic_save(model, path: str) -> None:
     os.replace(tmp, path)
 
 
+def selection_score(point: Dict[str, Any]) -> tuple:
+    """Model selection order: validation success rate first, then discounted reward.
+
+    Reward alone favours fast robots that collide now and then; the paper's rows (and a user)
+    care first about never colliding, then about time.
+    """
+    return (point["success_rate"], point["reward"])
+
+
 class ValidationCallback(BaseCallback):
     """Evaluate on the reference validation cases every ``eval_freq`` env steps; keep the best.
 
+    With ``snapshots``, every validated model is also kept in ``<save_dir>/snapshots/``.
     Logs ``val/success_rate``, ``val/collision_rate``, ``val/nav_time``, ``val/reward`` and
     ``val/wall_clock`` (s since training started), appends each point to
-    ``<save_dir>/validation.jsonl`` (the learning curve), and saves the best model so far by
-    validation reward (success and speed, collisions penalised, as the paper's reward is) to
-    ``<save_dir>/model.zip``. Validation uses the val split only, never the test cases.
+    ``<save_dir>/validation.jsonl`` (the learning curve), and saves the best model so far (by
+    :func:`selection_score`: success rate, then reward) to ``<save_dir>/model.zip``. Validation uses the val split only, never the test cases.
     """
 
     def __init__(self, env_id: Any, eval_freq: int = 20_000, n_cases: int = 300,
-                 save_dir: Optional[str] = None, verbose: int = 0, **env_overrides: Any):
+                 save_dir: Optional[str] = None, snapshots: bool = False, verbose: int = 0,
+                 **env_overrides: Any):
         super().__init__(verbose)
+        self.snapshots = snapshots
         self.env_id = env_id
         self.eval_freq = int(eval_freq)
         self.n_cases = int(n_cases)
         self.save_dir = save_dir
         self.env_overrides = env_overrides
         self.best_reward = -float("inf")
+        self.best_score = (-float("inf"), -float("inf"))
         self.history: List[Dict[str, Any]] = []
         self._last_eval = 0
         self._start = 0.0
@@ -51,7 +63,8 @@ class ValidationCallback(BaseCallback):
                 with open(path) as f:
                     self.history = [json.loads(line) for line in f if line.strip()]
                 if self.history:
-                    self.best_reward = max(h["reward"] for h in self.history)
+                    best = max(self.history, key=selection_score)
+                    self.best_score, self.best_reward = selection_score(best), best["reward"]
         self._start = time.perf_counter() - (self.history[-1]["wall_clock"] if self.history else 0.0)
         self._last_eval = self.num_timesteps
 
@@ -79,12 +92,19 @@ class ValidationCallback(BaseCallback):
             self.logger.record(f"val/{k}", point[k])
         if point["nav_time"] is not None:
             self.logger.record("val/nav_time", point["nav_time"])
-        improved = point["reward"] > self.best_reward
+        score = selection_score(point)
+        improved = score > self.best_score
         if improved:
+            self.best_score = score
             self.best_reward = point["reward"]
         if self.save_dir:
             if improved:
                 atomic_save(self.model, os.path.join(self.save_dir, "model.zip"))
+            if self.snapshots:  # every validated model, for studies of the learning curve
+                point["snapshot"] = os.path.join(self.save_dir, "snapshots", f"step_{self.num_timesteps}.zip")
+                os.makedirs(os.path.dirname(point["snapshot"]), exist_ok=True)
+                atomic_save(self.model, point["snapshot"])
+            point["best"] = improved
             with open(os.path.join(self.save_dir, "validation.jsonl"), "a") as f:
                 f.write(json.dumps(point) + "\n")
         if self.verbose:

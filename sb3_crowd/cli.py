@@ -82,7 +82,7 @@ def _add_train(sub) -> None:
     p.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY=VALUE",
                    help="override hyperparameters, e.g. il_episodes=500 batch_size=128")
     p.add_argument("--val-freq", type=float, default=None, help="validate every N env steps")
-    p.add_argument("--val-cases", type=int, default=300, help="validation cases for model selection")
+    p.add_argument("--val-cases", type=int, default=500, help="validation cases for model selection")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--verbose", type=int, default=1)

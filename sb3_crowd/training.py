@@ -50,6 +50,18 @@ def load_hyperparameters(algo: str, env_id: str, config: Optional[str] = None,
     return params
 
 
+def parse_schedule(name: str, value: str):
+    """rl-zoo3's schedule strings: ``"lin_0.001"`` decays linearly from 0.001 to 0 over training."""
+    from stable_baselines3.common.utils import LinearSchedule
+
+    if value.startswith("lin_"):
+        return LinearSchedule(float(value[4:]), 0.0, 1.0)
+    try:
+        return float(value)
+    except ValueError:
+        raise ValueError(f"{name}: expected a number or 'lin_<number>', got {value!r}") from None
+
+
 def _validate_params(params: Dict[str, Any], path_hint: str) -> None:
     import inspect
 
@@ -64,8 +76,8 @@ def _validate_params(params: Dict[str, Any], path_hint: str) -> None:
 def train(algo: str = "dvl", policy: str = "sarl", env_id: str = "CrowdNav/CircleCrossing-v0",
           out: str = "runs/sarl", *, config: Optional[str] = None, seed: int = 0,
           overrides: Optional[Dict[str, Any]] = None, val_freq: Optional[float] = None,
-          val_cases: int = 300, threads: Optional[int] = None, progress_bar: bool = True,
-          verbose: int = 1) -> Dict[str, Any]:
+          val_cases: int = 500, threads: Optional[int] = None, progress_bar: bool = True,
+          snapshots: bool = False, verbose: int = 1) -> Dict[str, Any]:
     """Train (or resume) a run in ``out``; returns the summary written to ``summary.json``."""
     import torch as th
     from stable_baselines3.common.logger import configure
@@ -91,6 +103,9 @@ def train(algo: str = "dvl", policy: str = "sarl", env_id: str = "CrowdNav/Circl
     if isinstance(policy_kwargs, str):
         policy_kwargs = eval(policy_kwargs, {"dict": dict})  # rl-zoo3 writes policy_kwargs as a string
     env_kwargs = params.pop("env_kwargs", None) or {}
+    for key in ("learning_rate",):
+        if isinstance(params.get(key), str):
+            params[key] = parse_schedule(key, params[key])
     os.makedirs(out, exist_ok=True)
     with open(os.path.join(out, "hyperparameters.json"), "w") as f:
         json.dump(dict(algo=algo, policy=policy_name, env=env_id, seed=seed, n_timesteps=n_timesteps,
@@ -111,7 +126,8 @@ def train(algo: str = "dvl", policy: str = "sarl", env_id: str = "CrowdNav/Circl
     model.set_logger(configure(os.path.join(out, "logs"), ["csv", "tensorboard"] + (["stdout"] if verbose > 1 else [])))
     val_freq = int(val_freq) if val_freq else max(n_timesteps // 8, n_envs)
     callbacks = [
-        ValidationCallback(env_id, eval_freq=val_freq, n_cases=val_cases, save_dir=out, verbose=verbose, **env_kwargs),
+        ValidationCallback(env_id, eval_freq=val_freq, n_cases=val_cases, save_dir=out, snapshots=snapshots,
+                           verbose=verbose, **env_kwargs),
         CheckpointCallback(out, save_freq=val_freq),
     ]
     start = time.perf_counter()

@@ -246,3 +246,25 @@ def test_train_cli_writes_run_and_resumes(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["timesteps"] == 128
     assert main(["eval", "--model", str(out / "model.zip"), "--episodes", "4", "--no-progress"]) == 0
+
+
+# -- model files -----------------------------------------------------------------------------------
+def test_load_model_errors_name_the_file(tmp_path):
+    from sb3_crowd.models import load_model
+
+    with pytest.raises(FileNotFoundError, match="no-such-model"):
+        load_model("no-such-model")
+    truncated = tmp_path / "truncated.zip"
+    model = tiny_model()
+    model.save(tmp_path / "good.zip")
+    truncated.write_bytes((tmp_path / "good.zip").read_bytes()[:5000])
+    with pytest.raises(ValueError, match="truncated.zip"):
+        load_model(truncated)
+    import zipfile
+
+    foreign = tmp_path / "foreign.zip"
+    with zipfile.ZipFile(foreign, "w") as zf:
+        zf.writestr("hello.txt", "not a model")
+    with pytest.raises(ValueError, match="foreign.zip.*not a Stable-Baselines3 model"):
+        load_model(foreign)
+    assert load_model(tmp_path / "good").num_timesteps == 0  # the .zip suffix is optional

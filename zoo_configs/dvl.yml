@@ -3,21 +3,21 @@
 # demonstrations; see README "Training recipes". The paper's recipe is zoo_configs/dvl_paper.yml.
 CrowdNav/CircleCrossing-v0: &fast
   policy: 'SARLPolicy'
-  n_timesteps: !!float 2e5
+  n_timesteps: !!float 1.2e5
   n_envs: 32
-  learning_rate: !!float 1e-3
+  learning_rate: 'lin_1e-3'     # linear decay to 0 over training (rl-zoo3 notation)
   buffer_size: 100000
   batch_size: 256
   gamma: 0.9
   train_freq: 1
   gradient_steps: 2
   target_update_interval: 4000
-  exploration_fraction: 0.4
-  exploration_initial_eps: 0.5
+  exploration_fraction: 0.3
+  exploration_initial_eps: 0.3  # the paper's 0.5 slows the robot early on; see README
   exploration_final_eps: 0.1
   optimizer: 'adam'
   il_episodes: 1000
-  il_epochs: 30
+  il_epochs: 10
   il_learning_rate: !!float 1e-3
   il_batch_size: 100
 

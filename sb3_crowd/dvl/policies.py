@@ -31,6 +31,8 @@ from sb3_crowd.paper import GAMMA
 
 #: Hidden sizes of the planning module f_v (its output layer of size 1 is added).
 PLANNING_DIMS = (150, 100, 100)
+#: Observations per lookahead forward pass (× 81 actions × humans rows); larger batches are split.
+LOOKAHEAD_CHUNK = 32
 
 
 class ValueNetwork(BaseModel):
@@ -177,7 +179,20 @@ class ValuePolicy(BasePolicy):
         return th.as_tensor(reward, dtype=vel.dtype, device=dev), th.as_tensor(event, device=dev)
 
     def q_values(self, obs: PyTorchObs, target: bool = False) -> th.Tensor:
-        """Q(s, a) = R(s, a) + γ^{dt·v_pref} V(s'_a) for every action: ``[batch, A]``."""
+        """Q(s, a) = R(s, a) + γ^{dt·v_pref} V(s'_a) for every action: ``[batch, A]``.
+
+        Large batches are evaluated ``LOOKAHEAD_CHUNK`` observations at a time, which keeps the
+        activations small (cache-resident, no page-fault churn) without changing the result.
+        """
+        b = obs["robot"].shape[0]
+        if b > LOOKAHEAD_CHUNK:
+            return th.cat([
+                self._q_values({k: v[i:i + LOOKAHEAD_CHUNK] for k, v in obs.items()}, target)
+                for i in range(0, b, LOOKAHEAD_CHUNK)
+            ])
+        return self._q_values(obs, target)
+
+    def _q_values(self, obs: PyTorchObs, target: bool) -> th.Tensor:
         look = self.lookahead(obs)
         net = self.value_net_target if target else self.value_net
         b, n_a = look["reward"].shape

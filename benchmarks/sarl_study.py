@@ -1,0 +1,171 @@
+"""SARL with the fast default recipe: time to quality, imitation-only vs imitation + RL, linear lookahead.
+
+For each seed, train with ``sb3_crowd.training.train`` (the default ``sb3-crowd train`` recipe,
+validation on the val split for model selection), keeping a snapshot of every validated model.
+Then, outside the timed run, evaluate on the paper's 500 test cases:
+
+- the imitation-only model (the first validation point: after pretraining, before RL);
+- the model selected by validation at each validation time, in order, until one meets the
+  setting's target line: its wall-clock since ``learn()`` started (pretraining and validation
+  included) is the seed's time to quality;
+- the final selected model (``model.zip``), also with ``lookahead="linear"``.
+
+Writes ``results/sarl_<setting>.json``, ``results/sarl_<setting>.md`` and the learning-curve plot
+``results/sarl_<setting>_curve.png``. Resumable: finished runs and evaluations are reused.
+
+    python benchmarks/sarl_study.py --setting invisible --seeds 0 1 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+ENV_IDS = {"invisible": "CrowdNav/CircleCrossing-v0", "visible": "CrowdNav/CircleCrossingVisible-v0"}
+#: Issue targets on the 500 test cases (the paper's SARL rows).
+TARGETS = {
+    "invisible": dict(success_rate=(">=", 0.99), collision_rate=("<=", 0.01), nav_time=("<=", 10.55), reward=(">=", 0.338)),
+    "visible": dict(success_rate=(">=", 0.98), nav_time=("<=", 10.8), discomfort_freq=("<=", 0.04), reward=(">=", 0.325)),
+}
+METRICS = ("success_rate", "collision_rate", "timeout_rate", "nav_time", "discomfort_freq", "reward")
+
+
+def meets(metrics: dict, setting: str) -> bool:
+    for key, (op, bound) in TARGETS[setting].items():
+        value = metrics[key]
+        if value is None or (op == ">=" and value < bound) or (op == "<=" and value > bound):
+            return False
+    return True
+
+
+def cached_eval(cache: dict, cache_path: str, model_path: str, env_id: str, **overrides) -> dict:
+    from sb3_crowd.evaluation import evaluate
+    from sb3_crowd.models import load_model
+
+    key = json.dumps([model_path, overrides], sort_keys=True)
+    if key not in cache:
+        start = time.perf_counter()
+        m = evaluate(load_model(model_path), env_id, 500, progress=False, **overrides)
+        cache[key] = {k: m[k] for k in METRICS} | {"eval_seconds": time.perf_counter() - start}
+        with open(cache_path, "w") as f:
+            json.dump(cache, f, indent=1)
+    return cache[key]
+
+
+def study_seed(setting: str, seed: int, root: str, overrides: dict) -> dict:
+    from sb3_crowd.training import train
+
+    env_id = ENV_IDS[setting]
+    out = os.path.join(root, f"{setting}_s{seed}")
+    summary_path = os.path.join(out, "summary.json")
+    if not os.path.exists(summary_path):  # written when a run ends; a killed run resumes
+        train("dvl", "sarl", env_id, out, seed=seed, threads=1, progress_bar=False, snapshots=True,
+              overrides=overrides, verbose=1)
+    summary = json.load(open(summary_path))
+    history = summary["history"]
+    cache_path = os.path.join(out, "test_evals.json")
+    cache = json.load(open(cache_path)) if os.path.exists(cache_path) else {}
+    il_only = cached_eval(cache, cache_path, history[0]["snapshot"], env_id)
+    selected, time_to_quality, checked = None, None, []
+    for point in history:
+        if point.get("best"):
+            selected = point
+        metrics = cached_eval(cache, cache_path, selected["snapshot"], env_id)
+        checked.append(dict(wall_clock=point["wall_clock"], timesteps=point["timesteps"],
+                            model_step=selected["timesteps"], **metrics))
+        if meets(metrics, setting):
+            time_to_quality = point["wall_clock"]
+            break
+    final = cached_eval(cache, cache_path, os.path.join(out, "model.zip"), env_id)
+    final_linear = cached_eval(cache, cache_path, os.path.join(out, "model.zip"), env_id, lookahead="linear")
+    return dict(seed=seed, il_only=il_only, il_seconds=summary["pretrain_s"], il_wall_clock=history[0]["wall_clock"],
+                final=final, final_linear=final_linear, wall_clock=summary["wall_clock_s"],
+                timesteps=summary["timesteps"], episodes=summary["episodes"], time_to_quality=time_to_quality,
+                checked=checked, history=history, final_meets=meets(final, setting))
+
+
+def fmt(m: dict) -> str:
+    t = f"{m['nav_time']:.2f}" if m["nav_time"] is not None else "n/a"
+    return (f"{m['success_rate']:.3f} | {m['collision_rate']:.3f} | {t} | {m['discomfort_freq']:.3f} | "
+            f"{m['reward']:.4f}")
+
+
+def write_report(setting: str, rows: list, command: str, results_dir: str) -> None:
+    path = os.path.join(results_dir, f"sarl_{setting}")
+    with open(path + ".json", "w") as f:
+        json.dump(dict(setting=setting, env=ENV_IDS[setting], targets=TARGETS[setting], command=command,
+                       seeds=rows), f, indent=1)
+    head = "| seed | model | success | collision | time (s) | discomfort | reward | wall-clock (s) |\n|---|---|---|---|---|---|---|---|"
+    lines = [f"# SARL, {setting} setting ({ENV_IDS[setting]}), 500 reference test cases", "",
+             f"Command: `{command}`", "",
+             "Machine: 2 shared CPU cores, one training process per core, torch single-threaded. "
+             "Wall-clock counts from the start of `learn()`: imitation pretraining and validation included.", "",
+             "Target (issue): " + ", ".join(f"{k} {op} {v}" for k, (op, v) in TARGETS[setting].items()), "",
+             "## Imitation only vs imitation + RL (same seeds)", "", head]
+    for r in rows:
+        lines.append(f"| {r['seed']} | imitation only | {fmt(r['il_only'])} | {r['il_wall_clock']:.0f} |")
+        lines.append(f"| {r['seed']} | imitation + RL (selected on val) | {fmt(r['final'])} | {r['wall_clock']:.0f} |")
+        lines.append(f"| {r['seed']} | same, `lookahead=\"linear\"` | {fmt(r['final_linear'])} | – |")
+    lines += ["", "## Time to quality", "",
+              "| seed | first selected model meeting the target: wall-clock (s) | env steps then | final meets target | run wall-clock (s) | episodes |",
+              "|---|---|---|---|---|---|"]
+    for r in rows:
+        ttq = f"{r['time_to_quality']:.0f}" if r["time_to_quality"] is not None else "not reached"
+        steps = r["checked"][-1]["timesteps"] if r["time_to_quality"] is not None else "–"
+        lines.append(f"| {r['seed']} | {ttq} | {steps} | {r['final_meets']} | {r['wall_clock']:.0f} | {r['episodes']} |")
+    lines += ["", f"Learning curves (validation, 300 val cases): `sarl_{setting}_curve.png`.", ""]
+    with open(path + ".md", "w") as f:
+        f.write("\n".join(lines))
+    plot_curves(rows, setting, path + "_curve.png")
+
+
+def plot_curves(rows: list, setting: str, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharey="row")
+    for r in rows:
+        h = r["history"]
+        for col, x_key, x_label in ((0, "wall_clock", "wall-clock (s)"), (1, "timesteps", "env steps")):
+            x = [p[x_key] for p in h]
+            axes[0, col].plot(x, [p["success_rate"] for p in h], marker="o", label=f"seed {r['seed']}")
+            axes[1, col].plot(x, [p["reward"] for p in h], marker="o", label=f"seed {r['seed']}")
+            axes[1, col].set_xlabel(x_label)
+    axes[0, 0].set_ylabel("validation success rate")
+    axes[1, 0].set_ylabel("validation discounted reward")
+    for ax in axes.flat:
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend()
+    fig.suptitle(f"SARL ({setting}): validation curve (first point: after imitation)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--setting", choices=sorted(ENV_IDS), default="invisible")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--root", default="runs/study")
+    parser.add_argument("--results", default="results")
+    parser.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY=VALUE")
+    args = parser.parse_args(argv)
+    from sb3_crowd.cli import _parse_kv
+
+    overrides = dict(_parse_kv(kv) for kv in args.hyperparams)
+    command = "python benchmarks/sarl_study.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    rows = []
+    for seed in args.seeds:
+        rows.append(study_seed(args.setting, seed, args.root, overrides))
+        write_report(args.setting, rows, command, args.results)
+        print(f"seed {seed}: time to quality {rows[-1]['time_to_quality']}, final {rows[-1]['final']}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
