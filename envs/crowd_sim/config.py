@@ -100,9 +100,11 @@ class CrowdNavConfig:
         if self.max_humans is None:
             if isinstance(self.human_num, bool) or not _is_integral(self.human_num):
                 raise TypeError(f"human_num must be an int, got {self.human_num!r}")
-            default = max(self.human_num, 5) if self.scenario == "mixed" else max(self.human_num, 1)
-            object.__setattr__(self, "max_humans", default)
+            object.__setattr__(self, "max_humans", self._default_max_humans())
         self._validate()
+
+    def _default_max_humans(self) -> int:
+        return max(self.human_num, 5) if self.scenario == "mixed" else max(self.human_num, 1)
 
     # -- validation -------------------------------------------------------------------------
     def _validate(self) -> None:
@@ -171,8 +173,8 @@ class CrowdNavConfig:
 
     def replace(self, **changes: Any) -> "CrowdNavConfig":
         """A copy with some fields changed (validated again)."""
-        if "human_num" in changes and "max_humans" not in changes:
-            changes["max_humans"] = None
+        if "human_num" in changes and "max_humans" not in changes and self.max_humans == self._default_max_humans():
+            changes["max_humans"] = None  # it followed human_num: let it follow the new value
         return dataclasses.replace(self, **changes)
 
     @classmethod

@@ -76,6 +76,16 @@ class _CaseSource:
         return spec, {"split": split, "case": int(case)}
 
 
+def _resolve_config(config: Optional[CrowdNavConfig], kwargs: Dict[str, Any], render_mode: Optional[str],
+                    render_modes: Sequence[str]) -> CrowdNavConfig:
+    """The env's config from ``config=`` and/or field kwargs; validates ``render_mode`` too."""
+    if render_mode is not None and render_mode not in render_modes:
+        raise ValueError(f"render_mode must be one of {list(render_modes)}, got {render_mode!r}")
+    if config is None:
+        return CrowdNavConfig.from_kwargs(**kwargs)
+    return config.replace(**kwargs) if kwargs else config
+
+
 def _check_actions(config: CrowdNavConfig, action_space: spaces.Space, actions: np.ndarray, batched: bool) -> np.ndarray:
     """Validate a (batch of) action(s): a clear error, never a silent clip."""
     if config.action_type == "discrete":
@@ -164,12 +174,7 @@ class CrowdNavEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}
 
     def __init__(self, render_mode: Optional[str] = None, config: Optional[CrowdNavConfig] = None, **kwargs: Any):
-        if config is not None and kwargs:
-            config = config.replace(**kwargs)
-        elif config is None:
-            config = CrowdNavConfig.from_kwargs(**kwargs)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        config = _resolve_config(config, kwargs, render_mode, self.metadata["render_modes"])
         self.config = config
         self.render_mode = render_mode
         self.observation_space, self.action_space = make_spaces(config)
@@ -238,12 +243,7 @@ class CrowdNavVectorEnv(VectorEnv):
 
     def __init__(self, num_envs: int = 1, render_mode: Optional[str] = None,
                  config: Optional[CrowdNavConfig] = None, **kwargs: Any):
-        if config is not None and kwargs:
-            config = config.replace(**kwargs)
-        elif config is None:
-            config = CrowdNavConfig.from_kwargs(**kwargs)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        config = _resolve_config(config, kwargs, render_mode, self.metadata["render_modes"])
         self.config = config
         self.num_envs = int(num_envs)
         self.world = CrowdWorld(config, self.num_envs)
