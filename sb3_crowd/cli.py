@@ -113,11 +113,89 @@ def _parse_kv(text: str):
     return key.strip(), yaml.safe_load(value)
 
 
+def _add_render(sub) -> None:
+    p = sub.add_parser(
+        "render", help="draw an episode: trajectory .png, .gif/.mp4 with attention, value map, side by side",
+        description="Run one reference case and draw it. --out FILE.png: the paper's trajectory figure; "
+                    ".gif/.mp4: an animation (time, attention of each human as shade and number); "
+                    "--value-map STEP: Q of every move at STEP next to the attention scene (PNG); "
+                    "--compare SPEC ...: one panel per policy on the same case (PNG). A SPEC is 'orca', "
+                    "a model path or shipped name, optionally as LABEL=SPEC.")
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument("--model", help="path of a saved model (.zip) or the name of a shipped one")
+    who.add_argument("--policy", help="a built-in baseline policy: orca")
+    who.add_argument("--compare", nargs="+", metavar="SPEC", help="several policies side by side (.png)")
+    p.add_argument("--env", default="CrowdNav/CircleCrossing-v0", help="registered env id")
+    p.add_argument("--case", type=int, default=0, help="reference case number")
+    p.add_argument("--split", default="test", choices=["test", "val", "train"])
+    p.add_argument("--out", required=True, help="output file: .png, .gif or .mp4")
+    p.add_argument("--value-map", type=int, default=None, metavar="STEP",
+                   help="write the value map (paper Fig. 7) of step STEP to --out (.png)")
+    p.add_argument("--attention", choices=["current", "chosen", "none"], default="current",
+                   help="attention shown: of the current state (default), of the chosen move's lookahead "
+                        "state, or none")
+    p.add_argument("--safety-space", type=float, default=0.0, help="ORCA robot: extra virtual radius in m")
+    p.add_argument("--lookahead", choices=["true", "linear"], default=None,
+                   help="what humans_next holds (learned policies): true next states or linear")
+    p.add_argument("--human-num", type=int, default=None, help="number of humans (default: the env's)")
+    p.add_argument("--every", type=float, default=1.0, help="trajectory: a disc every N seconds")
+    p.add_argument("--label-every", type=float, default=None,
+                   help="trajectory: time labels every N seconds (default 1, 2 with --compare; 0: none)")
+    p.add_argument("--fps", type=float, default=None, help="animation frames per second (default: real time)")
+    p.add_argument("--size", type=int, default=None, help="animation frame size in px (gif 400, mp4 480)")
+    p.set_defaults(func=_cmd_render)
+
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    from sb3_crowd.visualize import VideoDependencyError, render_to_file
+
+    overrides = {}
+    if args.human_num is not None:
+        overrides["human_num"] = args.human_num
+    if args.lookahead is not None:
+        overrides["lookahead"] = args.lookahead
+    try:
+        result = render_to_file(args.out, model=args.model, policy=args.policy, compare=args.compare,
+                                env=args.env, case=args.case, split=args.split, value_map=args.value_map,
+                                attention=args.attention, safety_space=args.safety_space, every=args.every,
+                                label_every=args.label_every, fps=args.fps, size=args.size, **overrides)
+    except VideoDependencyError as exc:
+        print(f"sb3-crowd render: error: {exc}", file=sys.stderr)
+        return 2
+    for tr in result["traces"]:
+        print(f"{args.env} {args.split} case {args.case}: {tr.title()}")
+    print(f"wrote {result['out']}")
+    return 0
+
+
+def _add_plot_training(sub) -> None:
+    p = sub.add_parser("plot-training", help="plot validation curves of run directories",
+                       description="Validation success, collision, time and reward against env steps and "
+                                   "wall-clock, from LOGDIR/validation.jsonl (or logs/progress.csv, or "
+                                   "tensorboard events).")
+    p.add_argument("logdir", nargs="+", help="run directory (as written by sb3-crowd train)")
+    p.add_argument("--out", required=True, help="output figure (.png, .pdf or .svg)")
+    p.add_argument("--labels", nargs="+", default=None, help="legend names, one per LOGDIR")
+    p.set_defaults(func=_cmd_plot_training)
+
+
+def _cmd_plot_training(args: argparse.Namespace) -> int:
+    from sb3_crowd.visualize import plot_training
+
+    curves = plot_training(args.logdir, args.out, labels=args.labels)
+    for d, c in zip(args.logdir, curves):
+        print(f"{d}: {len(c['timesteps'])} validation points from {c['source']}")
+    print(f"wrote {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-crowd", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     _add_train(sub)
     _add_eval(sub)
+    _add_render(sub)
+    _add_plot_training(sub)
     return parser
 
 

@@ -112,3 +112,79 @@ class LMSARLExtractor(SARLExtractor):
     def __init__(self, observation_space: gym.spaces.Dict, **kwargs):
         kwargs.setdefault("local_map", True)
         super().__init__(observation_space, **kwargs)
+
+
+class LSTMRLExtractor(BaseFeaturesExtractor):
+    """LSTM-RL: the humans' joint states, farthest first, through an LSTM: obs → [s, h_n].
+
+    Present humans are sorted by decreasing distance to the robot (so the closest one is read
+    last, as in the authors' code) and packed, so padding never enters the LSTM. Returns
+    ``[batch, 6 + hidden_size]``: the self state and the LSTM's final hidden state.
+
+    :param hidden_size: the LSTM's hidden size (50).
+    :param holonomic: the robot's kinematics (θ of the self state is 0 for holonomic).
+    """
+
+    def __init__(self, observation_space: gym.spaces.Dict, hidden_size: int = 50, holonomic: bool = True,
+                 humans_key: str = "humans"):
+        _check_crowd_space(observation_space)
+        super().__init__(observation_space, features_dim=SELF_STATE_DIM + hidden_size)
+        self.holonomic = bool(holonomic)
+        self.humans_key = humans_key
+        self.lstm = nn.LSTM(JOINT_STATE_DIM, hidden_size, batch_first=True)
+
+    def forward(self, observations: Dict[str, th.Tensor]) -> th.Tensor:
+        state = observation_joint_state(observations, self.humans_key, self.holonomic)
+        mask = observations["humans_mask"] > 0.5
+        s = self_state(observations["robot"], self.holonomic)
+        return th.cat([s, self.encode(state, mask)], dim=1)
+
+    def encode(self, state: th.Tensor, mask: th.Tensor) -> th.Tensor:
+        """Final hidden state ``[batch, hidden]`` of joint states ``[batch, humans, 13]``."""
+        distance = state[..., 11]  # d_i, the robot-human distance
+        key = th.where(mask, distance, th.full_like(distance, -float("inf")))
+        order = th.argsort(key, dim=1, descending=True, stable=True)  # farthest first, padding last
+        ordered = th.gather(state, 1, order[..., None].expand_as(state))
+        lengths = mask.sum(dim=1).clamp(min=1).cpu()
+        packed = nn.utils.rnn.pack_padded_sequence(ordered, lengths, batch_first=True, enforce_sorted=False)
+        _, (h_n, _) = self.lstm(packed)
+        h = h_n[0]
+        return th.where(mask.any(dim=1, keepdim=True), h, th.zeros_like(h))
+
+
+class CADRLExtractor(BaseFeaturesExtractor):
+    """CADRL's input for a standard SB3 head: the joint state (s, w) of the nearest human ``[batch, 13]``.
+
+    CADRL is a pairwise model (one robot, one human). Under deep V-learning the paper's maximin
+    over all humans is :class:`sb3_crowd.dvl.policies.CADRLPolicy`; this extractor is the
+    single-human view for PPO, DQN, ...
+    """
+
+    def __init__(self, observation_space: gym.spaces.Dict, holonomic: bool = True, humans_key: str = "humans"):
+        _check_crowd_space(observation_space)
+        super().__init__(observation_space, features_dim=JOINT_STATE_DIM)
+        self.holonomic = bool(holonomic)
+        self.humans_key = humans_key
+
+    def forward(self, observations: Dict[str, th.Tensor]) -> th.Tensor:
+        state = observation_joint_state(observations, self.humans_key, self.holonomic)
+        mask = observations["humans_mask"] > 0.5
+        distance = th.where(mask, state[..., 11], th.full_like(state[..., 11], float("inf")))
+        nearest = distance.argmin(dim=1)
+        return state[th.arange(state.shape[0], device=state.device), nearest]
+
+
+class JointStateExtractor(BaseFeaturesExtractor):
+    """Every human's joint state, unpooled: obs → ``[batch, humans, 13]`` (``features_dim`` = 13 per human).
+
+    The input of CADRL's pairwise value network (see :class:`sb3_crowd.dvl.policies.CADRLPolicy`).
+    """
+
+    def __init__(self, observation_space: gym.spaces.Dict, holonomic: bool = True, humans_key: str = "humans"):
+        _check_crowd_space(observation_space)
+        super().__init__(observation_space, features_dim=JOINT_STATE_DIM)
+        self.holonomic = bool(holonomic)
+        self.humans_key = humans_key
+
+    def forward(self, observations: Dict[str, th.Tensor]) -> th.Tensor:
+        return observation_joint_state(observations, self.humans_key, self.holonomic)

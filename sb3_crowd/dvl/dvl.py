@@ -16,7 +16,7 @@ from stable_baselines3.common.utils import LinearSchedule, obs_as_tensor, polyak
 from torch.nn import functional as F
 
 from crowd_sim.config import CrowdNavConfig
-from sb3_crowd.dvl.policies import LMSARLPolicy, MultiInputPolicy, SARLPolicy, ValuePolicy
+from sb3_crowd.dvl.policies import CADRLPolicy, LMSARLPolicy, LSTMRLPolicy, MultiInputPolicy, SARLPolicy, ValuePolicy
 from sb3_crowd.paper import GAMMA
 
 SelfDVL = TypeVar("SelfDVL", bound="DVL")
@@ -66,6 +66,8 @@ class DVL(OffPolicyAlgorithm):
     policy_aliases: ClassVar[Dict[str, Type[BasePolicy]]] = {
         "SARLPolicy": SARLPolicy,
         "LMSARLPolicy": LMSARLPolicy,
+        "LSTMRLPolicy": LSTMRLPolicy,
+        "CADRLPolicy": CADRLPolicy,
         "MultiInputPolicy": MultiInputPolicy,
     }
     policy: ValuePolicy

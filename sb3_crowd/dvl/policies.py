@@ -26,7 +26,7 @@ from torch import nn
 
 from crowd_sim.config import CrowdNavConfig
 from crowd_sim.world import EVENT_COLLISION, EVENT_SUCCESS, action_table, step_reward
-from sb3_crowd.extractors import LMSARLExtractor, SARLExtractor, mlp
+from sb3_crowd.extractors import JointStateExtractor, LMSARLExtractor, LSTMRLExtractor, SARLExtractor, mlp
 from sb3_crowd.paper import GAMMA
 
 #: Hidden sizes of the planning module f_v (its output layer of size 1 is added).
@@ -54,6 +54,18 @@ class ValueNetwork(BaseModel):
 
     def forward(self, obs: PyTorchObs) -> th.Tensor:
         return self.planning(self.extract_features(obs, self.features_extractor)).squeeze(-1)
+
+
+class MaximinValueNetwork(ValueNetwork):
+    """CADRL's crowd value: V(s) = min_i f_v(s, w_i), a pairwise network over each present human."""
+
+    def forward(self, obs: PyTorchObs) -> th.Tensor:
+        states = self.extract_features(obs, self.features_extractor)  # [batch, humans, 13]
+        values = self.planning(states).squeeze(-1)  # [batch, humans]
+        mask = obs["humans_mask"] > 0.5
+        values = th.where(mask, values, th.full_like(values, float("inf")))
+        value = values.min(dim=1).values
+        return th.where(mask.any(dim=1), value, self.planning(th.zeros_like(states[:, 0])).squeeze(-1))
 
 
 class ValuePolicy(BasePolicy):
@@ -102,7 +114,7 @@ class ValuePolicy(BasePolicy):
                 f"(action_type='discrete'), got {action_space}"
             )
         features_extractor_kwargs = dict(features_extractor_kwargs or {})
-        if issubclass(features_extractor_class, SARLExtractor):
+        if issubclass(features_extractor_class, (SARLExtractor, LSTMRLExtractor, JointStateExtractor)):
             features_extractor_kwargs.setdefault("holonomic", crowd_config.kinematics == "holonomic")
         super().__init__(
             observation_space, action_space, features_extractor_class, features_extractor_kwargs,
@@ -124,10 +136,12 @@ class ValuePolicy(BasePolicy):
         self.value_net_target.set_training_mode(False)
         self.optimizer = self.optimizer_class(self.value_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
+    value_network_class = ValueNetwork
+
     def make_value_net(self) -> ValueNetwork:
         extractor = self.make_features_extractor()
-        return ValueNetwork(self.observation_space, self.action_space, extractor, extractor.features_dim,
-                            self.net_arch).to(self.device)
+        return self.value_network_class(self.observation_space, self.action_space, extractor, extractor.features_dim,
+                                        self.net_arch).to(self.device)
 
     # -- the lookahead ------------------------------------------------------------------------
     def lookahead(self, obs: PyTorchObs) -> Dict[str, th.Tensor]:
@@ -250,6 +264,25 @@ class LMSARLPolicy(ValuePolicy):
 
     def __init__(self, *args, **kwargs):
         kwargs.setdefault("features_extractor_class", LMSARLExtractor)
+        super().__init__(*args, **kwargs)
+
+
+class LSTMRLPolicy(ValuePolicy):
+    """LSTM-RL: the humans, farthest first, through an LSTM (hidden 50), then f_v."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("features_extractor_class", LSTMRLExtractor)
+        super().__init__(*args, **kwargs)
+
+
+class CADRLPolicy(ValuePolicy):
+    """CADRL: a pairwise value network f_v(s, w_i) (150, 100, 100, 1); the crowd's value is the
+    minimum over the humans (maximin). Trained with one human, it runs with any number."""
+
+    value_network_class = MaximinValueNetwork
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("features_extractor_class", JointStateExtractor)
         super().__init__(*args, **kwargs)
 
 
