@@ -5,8 +5,9 @@
 """
 
 import crowd_sim  # noqa: F401  (registers the CrowdNav/ ids)
-from sb3_crowd.dvl import DVL, LMSARLPolicy, SARLPolicy, ValuePolicy
-from sb3_crowd.extractors import LMSARLExtractor, SARLExtractor
+from sb3_crowd.dvl import DVL, CADRLPolicy, LMSARLPolicy, LSTMRLPolicy, SARLPolicy, ValuePolicy
+from sb3_crowd.extractors import CADRLExtractor, LMSARLExtractor, LSTMRLExtractor, SARLExtractor
 
-__all__ = ["DVL", "SARLPolicy", "LMSARLPolicy", "ValuePolicy", "SARLExtractor", "LMSARLExtractor"]
+__all__ = ["DVL", "SARLPolicy", "LMSARLPolicy", "LSTMRLPolicy", "CADRLPolicy", "ValuePolicy",
+           "SARLExtractor", "LMSARLExtractor", "LSTMRLExtractor", "CADRLExtractor"]
 __version__ = "0.1.0"

@@ -70,7 +70,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 def _add_train(sub) -> None:
     p = sub.add_parser("train", help="train a policy (imitation + deep V-learning), resumable")
     p.add_argument("--algo", default="dvl", choices=["dvl"])
-    p.add_argument("--policy", default="sarl", help="sarl or lm_sarl (DVL value policies)")
+    p.add_argument("--policy", default="sarl", help="sarl, lm_sarl, lstm_rl or cadrl (DVL value policies)")
     p.add_argument("--env", default="CrowdNav/CircleCrossing-v0", help="registered env id")
     p.add_argument("--out", required=True, help="run directory: model.zip, logs, checkpoints")
     p.add_argument("--config", default=None,

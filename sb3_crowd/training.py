@@ -21,7 +21,7 @@ from typing import Any, Dict, Optional
 
 import yaml
 
-POLICIES = {"sarl": "SARLPolicy", "lm_sarl": "LMSARLPolicy"}
+POLICIES = {"sarl": "SARLPolicy", "lm_sarl": "LMSARLPolicy", "lstm_rl": "LSTMRLPolicy", "cadrl": "CADRLPolicy"}
 #: Keys of an rl-zoo3 entry that are not algorithm arguments.
 _ZOO_KEYS = ("policy", "n_timesteps", "n_envs", "policy_kwargs", "env_kwargs")
 
