@@ -4,8 +4,10 @@
    next states, their rewards, one forward pass, argmax) against a bare forward pass of the same
    value network on the same 81-state batch. Goal: at most 2×.
 2. Evaluation: 500 reference test episodes of a SARL model, all worlds batched. Goal: < 60 s.
-3. Rollout throughput: DVL ``learn()`` env steps per second with the batched SB3 VecEnv adapter
-   against SB3's ``DummyVecEnv`` of ``gym.make`` envs, same number of worlds.
+3. Collection throughput: DVL ``learn()`` env steps per second in SB3's warm-up phase (random
+   actions: no policy forward, no updates, so this is env stepping + SB3's collection loop) with
+   the batched SB3 VecEnv adapter against SB3's ``DummyVecEnv`` of ``gym.make`` envs, same
+   number of worlds.
 
     python benchmarks/bench_dvl.py [--model sarl-invisible] [--quick]
 
@@ -101,7 +103,7 @@ def main(argv=None) -> int:
         m.learn(steps, reset_num_timesteps=False)
         rates[name] = steps / (time.perf_counter() - start)
     out["rollout"] = {"n_envs": n_envs, "steps_per_s": rates, "ratio_batched_over_dummy": rates["batched"] / rates["dummy"]}
-    print(f"rollout (no updates), {n_envs} worlds: batched {rates['batched']:.0f} steps/s, "
+    print(f"collection with random actions (no policy, no updates), {n_envs} worlds: batched {rates['batched']:.0f} steps/s, "
           f"DummyVecEnv {rates['dummy']:.0f} steps/s, ratio {rates['batched'] / rates['dummy']:.2f}")
 
     os.makedirs(args.results, exist_ok=True)
@@ -116,7 +118,7 @@ def main(argv=None) -> int:
         f"| decision latency: predict / bare forward of the same 81 states (median ratio) | {lat['ratio_median']:.2f}× "
         f"({lat['predict_us']:.0f} µs vs {lat['bare_forward_us']:.0f} µs, best of {repeats}) | ≤ 2× |",
         f"| evaluation of {ev['episodes']} test episodes (batched) | {ev['seconds']:.1f} s | < 60 s |",
-        f"| rollout steps/s, batched adapter / DummyVecEnv ({ro['n_envs']} worlds) | {ro['ratio_batched_over_dummy']:.2f}× "
+        f"| collection steps/s with random actions (env + SB3 loop), batched adapter / DummyVecEnv ({ro['n_envs']} worlds) | {ro['ratio_batched_over_dummy']:.2f}× "
         f"({ro['steps_per_s']['batched']:.0f} vs {ro['steps_per_s']['dummy']:.0f}) | – |", "",
     ]
     with open(os.path.join(args.results, "dvl_benchmark.md"), "w") as f:

@@ -93,7 +93,7 @@ def fmt(m: dict) -> str:
             f"{m['reward']:.4f}")
 
 
-def write_report(setting: str, rows: list, command: str, results_dir: str) -> None:
+def write_report(setting: str, rows: list, command: str, results_dir: str, note: str = "") -> None:
     path = os.path.join(results_dir, f"sarl_{setting}")
     with open(path + ".json", "w") as f:
         json.dump(dict(setting=setting, env=ENV_IDS[setting], targets=TARGETS[setting], command=command,
@@ -102,7 +102,8 @@ def write_report(setting: str, rows: list, command: str, results_dir: str) -> No
     lines = [f"# SARL, {setting} setting ({ENV_IDS[setting]}), 500 reference test cases", "",
              f"Command: `{command}`", "",
              "Machine: 2 shared CPU cores, one training process per core, torch single-threaded. "
-             "Wall-clock counts from the start of `learn()`: imitation pretraining and validation included.", "",
+             "Wall-clock counts from the start of `learn()`: imitation pretraining and validation included." +
+             (f" {note}" if note else ""), "",
              "Target (issue): " + ", ".join(f"{k} {op} {v}" for k, (op, v) in TARGETS[setting].items()), "",
              "## Imitation only vs imitation + RL (same seeds)", "", head]
     for r in rows:
@@ -116,7 +117,7 @@ def write_report(setting: str, rows: list, command: str, results_dir: str) -> No
         ttq = f"{r['time_to_quality']:.0f}" if r["time_to_quality"] is not None else "not reached"
         steps = r["checked"][-1]["timesteps"] if r["time_to_quality"] is not None else "–"
         lines.append(f"| {r['seed']} | {ttq} | {steps} | {r['final_meets']} | {r['wall_clock']:.0f} | {r['episodes']} |")
-    lines += ["", f"Learning curves (validation, 300 val cases): `sarl_{setting}_curve.png`.", ""]
+    lines += ["", f"Learning curves (validation success and reward on the 500 val cases used for selection): `sarl_{setting}_curve.png`.", ""]
     with open(path + ".md", "w") as f:
         f.write("\n".join(lines))
     plot_curves(rows, setting, path + "_curve.png")
@@ -154,15 +155,18 @@ def main(argv=None) -> int:
     parser.add_argument("--root", default="runs/study")
     parser.add_argument("--results", default="results")
     parser.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--note", default="", help="a sentence on the machine's load, for the report")
     args = parser.parse_args(argv)
     from sb3_crowd.cli import _parse_kv
 
     overrides = dict(_parse_kv(kv) for kv in args.hyperparams)
-    command = "python benchmarks/sarl_study.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = f"python benchmarks/sarl_study.py --setting {args.setting} --seeds {' '.join(map(str, args.seeds))}"
+    if args.hyperparams:
+        command += " --hyperparams " + " ".join(args.hyperparams)
     rows = []
     for seed in args.seeds:
         rows.append(study_seed(args.setting, seed, args.root, overrides))
-        write_report(args.setting, rows, command, args.results)
+        write_report(args.setting, rows, command, args.results, args.note)
         print(f"seed {seed}: time to quality {rows[-1]['time_to_quality']}, final {rows[-1]['final']}", flush=True)
     return 0
 
