@@ -152,28 +152,6 @@ class LSTMRLExtractor(BaseFeaturesExtractor):
         return th.where(mask.any(dim=1, keepdim=True), h, th.zeros_like(h))
 
 
-class CADRLExtractor(BaseFeaturesExtractor):
-    """CADRL's input for a standard SB3 head: the joint state (s, w) of the nearest human ``[batch, 13]``.
-
-    CADRL is a pairwise model (one robot, one human). Under deep V-learning the paper's maximin
-    over all humans is :class:`sb3_crowd.dvl.policies.CADRLPolicy`; this extractor is the
-    single-human view for PPO, DQN, ...
-    """
-
-    def __init__(self, observation_space: gym.spaces.Dict, holonomic: bool = True, humans_key: str = "humans"):
-        _check_crowd_space(observation_space)
-        super().__init__(observation_space, features_dim=JOINT_STATE_DIM)
-        self.holonomic = bool(holonomic)
-        self.humans_key = humans_key
-
-    def forward(self, observations: Dict[str, th.Tensor]) -> th.Tensor:
-        state = observation_joint_state(observations, self.humans_key, self.holonomic)
-        mask = observations["humans_mask"] > 0.5
-        distance = th.where(mask, state[..., 11], th.full_like(state[..., 11], float("inf")))
-        nearest = distance.argmin(dim=1)
-        return state[th.arange(state.shape[0], device=state.device), nearest]
-
-
 class JointStateExtractor(BaseFeaturesExtractor):
     """Every human's joint state, unpooled: obs → ``[batch, humans, 13]`` (``features_dim`` = 13 per human).
 
@@ -188,3 +166,19 @@ class JointStateExtractor(BaseFeaturesExtractor):
 
     def forward(self, observations: Dict[str, th.Tensor]) -> th.Tensor:
         return observation_joint_state(observations, self.humans_key, self.holonomic)
+
+
+class CADRLExtractor(JointStateExtractor):
+    """CADRL's input for a standard SB3 head: the joint state (s, w) of the nearest human ``[batch, 13]``.
+
+    CADRL is a pairwise model (one robot, one human). Under deep V-learning the paper's maximin
+    over all humans is :class:`sb3_crowd.dvl.policies.CADRLPolicy`; this extractor is the
+    single-human view for PPO, DQN, ...
+    """
+
+    def forward(self, observations: Dict[str, th.Tensor]) -> th.Tensor:
+        state = super().forward(observations)
+        mask = observations["humans_mask"] > 0.5
+        distance = th.where(mask, state[..., 11], th.full_like(state[..., 11], float("inf")))
+        nearest = distance.argmin(dim=1)
+        return state[th.arange(state.shape[0], device=state.device), nearest]
