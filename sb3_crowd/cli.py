@@ -189,6 +189,22 @@ def _cmd_plot_training(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_zoo(sub) -> None:
+    p = sub.add_parser("zoo", help="run rl-zoo3 (train/enjoy) with the crowd envs and DVL",
+                       description="rl-zoo3's own train/enjoy with DVL registered, --gym-packages crowd_sim "
+                                   "and -conf defaulting to zoo_configs/<algo>.yml; see sb3_crowd.zoo. "
+                                   "All further arguments go to rl-zoo3.")
+    p.add_argument("zoo_command", choices=["train", "enjoy"])
+    p.add_argument("zoo_args", nargs=argparse.REMAINDER, help="rl-zoo3 arguments")
+    p.set_defaults(func=_cmd_zoo)
+
+
+def _cmd_zoo(args: argparse.Namespace) -> int:
+    from sb3_crowd.zoo import run
+
+    return run(args.zoo_command, args.zoo_args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-crowd", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -196,6 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_eval(sub)
     _add_render(sub)
     _add_plot_training(sub)
+    _add_zoo(sub)
     return parser
 
 

@@ -1,0 +1,25 @@
+# DQN (stable_baselines3.DQN) with SARL's interaction + attention pooling as features extractor,
+# rl-zoo3 format, keyed by env id. Run with `python -m sb3_crowd.zoo train --algo dqn --env ...`
+# (or `sb3-crowd zoo train ...`), which makes `SARLExtractor` resolvable in policy_kwargs.
+# Model-free Q over the env's 81 discrete moves (DVL, by contrast, learns V and plans one step
+# ahead with the known dynamics); gamma 0.98 per 0.25 s step ~ the paper's 0.9 per second.
+CrowdNav/CircleCrossing-v0: &dqn
+  policy: 'MultiInputPolicy'
+  n_timesteps: !!float 2e5
+  n_envs: 4
+  buffer_size: 100000
+  learning_starts: 1000
+  batch_size: 128
+  learning_rate: !!float 1e-4
+  gamma: 0.98
+  train_freq: 4
+  gradient_steps: 1
+  target_update_interval: 2000
+  exploration_fraction: 0.3
+  exploration_initial_eps: 1.0
+  exploration_final_eps: 0.05
+  max_grad_norm: 10
+  policy_kwargs: "dict(features_extractor_class=SARLExtractor, net_arch=[150, 100])"
+
+CrowdNav/CircleCrossingVisible-v0:
+  <<: *dqn

@@ -1,0 +1,24 @@
+# PPO (stable_baselines3.PPO) with SARL's interaction + attention pooling as features extractor,
+# rl-zoo3 format, keyed by env id. Run with `python -m sb3_crowd.zoo train --algo ppo --env ...`
+# (or `sb3-crowd zoo train ...`), which makes `SARLExtractor` resolvable in policy_kwargs.
+# The robot acts with the 81 discrete moves of the env; gamma 0.98 per 0.25 s step is close to
+# the paper's 0.9 per second. A modest budget: PPO needs far more steps than DVL, which plans
+# with the known dynamics.
+CrowdNav/CircleCrossing-v0: &ppo
+  policy: 'MultiInputPolicy'
+  n_timesteps: !!float 2e5
+  n_envs: 8
+  n_steps: 256
+  batch_size: 256
+  n_epochs: 10
+  learning_rate: 'lin_3e-4'
+  gamma: 0.98
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(features_extractor_class=SARLExtractor, net_arch=dict(pi=[150, 100], vf=[150, 100]))"
+
+CrowdNav/CircleCrossingVisible-v0:
+  <<: *ppo
