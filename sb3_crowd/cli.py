@@ -36,14 +36,20 @@ def _add_eval(sub) -> None:
     p.set_defaults(func=_cmd_eval)
 
 
-def _cmd_eval(args: argparse.Namespace) -> int:
-    from sb3_crowd.evaluation import TABLE_HEADER, evaluate, format_row, row, write_json
-
+def _env_overrides(args: argparse.Namespace) -> dict:
+    """Env config changes asked for on the command line (``--human-num``, ``--lookahead``)."""
     overrides = {}
     if args.human_num is not None:
         overrides["human_num"] = args.human_num
     if args.lookahead is not None:
         overrides["lookahead"] = args.lookahead
+    return overrides
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from sb3_crowd.evaluation import TABLE_HEADER, evaluate, format_row, write_json
+
+    overrides = _env_overrides(args)
     if args.policy == "orca":
         from sb3_crowd.baselines import ORCAPolicy
 
@@ -149,11 +155,7 @@ def _add_render(sub) -> None:
 def _cmd_render(args: argparse.Namespace) -> int:
     from sb3_crowd.visualize import VideoDependencyError, render_to_file
 
-    overrides = {}
-    if args.human_num is not None:
-        overrides["human_num"] = args.human_num
-    if args.lookahead is not None:
-        overrides["lookahead"] = args.lookahead
+    overrides = _env_overrides(args)
     try:
         result = render_to_file(args.out, model=args.model, policy=args.policy, compare=args.compare,
                                 env=args.env, case=args.case, split=args.split, value_map=args.value_map,
