@@ -150,6 +150,54 @@ def preferred_velocities(position: np.ndarray, goal: np.ndarray) -> np.ndarray:
     return np.where(norm > 1.0, d / np.where(norm > 0, norm, 1.0), d)
 
 
+def human_orca_velocities(
+    config: CrowdNavConfig,
+    robot_pos: np.ndarray,
+    robot_vel: np.ndarray,
+    robot_radius: np.ndarray,
+    robot_mask: np.ndarray,
+    human_pos: np.ndarray,
+    human_vel: np.ndarray,
+    human_goal: np.ndarray,
+    human_radius: np.ndarray,
+    human_v_pref: np.ndarray,
+    human_mask: np.ndarray,
+) -> np.ndarray:
+    """The humans' next ORCA velocities ``[B, H, 2]`` among ``R`` robots (SPEC.md "ORCA").
+
+    Shapes: ``robot_pos``, ``robot_vel`` ``[B, R, 2]``; ``robot_radius``, ``robot_mask`` (robot
+    present) ``[B, R]``; ``human_pos``, ``human_vel``, ``human_goal`` ``[B, H, 2]``;
+    ``human_radius``, ``human_v_pref``, ``human_mask`` ``[B, H]``.
+
+    Each present human sees the other present humans and, when ``config.robot_visible``, every
+    present robot (with its current velocity); every radius is enlarged by
+    ``orca_radius_margin`` + ``human_safety_space`` (as in the reference ORCA policy, a human
+    enlarges every agent it sees, robots too); the max speed is the human's v_pref. Padded
+    human slots get zero velocity. ORCA's agent order is the robots first, then the human slots.
+    """
+    c = config
+    n, R = robot_pos.shape[:2]
+    H = human_pos.shape[1]
+    if H == 0:
+        return np.zeros((n, 0, 2))
+    pos = np.concatenate([robot_pos, human_pos], axis=1)
+    vel = np.concatenate([robot_vel, human_vel], axis=1)
+    pref = np.zeros_like(pos)
+    pref[:, R:] = preferred_velocities(human_pos, human_goal)
+    margin = c.orca_radius_margin + c.human_safety_space
+    radii = np.concatenate([robot_radius + margin, human_radius + margin], axis=1)
+    speeds = np.concatenate([np.zeros((n, R)), np.where(human_mask, human_v_pref, 0.0)], axis=1)
+    sees = np.zeros((n, R + H, R + H), dtype=bool)
+    sees[:, R:, R:] = human_mask[:, None, :] & human_mask[:, :, None]
+    sees[:, R:, R:] &= ~np.eye(H, dtype=bool)
+    if c.robot_visible:
+        sees[:, R:, :R] = human_mask[:, :, None] & robot_mask[:, None, :]
+    new = orca_velocities(pos, vel, pref, radii, speeds, time_horizon=c.orca_time_horizon,
+                          dt=c.time_step, neighbor_dist=c.orca_neighbor_dist,
+                          max_neighbors=c.orca_max_neighbors, sees=sees)
+    return np.where(human_mask[..., None], new[:, R:], 0.0)
+
+
 class CrowdWorld:
     """``B`` crowd worlds as arrays, stepped together.
 
@@ -223,35 +271,17 @@ class CrowdWorld:
 
         Each human sees the other present humans and, when ``robot_visible``, the robot (with
         its current velocity); every radius is enlarged by ``orca_radius_margin`` (+ the humans'
-        safety space); the max speed is the human's v_pref.
+        safety space); the max speed is the human's v_pref. See :func:`human_orca_velocities`.
         """
-        c = self.config
         sl = slice(None) if worlds is None else np.asarray(worlds)
         n = np.arange(self.n_worlds)[sl].size
         if n == 0:
             return
-        H = c.max_humans
-        mask = self.human_mask[sl]
-        # Agent 0 is the robot, agents 1..H the human slots.
-        pos = np.concatenate([self.robot_pos[sl][:, None], self.human_pos[sl]], axis=1)
-        vel = np.concatenate([self.robot_vel[sl][:, None], self.human_vel[sl]], axis=1)
-        pref = np.zeros_like(pos)
-        pref[:, 1:] = preferred_velocities(self.human_pos[sl], self.human_goal[sl])
-        margin = c.orca_radius_margin + c.human_safety_space
-        # As in the reference ORCA policy, a human enlarges every agent it sees (the robot too)
-        # by the margin and its own safety space.
-        radii = np.concatenate([self.robot_radius[sl][:, None] + margin,
-                                self.human_radius[sl] + margin], axis=1)
-        speeds = np.concatenate([np.zeros((n, 1)), np.where(mask, self.human_v_pref[sl], 0.0)], axis=1)
-        sees = np.zeros((n, H + 1, H + 1), dtype=bool)
-        sees[:, 1:, 1:] = mask[:, None, :] & mask[:, :, None]
-        sees[:, 1:, 1:] &= ~np.eye(H, dtype=bool)
-        if c.robot_visible:
-            sees[:, 1:, 0] = mask
-        new = orca_velocities(pos, vel, pref, radii, speeds, time_horizon=c.orca_time_horizon,
-                              dt=c.time_step, neighbor_dist=c.orca_neighbor_dist,
-                              max_neighbors=c.orca_max_neighbors, sees=sees)
-        self.human_next_vel[sl] = np.where(mask[..., None], new[:, 1:], 0.0)
+        self.human_next_vel[sl] = human_orca_velocities(
+            self.config, self.robot_pos[sl][:, None], self.robot_vel[sl][:, None],
+            self.robot_radius[sl][:, None], np.ones((n, 1), dtype=bool),
+            self.human_pos[sl], self.human_vel[sl], self.human_goal[sl], self.human_radius[sl],
+            self.human_v_pref[sl], self.human_mask[sl])
 
     # -- stepping ---------------------------------------------------------------------------
     def robot_action_velocity(self, actions: np.ndarray, kind: str) -> Tuple[np.ndarray, np.ndarray]:
