@@ -69,7 +69,7 @@ def study_seed(setting: str, seed: int, root: str, overrides: dict) -> dict:
     cache_path = os.path.join(out, "test_evals.json")
     cache = json.load(open(cache_path)) if os.path.exists(cache_path) else {}
     il_only = cached_eval(cache, cache_path, history[0]["snapshot"], env_id)
-    selected, time_to_quality, checked = None, None, []
+    selected, time_to_quality, cpu_to_quality, checked = None, None, None, []
     for point in history:
         if point.get("best"):
             selected = point
@@ -77,14 +77,14 @@ def study_seed(setting: str, seed: int, root: str, overrides: dict) -> dict:
         checked.append(dict(wall_clock=point["wall_clock"], timesteps=point["timesteps"],
                             model_step=selected["timesteps"], **metrics))
         if meets(metrics, setting):
-            time_to_quality = point["wall_clock"]
+            time_to_quality, cpu_to_quality = point["wall_clock"], point.get("cpu_time")
             break
     final = cached_eval(cache, cache_path, os.path.join(out, "model.zip"), env_id)
     final_linear = cached_eval(cache, cache_path, os.path.join(out, "model.zip"), env_id, lookahead="linear")
     return dict(seed=seed, il_only=il_only, il_seconds=summary["pretrain_s"], il_wall_clock=history[0]["wall_clock"],
                 final=final, final_linear=final_linear, wall_clock=summary["wall_clock_s"],
                 timesteps=summary["timesteps"], episodes=summary["episodes"], time_to_quality=time_to_quality,
-                checked=checked, history=history, final_meets=meets(final, setting))
+                cpu_to_quality=cpu_to_quality, cpu_time=history[-1].get("cpu_time"), checked=checked, history=history, final_meets=meets(final, setting))
 
 
 def fmt(m: dict) -> str:
@@ -102,7 +102,9 @@ def write_report(setting: str, rows: list, command: str, results_dir: str, note:
     lines = [f"# SARL, {setting} setting ({ENV_IDS[setting]}), 500 reference test cases", "",
              f"Command: `{command}`", "",
              "Machine: 2 shared CPU cores, one training process per core, torch single-threaded. "
-             "Wall-clock counts from the start of `learn()`: imitation pretraining and validation included." +
+             "Wall-clock counts from the start of `learn()`: imitation pretraining and validation included. "
+             "CPU time is the training process's CPU seconds over the same span: the process is single-threaded, "
+             "so it is the wall-clock the run takes on a core of its own, whatever else shares the machine." +
              (f" {note}" if note else ""), "",
              "Target (issue): " + ", ".join(f"{k} {op} {v}" for k, (op, v) in TARGETS[setting].items()), "",
              "## Imitation only vs imitation + RL (same seeds)", "", head]
@@ -111,12 +113,14 @@ def write_report(setting: str, rows: list, command: str, results_dir: str, note:
         lines.append(f"| {r['seed']} | imitation + RL (selected on val) | {fmt(r['final'])} | {r['wall_clock']:.0f} |")
         lines.append(f"| {r['seed']} | same, `lookahead=\"linear\"` | {fmt(r['final_linear'])} | – |")
     lines += ["", "## Time to quality", "",
-              "| seed | first selected model meeting the target: wall-clock (s) | env steps then | final meets target | run wall-clock (s) | episodes |",
-              "|---|---|---|---|---|---|"]
+              "| seed | first selected model meeting the target: wall-clock (s) | same, CPU time (s) | env steps then | final meets target | run wall-clock (s) | run CPU time (s) | episodes |",
+              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         ttq = f"{r['time_to_quality']:.0f}" if r["time_to_quality"] is not None else "not reached"
         steps = r["checked"][-1]["timesteps"] if r["time_to_quality"] is not None else "–"
-        lines.append(f"| {r['seed']} | {ttq} | {steps} | {r['final_meets']} | {r['wall_clock']:.0f} | {r['episodes']} |")
+        cpu = f"{r['cpu_to_quality']:.0f}" if r.get("cpu_to_quality") is not None else "–"
+        run_cpu = f"{r['cpu_time']:.0f}" if r.get("cpu_time") is not None else "–"
+        lines.append(f"| {r['seed']} | {ttq} | {cpu} | {steps} | {r['final_meets']} | {r['wall_clock']:.0f} | {run_cpu} | {r['episodes']} |")
     lines += ["", f"Learning curves (validation success and reward on the 500 val cases used for selection): `sarl_{setting}_curve.png`.", ""]
     with open(path + ".md", "w") as f:
         f.write("\n".join(lines))

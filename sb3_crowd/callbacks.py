@@ -34,7 +34,8 @@ class ValidationCallback(BaseCallback):
 
     With ``snapshots``, every validated model is also kept in ``<save_dir>/snapshots/``.
     Logs ``val/success_rate``, ``val/collision_rate``, ``val/nav_time``, ``val/reward`` and
-    ``val/wall_clock`` (s since training started), appends each point to
+    ``val/wall_clock`` (s since training started; ``cpu_time`` is the process's CPU seconds, the
+    wall-clock a dedicated core would have taken for a single-threaded run), appends each point to
     ``<save_dir>/validation.jsonl`` (the learning curve), and saves the best model so far (by
     :func:`selection_score`: success rate, then reward) to ``<save_dir>/model.zip``. Validation uses the val split only, never the test cases.
     """
@@ -54,18 +55,19 @@ class ValidationCallback(BaseCallback):
         self.history: List[Dict[str, Any]] = []
         self._last_eval = 0
         self._start = 0.0
+        self._cpu_start = 0.0
 
     def _init_callback(self) -> None:
         if self.save_dir:
             os.makedirs(self.save_dir, exist_ok=True)
             path = os.path.join(self.save_dir, "validation.jsonl")
             if os.path.exists(path):  # resuming: keep the curve and the best so far
-                with open(path) as f:
-                    self.history = [json.loads(line) for line in f if line.strip()]
+                self.history = _read_jsonl(path)
                 if self.history:
                     best = max(self.history, key=selection_score)
                     self.best_score, self.best_reward = selection_score(best), best["reward"]
         self._start = time.perf_counter() - (self.history[-1]["wall_clock"] if self.history else 0.0)
+        self._cpu_start = time.process_time() - (self.history[-1].get("cpu_time", 0.0) if self.history else 0.0)
         self._last_eval = self.num_timesteps
 
     def _on_training_start(self) -> None:
@@ -86,6 +88,7 @@ class ValidationCallback(BaseCallback):
         metrics = evaluate(self.model, self.env_id, self.n_cases, split="val", progress=False, **self.env_overrides)
         point = {k: metrics[k] for k in ("success_rate", "collision_rate", "timeout_rate", "nav_time", "reward")}
         point.update(timesteps=int(self.num_timesteps), wall_clock=time.perf_counter() - self._start,
+                     cpu_time=time.process_time() - self._cpu_start,
                      episodes=int(getattr(self.model, "_episode_num", 0)))
         self.history.append(point)
         for k in ("success_rate", "collision_rate", "reward", "wall_clock"):
@@ -115,6 +118,25 @@ class ValidationCallback(BaseCallback):
         return point
 
 
+def _read_jsonl(path: str) -> List[Dict[str, Any]]:
+    """The records of a JSON-lines file. A last line cut short by a kill mid-append is dropped and
+    the file rewritten without it (atomically), so that later appends start on a fresh line."""
+    with open(path) as f:
+        lines = [line for line in f.read().split("\n") if line.strip()]
+    records = []
+    for i, line in enumerate(lines):
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:
+            if i < len(lines) - 1:
+                raise ValueError(f"{path}: line {i + 1} is not JSON: {line[:80]!r}") from None
+            tmp = path + ".tmp"
+            with open(tmp, "w") as f:
+                f.writelines(json.dumps(r) + "\n" for r in records)
+            os.replace(tmp, path)
+    return records
+
+
 class CheckpointCallback(BaseCallback):
     """Every ``save_freq`` env steps, atomically save the model and its replay buffer (for resuming)."""
 
@@ -136,9 +158,61 @@ class CheckpointCallback(BaseCallback):
 
     def save(self) -> None:
         self._last = self.num_timesteps
-        atomic_save(self.model, os.path.join(self.save_dir, "checkpoint.zip"))
-        if self.save_replay_buffer and getattr(self.model, "replay_buffer", None) is not None:
-            path = os.path.join(self.save_dir, "replay_buffer.pkl")
-            tmp = path + ".tmp"
-            self.model.save_replay_buffer(tmp)
-            os.replace(tmp if os.path.exists(tmp) else tmp + ".pkl", path)
+        save_checkpoint(self.model, self.save_dir, self.save_replay_buffer)
+
+
+CHECKPOINT, REPLAY_BUFFER = "checkpoint.zip", "replay_buffer.pkl"
+_TMP_CHECKPOINT, _TMP_REPLAY_BUFFER = "checkpoint.tmp.zip", "replay_buffer.tmp.pkl"
+
+
+def save_checkpoint(model, save_dir: str, save_replay_buffer: bool = True) -> None:
+    """Write ``checkpoint.zip`` (+ ``replay_buffer.pkl``) so that a kill at any point leaves a usable pair.
+
+    Both files are first written under temporary names (buffer first, then model), then renamed
+    (buffer first, then model). A kill leaves either the previous pair, or, between the two renames,
+    the new buffer next to the previous model and a complete ``checkpoint.tmp.zip`` without a
+    ``replay_buffer.tmp.pkl``: :func:`recover_checkpoint` (run by ``train()`` before resuming)
+    finishes that last rename, so the model and its buffer always come from the same step.
+    """
+    path = os.path.join(save_dir, CHECKPOINT)
+    buffer = getattr(model, "replay_buffer", None) if save_replay_buffer else None
+    if buffer is None:
+        atomic_save(model, path)
+        return
+    tmp_buffer = os.path.join(save_dir, _TMP_REPLAY_BUFFER)
+    tmp_model = os.path.join(save_dir, _TMP_CHECKPOINT)
+    model.save_replay_buffer(tmp_buffer)
+    model.save(tmp_model)
+    os.replace(tmp_buffer, os.path.join(save_dir, REPLAY_BUFFER))
+    os.replace(tmp_model, path)
+
+
+def _complete_zip(path: str) -> bool:
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return zf.testzip() is None and "data" in zf.namelist()
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError):
+        return False
+
+
+def recover_checkpoint(save_dir: str) -> Optional[str]:
+    """Repair a run directory after a kill during :func:`save_checkpoint`; returns what was done.
+
+    Finishes an interrupted save (``"rolled forward"``: the buffer was renamed, the model not yet)
+    and removes the temporary files of a save that did not get that far (``"discarded"``), whose
+    previous checkpoint pair is intact. ``None`` when there was nothing to do.
+    """
+    tmp_model = os.path.join(save_dir, _TMP_CHECKPOINT)
+    tmp_buffer = os.path.join(save_dir, _TMP_REPLAY_BUFFER)
+    if not os.path.exists(tmp_model) and not os.path.exists(tmp_buffer):
+        return None
+    if (os.path.exists(tmp_model) and not os.path.exists(tmp_buffer)
+            and os.path.exists(os.path.join(save_dir, REPLAY_BUFFER)) and _complete_zip(tmp_model)):
+        os.replace(tmp_model, os.path.join(save_dir, CHECKPOINT))
+        return "rolled forward"
+    for tmp in (tmp_model, tmp_buffer):
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return "discarded"

@@ -4,6 +4,7 @@
     sb3-crowd eval --model runs/sarl/model.zip --env CrowdNav/CircleCrossing-v0 --episodes 500
     sb3-crowd eval --policy orca [--safety-space 0.1] --env CrowdNav/CircleCrossing-v0 \\
         --episodes 500 --json out.json
+    sb3-crowd reproduce --setting both --use-shipped --out results
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ def _add_train(sub) -> None:
     p.add_argument("--n-envs", type=int, default=None, help="override n_envs (batched worlds)")
     p.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY=VALUE",
                    help="override hyperparameters, e.g. il_episodes=500 batch_size=128")
-    p.add_argument("--val-freq", type=float, default=None, help="validate every N env steps")
+    p.add_argument("--val-freq", type=float, default=None, help="validate every N env steps (default: n_timesteps / 16)")
     p.add_argument("--val-cases", type=int, default=500, help="validation cases for model selection")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.add_argument("--no-progress", action="store_true")
@@ -207,6 +208,41 @@ def _cmd_zoo(args: argparse.Namespace) -> int:
     return run(args.zoo_command, args.zoo_args)
 
 
+def _add_reproduce(sub) -> None:
+    p = sub.add_parser("reproduce", help="the paper's two tables: every method on the 500 test cases",
+                       description="Train (or load the shipped models of) ORCA, CADRL, LSTM-RL, SARL and LM-SARL, "
+                                   "evaluate them on the same reference test cases and write the tables "
+                                   "(table_<setting>.md), results.json, results.csv and bar plots to --out.")
+    p.add_argument("--setting", default="both", choices=["invisible", "visible", "both"])
+    p.add_argument("--episodes", type=int, default=TEST_EPISODES)
+    source = p.add_mutually_exclusive_group()
+    source.add_argument("--use-shipped", dest="source", action="store_const", const="shipped",
+                        help="evaluate the models shipped in the package (default)")
+    source.add_argument("--train", dest="source", action="store_const", const="train",
+                        help="train every learned method first (fast recipe, resumable runs in --runs)")
+    p.set_defaults(source="shipped")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds (with --train)")
+    p.add_argument("--methods", nargs="+", default=None, help="a subset of orca cadrl lstm_rl sarl lm_sarl")
+    p.add_argument("--variants", nargs="*", default=[], help="also evaluate: linear humans10 humans20")
+    p.add_argument("--out", default="results", help="output directory (default: results/)")
+    p.add_argument("--runs", default="runs/reproduce", help="training run directories (with --train)")
+    p.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="override training hyperparameters (with --train)")
+    p.add_argument("--val-cases", type=int, default=500, help="validation cases for model selection (with --train)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_reproduce)
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from sb3_crowd.reproduce import METHODS, reproduce
+
+    reproduce(args.setting, args.episodes, args.source, args.out, args.runs, args.seeds,
+              args.methods or METHODS, args.variants, dict(_parse_kv(kv) for kv in args.hyperparams) or None,
+              train_kwargs=dict(val_cases=args.val_cases), progress=not args.no_progress)
+    print(f"wrote {args.out}/table_*.md, results.json, results.csv, figures/reproduce_*.png")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-crowd", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -215,6 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_render(sub)
     _add_plot_training(sub)
     _add_zoo(sub)
+    _add_reproduce(sub)
     return parser
 
 

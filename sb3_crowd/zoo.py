@@ -1,19 +1,39 @@
 """Run rl-zoo3 itself with the crowd envs and :class:`sb3_crowd.DVL`.
 
     python -m sb3_crowd.zoo train --algo dvl --env CrowdNav/CircleCrossing-v0 -n 300 -f logs/
+    python -m sb3_crowd.zoo train --algo dvl --method cadrl --env CrowdNav/CircleCrossing-v0 -f logs/cadrl
     python -m sb3_crowd.zoo enjoy --algo dvl --env CrowdNav/CircleCrossing-v0 -f logs/ -n 50 --no-render
     sb3-crowd zoo train --algo ppo --env CrowdNav/CircleCrossing-v0 -f logs/
     sb3-crowd zoo train --algo dvl --env CrowdNav/CircleCrossing-v0 -f logs/ \\
         --hyperparams il_episodes:10 il_epochs:1 n_envs:2 batch_size:16
+    python -m sb3_crowd.zoo train --algo dvl --env CrowdNav/CircleCrossing-v0 -f logs/ \\
+        --optimize --n-trials 20          # Optuna study in logs/optuna.db (docs/sweeps.md)
+    python -m sb3_crowd.zoo configs [--check]   # regenerate zoo_configs/dvl_<method>.yml
 
 This is a thin bridge, not a reimplementation: it registers DVL with rl-zoo3 (``"dvl"`` in
 ``rl_zoo3.utils.ALGOS``, the dict ``rl_zoo3.train``/``rl_zoo3.enjoy``/``ExperimentManager``
 look algorithms up in, plus a sampler in ``HYPERPARAMS_SAMPLER`` for ``--optimize``), makes the
 extractor classes resolvable in YAML strings, adds ``--gym-packages crowd_sim`` and, for
 ``train``, defaults ``-conf`` to ``zoo_configs/<algo>.yml`` (package data
-``sb3_crowd.zoo_configs``: dvl.yml, ppo.yml, dqn.yml) when no ``-conf``/``--conf-file``/
-``-c`` is given; then it calls ``rl_zoo3.train.train()`` / ``rl_zoo3.enjoy.enjoy()`` with
-``sys.argv`` set. All other arguments are rl-zoo3's own (``python -m sb3_crowd.zoo train -h``).
+``sb3_crowd.zoo_configs``) when no ``-conf``/``--conf-file``/``-c`` is given; then it calls
+``rl_zoo3.train.train()`` / ``rl_zoo3.enjoy.enjoy()`` with ``sys.argv`` set. All other
+arguments are rl-zoo3's own (``python -m sb3_crowd.zoo train -h``). Its own additions to
+``train`` (see docs/zoo.md, docs/sweeps.md):
+
+- ``--method sarl|lm_sarl|lstm_rl|cadrl`` (DVL): the method's entries, ``zoo_configs/dvl.yml``
+  for SARL and ``zoo_configs/dvl_<method>.yml`` otherwise (the same fast recipe, generated from
+  dvl.yml with :data:`sb3_crowd.training.METHODS`; ``sb3-crowd train --policy`` reads the same
+  files). With an explicit ``-conf`` (e.g. ``zoo_configs/dvl_paper.yml``) the method's changes
+  (``policy``, CADRL's ``env_kwargs``) are added to ``--hyperparams`` instead; your own
+  ``--hyperparams`` keys win. PPO and DQN ship the SARL extractor only (``--method sarl``).
+- ``--optimize`` (or ``--trial-id N``) without ``--storage``: the study is stored in SQLite,
+  ``sqlite:///<log folder>/optuna.db``; without ``--study-name`` it is named after the config
+  file and the env id (``dvl-CrowdNav-CircleCrossing-v0``), so running the same command again,
+  or in a second terminal, adds trials to the same study. The study is created before rl-zoo3
+  starts (with retries), so workers started at the same moment do not race on creating it.
+  For several machines pass a PostgreSQL URL: ``--storage postgresql+psycopg2://user@host/db``
+  (a bare ``postgresql://`` is rewritten so when only psycopg2 is installed: SQLAlchemy >= 2.1
+  maps it to psycopg 3).
 
 YAML notes
 ----------
@@ -26,26 +46,33 @@ YAML notes
   ``il_safety_space``, ``optimizer``, ...) pass straight through to the ``DVL`` constructor;
   ``learning_rate: 'lin_1e-3'`` is rl-zoo3's own notation (linear decay to 0).
 - Override on the command line with rl-zoo3's syntax: ``--hyperparams key:value`` (values are
-  Python expressions, e.g. ``optimizer:"'sgd'"``).
+  Python expressions, e.g. ``optimizer:"'sgd'"``). rl-zoo3 keeps only the LAST ``--hyperparams``
+  group, so give all overrides in one.
 - rl-zoo3 builds envs with ``make_vec_env`` (DummyVecEnv of ``gym.make`` + ``Monitor``); DVL reads
   the world settings with ``env.get_attr("config")``, which SB3's DummyVecEnv resolves through
   the wrappers. rl-zoo3's runs use one Python env per world (slower than ``sb3-crowd train``'s
-  batched worlds) and rl-zoo3's own evaluation (``--eval-freq``, ``--eval-episodes``), not the
-  paper's reference test cases; evaluate a zoo model with
+  batched worlds) and rl-zoo3's own evaluation (``--eval-freq``, ``--eval-episodes``, on the env
+  id's default crowd), not the paper's reference test cases; evaluate a zoo model with
   ``sb3-crowd eval --model LOGDIR/dvl/<env>_1/best_model.zip`` (or ``<env>.zip``).
+- CADRL's entries train with ``env_kwargs`` ``human_num: 1, max_humans: 5``; rl-zoo3's ``enjoy``
+  replays a run with its training ``env_kwargs``, so add ``--env-kwargs human_num:5`` to watch
+  it among five humans.
 
 Known rl-zoo3 pitfalls
 ----------------------
-- ``enjoy`` and ``--optimize`` need ``requests`` and ``pandas`` (and ``optuna``): install the
-  ``zoo`` extra, ``pip install "sb3-crowd[zoo]"``.
-- ``--trial-id 0`` is ignored by rl-zoo3 (it tests ``if self.trial_id``): with
-  ``--storage/--study-name`` it silently loads nothing from the study. The bridge warns; pass the
-  parameters of trial 0 with ``--hyperparams`` instead.
+- ``enjoy`` and ``--optimize`` need ``requests`` and ``pandas`` (and ``optuna``; PostgreSQL
+  storage needs ``psycopg2``): install the ``zoo`` extra, ``pip install "sb3-crowd[zoo]"``.
+- ``--trial-id 0`` is ignored by rl-zoo3 (it tests ``if self.trial_id``), so with
+  ``--storage/--study-name`` it would silently load nothing from the study: the bridge patches
+  ``ExperimentManager.read_hyperparameters`` to load trial 0 too (``--hyperparams`` still win).
+  rl-zoo3 indexes ``study.trials[N]``, i.e. trial number N of the study.
 - ``--optimize`` with rl-zoo3's PPO/DQN samplers REPLACES ``policy_kwargs`` by a sampled
   ``net_arch`` dict, dropping ``features_extractor_class`` (the crowd extractor): for those algos
   the bridge re-adds the YAML's ``features_extractor_class``/``features_extractor_kwargs`` to
   the sampled ``policy_kwargs``. The ``dvl`` sampler (:func:`sample_dvl_params`) samples no
   ``policy_kwargs`` at all, so the value policy and its extractor are kept.
+- rl-zoo3 seeds its Optuna sampler with ``--seed``: give parallel workers different seeds (or
+  none: the default is random), else their random start-up trials repeat each other.
 - ``enjoy`` passes ``buffer_size=1`` only to the algos it knows as off-policy; DVL loads with its
   saved buffer size (memory is only reserved, not touched).
 """
@@ -53,14 +80,28 @@ Known rl-zoo3 pitfalls
 from __future__ import annotations
 
 import importlib.resources
+import os
+import random
 import sys
-import warnings
+import time
+from collections import OrderedDict
 from typing import Any, Dict, List, Optional, Sequence
 
 #: Names made available to rl-zoo3's ``eval`` of YAML strings.
 EXTRA_NAMES = ("SARLExtractor", "LMSARLExtractor", "LSTMRLExtractor", "CADRLExtractor",
                "SARLPolicy", "LMSARLPolicy", "LSTMRLPolicy", "CADRLPolicy", "DVL")
 _CONF_FLAGS = ("-conf", "--conf-file", "-c")  # rl-zoo3 train's config option (argparse prefixes aside)
+_HYPER_FLAGS = ("--hyperparams", "-params")
+_LOG_FLAGS = ("-f", "--log-folder")
+#: One-line descriptions of the DVL methods, for the headers of the generated files.
+METHOD_NOTES = {
+    "lm_sarl": "LM-SARL (LMSARLPolicy): SARL with a local map of the crowd around each human.",
+    "lstm_rl": "LSTM-RL (LSTMRLPolicy): the humans, farthest first, through an LSTM (hidden 50).",
+    "cadrl": "CADRL (CADRLPolicy): a pairwise value network, the crowd's value the minimum over humans.\n"
+             "Trained with ONE human (human_num 1) in five observation slots (max_humans 5), so the model\n"
+             "runs in the 5-human test envs (CrowdNav/Mixed-v0 draws its own 0-5 humans regardless).\n"
+             "rl-zoo3's enjoy replays the training env_kwargs: add --env-kwargs human_num:5 for five.",
+}
 _registered = False
 
 
@@ -113,6 +154,23 @@ def _current_policy_kwargs() -> Dict[str, Any]:
     return pk if isinstance(pk, dict) else {}
 
 
+def _read_hyperparameters_with_trial_0(original):
+    """Wrap ``ExperimentManager.read_hyperparameters`` so ``--trial-id 0`` loads trial 0."""
+
+    def read_hyperparameters(self):
+        hyperparams, saved = original(self)
+        if self.trial_id == 0 and self.storage and self.study_name:  # rl-zoo3 skipped it (0 is falsy)
+            print("Loading from Optuna study (trial 0)...")
+            custom = self.custom_hyperparams or {}
+            study = self.load_trial(self.storage, self.study_name, 0)
+            hyperparams.update({k: v for k, v in study.items() if k not in custom})
+            saved = OrderedDict((key, hyperparams[key]) for key in sorted(hyperparams))
+        return hyperparams, saved
+
+    read_hyperparameters.__wrapped__ = original
+    return read_hyperparameters
+
+
 def register() -> None:
     """Register DVL, its sampler and the extractor names with rl-zoo3 (idempotent)."""
     global _registered
@@ -139,61 +197,299 @@ def register() -> None:
 
     # Remember the running ExperimentManager so the PPO/DQN sampler wrappers see the YAML's
     # policy_kwargs (rl-zoo3 passes the sampler no hyperparameters).
-    original_init = exp_manager.ExperimentManager.__init__
+    manager = exp_manager.ExperimentManager
+    original_init = manager.__init__
 
     def init(self, *args, **kwargs):
         original_init(self, *args, **kwargs)
         _ACTIVE_MANAGER[:] = [self]
 
-    exp_manager.ExperimentManager.__init__ = init
+    manager.__init__ = init
+    if not hasattr(manager.read_hyperparameters, "__wrapped__"):
+        manager.read_hyperparameters = _read_hyperparameters_with_trial_0(manager.read_hyperparameters)
     _registered = True
 
 
-def default_config(algo: str) -> Optional[str]:
-    """Path of ``zoo_configs/<algo>.yml`` (package data), or ``None`` if there is none."""
-    path = importlib.resources.files("sb3_crowd.zoo_configs").joinpath(f"{algo}.yml")
+# ------------------------------------------------------------------ configs (zoo_configs/)
+
+def _configs_dir():
+    return importlib.resources.files("sb3_crowd.zoo_configs")
+
+
+def default_config(algo: str, method: Optional[str] = None) -> Optional[str]:
+    """Path of ``zoo_configs/<algo>.yml`` (package data), or ``None`` if there is none.
+
+    With a DVL ``method`` other than ``"sarl"``: ``zoo_configs/<algo>_<method>.yml``.
+    """
+    name = f"{algo}.yml" if method in (None, "sarl") else f"{algo}_{method}.yml"
+    path = _configs_dir().joinpath(name)
     return str(path) if path.is_file() else None
 
+
+def method_config_text(method: str) -> str:
+    """The text of ``zoo_configs/dvl_<method>.yml``: dvl.yml's entries with the method's changes."""
+    import yaml
+
+    from sb3_crowd.training import METHODS, apply_method
+
+    if method not in METHODS or method == "sarl":
+        raise ValueError(f"no generated file for method {method!r} (generated: {sorted(set(METHODS) - {'sarl'})})")
+    with open(default_config("dvl")) as f:
+        table = yaml.safe_load(f)
+    changes = ", ".join(f"{k}: {v}" for k, v in METHODS[method].items())
+    lines = [
+        "# GENERATED by `python -m sb3_crowd.zoo configs`: zoo_configs/dvl.yml (the fast recipe: edit it",
+        f"# there) with the changes of sb3_crowd.training.METHODS[{method!r}]:",
+        f"#   {changes}",
+        "# Do not edit this file: regenerate it (tests/test_zoo.py fails while it is stale).",
+        *("# " + line for line in METHOD_NOTES.get(method, method).splitlines()),
+        "# rl-zoo3 format, keyed by env id. Used by `python -m sb3_crowd.zoo train --algo dvl --method",
+        f"# {method} --env ID` (= `-conf` this file) and `sb3-crowd train --policy {method} --env ID`.",
+    ]
+    anchor, first = f"dvl_{method}", None
+    for env_id, entry in table.items():
+        entry = apply_method(entry, method)
+        if first is not None and entry == first:
+            lines += ["", f"{env_id}:", f"  <<: *{anchor}"]
+            continue
+        lines += ["", f"{env_id}:" + ("" if first is not None else f" &{anchor}")]
+        for key, value in entry.items():  # block style, nested mappings (env_kwargs) in flow style
+            flow = isinstance(value, (dict, list))
+            text = yaml.safe_dump(value if flow else {key: value}, default_flow_style=flow, width=10_000).strip()
+            lines.append(f"  {key}: {text}" if flow else f"  {text}")
+        first = entry if first is None else first
+    return "\n".join(lines) + "\n"
+
+
+def write_method_configs(check: bool = False) -> List[str]:
+    """Write ``zoo_configs/dvl_<method>.yml`` for every non-SARL method of ``METHODS``.
+
+    Returns the files that were (``check=True``: that would be) changed.
+    """
+    from sb3_crowd.training import METHODS
+
+    changed = []
+    for method in METHODS:
+        if method == "sarl":
+            continue
+        path = str(_configs_dir().joinpath(f"dvl_{method}.yml"))
+        text = method_config_text(method)
+        old = None
+        if os.path.isfile(path):
+            with open(path) as f:
+                old = f.read()
+        if old == text:
+            continue
+        changed.append(path)
+        if not check:
+            with open(path + ".tmp", "w") as f:
+                f.write(text)
+            os.replace(path + ".tmp", path)
+    return changed
+
+
+# ------------------------------------------------------------------ command line
 
 def _has_flag(argv: Sequence[str], flags: Sequence[str]) -> bool:
     return any(a in flags or any(a.startswith(f + "=") for f in flags) for a in argv)
 
 
-def _algo(argv: Sequence[str]) -> str:
+def _option(argv: Sequence[str], flags: Sequence[str]) -> Optional[str]:
+    """The value of the last of ``flags`` in ``argv`` (``--flag value`` or ``--flag=value``)."""
+    value = None
     for i, a in enumerate(argv):
-        if a == "--algo" and i + 1 < len(argv):
-            return argv[i + 1]
-        if a.startswith("--algo="):
-            return a.split("=", 1)[1]
-    return "ppo"  # rl-zoo3's default
+        if a in flags and i + 1 < len(argv):
+            value = argv[i + 1]
+        elif "=" in a and a.split("=", 1)[0] in flags:
+            value = a.split("=", 1)[1]
+    return value
+
+
+def _pop_option(argv: List[str], flag: str) -> Optional[str]:
+    """Remove ``flag value`` / ``flag=value`` (every occurrence) from ``argv``; the last value."""
+    value, out, i = None, [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a == flag:
+            if i + 1 >= len(argv):
+                raise ValueError(f"{flag} needs a value")
+            value, i = argv[i + 1], i + 2
+            continue
+        if a.startswith(flag + "="):
+            value = a.split("=", 1)[1]
+        else:
+            out.append(a)
+        i += 1
+    argv[:] = out
+    return value
+
+
+def _replace_option(argv: Sequence[str], flags: Sequence[str], value: str) -> List[str]:
+    """``argv`` with the value of every one of ``flags`` set to ``value``."""
+    out = list(argv)
+    for i, a in enumerate(out):
+        if a in flags and i + 1 < len(out):
+            out[i + 1] = value
+        elif "=" in a and a.split("=", 1)[0] in flags:
+            out[i] = a.split("=", 1)[0] + "=" + value
+    return out
+
+
+def _only_psycopg2() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("psycopg") is None and importlib.util.find_spec("psycopg2") is not None
+
+
+def _algo(argv: Sequence[str]) -> str:
+    return _option(argv, ("--algo",)) or "ppo"  # rl-zoo3's default
+
+
+def _merge_hyperparams(argv: List[str], extra: Dict[str, Any]) -> List[str]:
+    """``argv`` whose (last) ``--hyperparams`` group also sets ``extra`` keys it does not set."""
+    if not extra:
+        return argv
+    idx = None
+    for i, a in enumerate(argv):
+        if a in _HYPER_FLAGS or ("=" in a and a.split("=", 1)[0] in _HYPER_FLAGS):
+            idx = i
+    items = [f"{k}:{v!r}" for k, v in extra.items()]
+    if idx is None:
+        return argv + ["--hyperparams", *items]
+    if "=" in argv[idx]:
+        values, end = [argv[idx].split("=", 1)[1]], idx + 1
+    else:
+        end = idx + 1
+        while end < len(argv) and not argv[end].startswith("-"):
+            end += 1
+        values = argv[idx + 1:end]
+    given = {v.split(":", 1)[0] for v in values}
+    items = [item for item in items if item.split(":", 1)[0] not in given]
+    return argv[:idx] + ["--hyperparams", *items, *values] + argv[end:]
+
+
+def _conf_entry(conf: str, env_id: Optional[str]) -> Dict[str, Any]:
+    """The entry of ``env_id`` in a YAML ``conf`` file ({} if it is not YAML or has none)."""
+    if not env_id or not conf.endswith((".yml", ".yaml")) or not os.path.isfile(conf):
+        return {}
+    import yaml
+
+    with open(conf) as f:
+        table = yaml.safe_load(f) or {}
+    entry = table.get(env_id)
+    return dict(entry) if isinstance(entry, dict) else {}
+
+
+def _method_argv(argv: List[str], algo: str, method: str) -> List[str]:
+    """``--method``: the method's config file, or its changes as ``--hyperparams`` on ``-conf``."""
+    from sb3_crowd.training import METHODS, apply_method
+
+    conf = _option(argv, _CONF_FLAGS)
+    if algo != "dvl":
+        if method != "sarl":
+            raise ValueError(f"--method {method}: zoo_configs/{algo}.yml ships the SARL extractor only; set "
+                             "another with --hyperparams policy_kwargs:\"dict(features_extractor_class=...)\"")
+        default = default_config(algo)
+        return argv + ["-conf", default] if conf is None and default is not None else argv
+    if method not in METHODS:
+        raise ValueError(f"--method {method!r}: unknown DVL method (available: {', '.join(METHODS)})")
+    if conf is None:
+        return argv + ["-conf", default_config(algo, method)]
+    entry = _conf_entry(conf, _option(argv, ("--env",)))
+    changed = apply_method(entry, method)
+    return _merge_hyperparams(argv, {k: changed[k] for k in METHODS[method]})
+
+
+def default_study_name(argv: Sequence[str], method: Optional[str] = None) -> str:
+    """``<config file stem>[-<method>]-<env id with / as ->``, e.g. ``dvl_cadrl-CrowdNav-CircleCrossing-v0``."""
+    conf = _option(argv, _CONF_FLAGS) or _algo(argv)
+    stem = os.path.basename(conf)
+    for ext in (".yml", ".yaml", ".py"):
+        stem = stem[: -len(ext)] if stem.endswith(ext) else stem
+    env = (_option(argv, ("--env",)) or "CartPole-v1").replace("/", "-")
+    return "-".join([stem, *([method] if method else []), env])
+
+
+def _is_optimize(a: str) -> bool:
+    return a == "-optimize" or (a.startswith("--optimize") and "--optimize-hyperparameters".startswith(a))
 
 
 def build_argv(command: str, argv: Sequence[str]) -> List[str]:
     """The rl-zoo3 arguments for ``command`` (train/enjoy): ``argv`` plus the bridge's defaults."""
     argv = list(argv)
+    method = _pop_option(argv, "--method")
+    if method is not None and command != "train":
+        raise ValueError("--method is a train option (enjoy reads the method from the saved model)")
     if "--gym-packages" in argv:
         i = argv.index("--gym-packages")
         argv.insert(i + 1, "crowd_sim")
     else:
         argv += ["--gym-packages", "crowd_sim"]
-    if command == "train" and not _has_flag(argv, _CONF_FLAGS) and "-h" not in argv and "--help" not in argv:
+    if command != "train" or "-h" in argv or "--help" in argv:
+        return argv
+    explicit_conf = _has_flag(argv, _CONF_FLAGS)
+    if method is not None:
+        argv = _method_argv(argv, _algo(argv), method)
+    elif not explicit_conf:
         conf = default_config(_algo(argv))
         if conf is not None:
             argv += ["-conf", conf]
-    if command == "train" and "--trial-id" in argv:
-        i = argv.index("--trial-id")
-        if i + 1 < len(argv) and argv[i + 1].strip() == "0":
-            warnings.warn("rl-zoo3 ignores --trial-id 0 (it loads nothing from the study); pass trial 0's "
-                          "parameters with --hyperparams instead", stacklevel=2)
+    storage = _option(argv, ("--storage",))
+    if storage is not None and storage.split("://", 1)[0] in ("postgresql", "postgres") and _only_psycopg2():
+        # SQLAlchemy >= 2.1 maps a bare postgresql:// to psycopg 3; the zoo extra ships psycopg2
+        argv = _replace_option(argv, ("--storage",), "postgresql+psycopg2://" + storage.split("://", 1)[1])
+    if any(_is_optimize(a) for a in argv) or _has_flag(argv, ("--trial-id",)):
+        if storage is None:
+            folder = os.path.abspath(_option(argv, _LOG_FLAGS) or "logs")
+            argv += ["--storage", f"sqlite:///{os.path.join(folder, 'optuna.db')}"]
+        if not _has_flag(argv, ("--study-name",)):
+            argv += ["--study-name", default_study_name(argv, method if explicit_conf else None)]
     return argv
+
+
+def ensure_study(storage: str, study_name: str, attempts: int = 6) -> None:
+    """Create the Optuna study rl-zoo3 will load (``direction="maximize"``) if it is missing.
+
+    Several workers starting at once would otherwise race on creating the tables and the study
+    (an ``IntegrityError`` or "table already exists" in one of them); this retries instead.
+    SQLite files get their folder created.
+    """
+    import optuna
+
+    if storage.startswith("sqlite:///"):
+        path = storage[len("sqlite:///"):]
+        if path and path != ":memory:":
+            os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    if storage.endswith(".log"):  # rl-zoo3's journal-file storage
+        os.makedirs(os.path.dirname(os.path.abspath(storage)), exist_ok=True)
+        target: Any = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage))
+    else:
+        target = storage
+    for attempt in range(attempts):
+        try:
+            optuna.create_study(storage=target, study_name=study_name, direction="maximize", load_if_exists=True)
+            return
+        except Exception:  # noqa: BLE001  (sqlalchemy errors of a concurrent creation)
+            if attempt == attempts - 1:
+                raise
+            time.sleep(0.2 * (attempt + 1) + random.random() * 0.3)
 
 
 def run(command: str, argv: Sequence[str]) -> int:
     """Run rl-zoo3's ``train`` or ``enjoy`` with ``argv`` (as on its command line)."""
     if command not in ("train", "enjoy"):
         raise ValueError(f"unknown zoo command {command!r} (available: train, enjoy)")
+    try:
+        full = build_argv(command, argv)
+    except ValueError as exc:
+        print(f"sb3_crowd.zoo: error: {exc}", file=sys.stderr)
+        return 2
     register()
-    full = build_argv(command, argv)
+    if command == "train" and any(_is_optimize(a) for a in full):
+        storage, study_name = _option(full, ("--storage",)), _option(full, ("--study-name",))
+        if storage and study_name:
+            ensure_study(storage, study_name)
+            print(f"sb3_crowd.zoo: Optuna study {study_name!r} in {storage}", file=sys.stderr)
     if command == "train":
         from rl_zoo3.train import train as entry
     else:
@@ -209,10 +505,23 @@ def run(command: str, argv: Sequence[str]) -> int:
     return 0
 
 
+def _configs_command(argv: Sequence[str]) -> int:
+    check = "--check" in argv
+    changed = write_method_configs(check=check)
+    for path in changed:
+        print(("stale: " if check else "wrote: ") + path)
+    if not changed:
+        print("zoo_configs/dvl_<method>.yml are up to date")
+    return 1 if check and changed else 0
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "configs":
+        return _configs_command(argv[1:])
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in ("train", "enjoy"):
-        print(__doc__.split("\n\n")[0] + "\n\nusage: python -m sb3_crowd.zoo {train,enjoy} [rl-zoo3 arguments]",
+        print(__doc__.split("\n\n")[0] + "\n\nusage: python -m sb3_crowd.zoo {train,enjoy} [rl-zoo3 arguments]"
+              "\n       python -m sb3_crowd.zoo configs [--check]",
               file=sys.stderr if argv and argv[0] not in ("-h", "--help") else sys.stdout)
         return 0 if argv and argv[0] in ("-h", "--help") else 2
     return run(argv[0], argv[1:])

@@ -1,6 +1,7 @@
 # DQN (stable_baselines3.DQN) with SARL's interaction + attention pooling as features extractor,
-# rl-zoo3 format, keyed by env id. Run with `python -m sb3_crowd.zoo train --algo dqn --env ...`
-# (or `sb3-crowd zoo train ...`), which makes `SARLExtractor` resolvable in policy_kwargs.
+# rl-zoo3 format, keyed by env id (every registered CrowdNav/ id). Run with
+# `python -m sb3_crowd.zoo train --algo dqn --env ...` (or `sb3-crowd zoo train ...`), which
+# makes `SARLExtractor` resolvable in policy_kwargs.
 # Model-free Q over the env's 81 discrete moves (DVL, by contrast, learns V and plans one step
 # ahead with the known dynamics); gamma 0.98 per 0.25 s step ~ the paper's 0.9 per second.
 CrowdNav/CircleCrossing-v0: &dqn
@@ -22,4 +23,13 @@ CrowdNav/CircleCrossing-v0: &dqn
   policy_kwargs: "dict(features_extractor_class=SARLExtractor, net_arch=[150, 100])"
 
 CrowdNav/CircleCrossingVisible-v0:
+  <<: *dqn
+
+CrowdNav/SquareCrossing-v0:
+  <<: *dqn
+
+CrowdNav/SquareCrossingVisible-v0:
+  <<: *dqn
+
+CrowdNav/Mixed-v0:
   <<: *dqn

@@ -1,6 +1,7 @@
 # PPO (stable_baselines3.PPO) with SARL's interaction + attention pooling as features extractor,
-# rl-zoo3 format, keyed by env id. Run with `python -m sb3_crowd.zoo train --algo ppo --env ...`
-# (or `sb3-crowd zoo train ...`), which makes `SARLExtractor` resolvable in policy_kwargs.
+# rl-zoo3 format, keyed by env id (every registered CrowdNav/ id). Run with
+# `python -m sb3_crowd.zoo train --algo ppo --env ...` (or `sb3-crowd zoo train ...`), which
+# makes `SARLExtractor` resolvable in policy_kwargs.
 # The robot acts with the 81 discrete moves of the env; gamma 0.98 per 0.25 s step is close to
 # the paper's 0.9 per second. A modest budget: PPO needs far more steps than DVL, which plans
 # with the known dynamics.
@@ -21,4 +22,13 @@ CrowdNav/CircleCrossing-v0: &ppo
   policy_kwargs: "dict(features_extractor_class=SARLExtractor, net_arch=dict(pi=[150, 100], vf=[150, 100]))"
 
 CrowdNav/CircleCrossingVisible-v0:
+  <<: *ppo
+
+CrowdNav/SquareCrossing-v0:
+  <<: *ppo
+
+CrowdNav/SquareCrossingVisible-v0:
+  <<: *ppo
+
+CrowdNav/Mixed-v0:
   <<: *ppo

@@ -226,6 +226,36 @@ class ValuePolicy(BasePolicy):
     def _predict(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         return self.q_values(obs).argmax(dim=1)
 
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = False):
+        """SB3's ``predict``, also for a crowd of another size than the training one.
+
+        Every value network here (attention, LSTM, maximin) is indifferent to the number of human
+        slots, so an observation with ``[.., H', 5]`` humans (H' ≠ the space's H, e.g. a model
+        trained on 5 humans tested with 20) is evaluated directly; SB3's shape check would reject it.
+        Everything else goes through SB3's ``predict`` unchanged.
+        """
+        if not self._other_crowd_size(observation):
+            return super().predict(observation, state, episode_start, deterministic)
+        batched = np.asarray(observation["robot"]).ndim == 2
+        obs = {k: th.as_tensor(np.asarray(v), device=self.device) for k, v in observation.items()}
+        if not batched:
+            obs = {k: v.unsqueeze(0) for k, v in obs.items()}
+        self.set_training_mode(False)
+        with th.no_grad():
+            actions = self._predict(obs, deterministic=deterministic).cpu().numpy()
+        return (actions if batched else actions[0]), state
+
+    def _other_crowd_size(self, observation) -> bool:
+        if not isinstance(observation, dict) or not isinstance(self.observation_space, spaces.Dict):
+            return False
+        space = self.observation_space
+        try:
+            humans, robot = np.shape(observation["humans"]), np.shape(observation["robot"])
+        except KeyError:
+            return False
+        return (robot[-1:] == space["robot"].shape and humans[-1:] == space["humans"].shape[-1:]
+                and len(humans) >= 2 and humans[-2] != space["humans"].shape[0])
+
     @property
     def attention_weights(self) -> Optional[th.Tensor]:
         """The value network's latest attention weights ``[batch, humans]`` (SARL extractors)."""

@@ -1,0 +1,322 @@
+"""Reproduce the paper's two results tables: every method on the same 500 reference test cases.
+
+    sb3-crowd reproduce --setting both --use-shipped            # the shipped models (minutes)
+    sb3-crowd reproduce --setting invisible --train --seeds 0 1 2 --out results
+
+For each setting (``invisible``: ``CrowdNav/CircleCrossing-v0``, ``visible``:
+``CrowdNav/CircleCrossingVisible-v0``) and each method (``orca``, ``cadrl``, ``lstm_rl``, ``sarl``,
+``lm_sarl``) the policy is either the shipped model ``{method}-{setting}`` or trained here with
+``sb3_crowd.training.train`` (the fast default recipe, one run per seed, resumable, model selection
+on the validation cases), then evaluated with :func:`sb3_crowd.evaluation.evaluate`. Written to
+``out``:
+
+- ``table_invisible.md``, ``table_visible.md``: the paper's layout, ours beside the paper's number
+  and the difference, whether each row is within the issue's tolerance, and the training
+  wall-clock;
+- ``results.json``: ``{setting: {method: {success_rate, collision_rate, timeout_rate, nav_time,
+  discomfort_freq, reward}}}`` (the mean over seeds when several were trained);
+- ``results.csv`` (one line per setting, method and seed) and ``figures/reproduce_<metric>.png``
+  (a bar plot per metric, ours against the paper);
+- with ``variants`` (``linear``: constant-velocity lookahead; ``humans10``/``humans20``: the
+  same models in larger crowds), ``table_<setting>_<variant>.md`` and ``results_variants.json``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from typing import Any, Dict, List, Optional, Sequence
+
+import numpy as np
+
+from sb3_crowd.paper import TABLE_INVISIBLE, TABLE_VISIBLE, TEST_EPISODES
+
+SETTINGS = {"invisible": "CrowdNav/CircleCrossing-v0", "visible": "CrowdNav/CircleCrossingVisible-v0"}
+PAPER_TABLES = {"invisible": TABLE_INVISIBLE, "visible": TABLE_VISIBLE}
+#: Methods in the paper's row order; all but ORCA are trained with DVL.
+METHODS = ("orca", "cadrl", "lstm_rl", "sarl", "lm_sarl")
+LEARNED = METHODS[1:]
+NAMES = {"orca": "ORCA", "cadrl": "CADRL", "lstm_rl": "LSTM-RL", "sarl": "SARL", "lm_sarl": "LM-SARL"}
+#: ORCA robot's safety space per setting (m): the paper's visible ORCA row uses 0.1 m.
+ORCA_SAFETY_SPACE = {"invisible": 0.0, "visible": 0.1}
+METRICS = ("success_rate", "collision_rate", "timeout_rate", "nav_time", "discomfort_freq", "reward")
+#: The issue's tolerance against the paper: (direction, amount); "+" means ours may be at most
+#: paper + amount, "-" at least paper - amount.
+TOLERANCE = {"success_rate": ("-", 0.03), "collision_rate": ("+", 0.03), "nav_time": ("+", 0.5),
+             "reward": ("-", 0.02)}
+#: Evaluation variants beyond the paper's tables: env overrides on the same models.
+VARIANTS = {"linear": dict(lookahead="linear"), "humans10": dict(human_num=10), "humans20": dict(human_num=20)}
+VARIANT_TITLES = {"linear": "constant-velocity lookahead (`lookahead=\"linear\"`, deployable)",
+                  "humans10": "10 humans (models trained on 5; CADRL on 1)",
+                  "humans20": "20 humans (models trained on 5; CADRL on 1)"}
+
+
+def settings_of(setting: str) -> List[str]:
+    if setting == "both":
+        return list(SETTINGS)
+    if setting not in SETTINGS:
+        raise ValueError(f"unknown setting {setting!r} (choose from {sorted(SETTINGS)} or 'both')")
+    return [setting]
+
+
+def within_tolerance(metrics: Dict[str, Any], paper: Dict[str, float]) -> Dict[str, bool]:
+    """Per metric of :data:`TOLERANCE`: is ours at least as good as the paper within the tolerance."""
+    ok = {}
+    for key, (direction, amount) in TOLERANCE.items():
+        ours = metrics.get(key)
+        if ours is None:
+            ok[key] = False
+        elif direction == "-":
+            ok[key] = ours >= paper[key] - amount - 1e-12
+        else:
+            ok[key] = ours <= paper[key] + amount + 1e-12
+    return ok
+
+
+def run_dir(runs_dir: str, setting: str, method: str, seed: int) -> str:
+    return os.path.join(runs_dir, f"{setting}_{method}_s{seed}")
+
+
+def learned_models(setting: str, method: str, source: str, runs_dir: str, seeds: Sequence[int],
+                   overrides: Optional[Dict[str, Any]], progress: bool,
+                   train_kwargs: Optional[Dict[str, Any]] = None) -> List[Dict[str, Any]]:
+    """One entry per seed: ``{"seed", "path", "train_seconds"}`` (trained now if ``source="train"``)."""
+    from sb3_crowd.models import PRETRAINED_DIR
+
+    if source == "shipped":
+        path = PRETRAINED_DIR / f"{method}-{setting}.zip"
+        if not path.is_file():
+            raise FileNotFoundError(f"no shipped model {path.name} (train it: sb3-crowd reproduce --train)")
+        meta = path.with_suffix(".json")
+        info = json.load(open(meta)) if meta.is_file() else {}
+        return [dict(seed=info.get("seed"), path=str(path), train_seconds=info.get("wall_clock_s"))]
+    from sb3_crowd.training import train
+
+    out = []
+    for seed in seeds:
+        d = run_dir(runs_dir, setting, method, seed)
+        summary_path = os.path.join(d, "summary.json")
+        if not os.path.exists(summary_path):  # resumable: a killed run continues from its checkpoint
+            train("dvl", method, SETTINGS[setting], d, seed=seed, threads=1, progress_bar=progress,
+                  overrides=overrides, verbose=int(progress), **(train_kwargs or {}))
+        summary = json.load(open(summary_path))
+        out.append(dict(seed=seed, path=os.path.join(d, "model.zip"), train_seconds=summary["wall_clock_s"]))
+    return out
+
+
+def evaluate_method(setting: str, method: str, model_path: Optional[str], episodes: int, progress: bool,
+                    **overrides: Any) -> Dict[str, Any]:
+    """The paper's metrics of one method (a model path, or ORCA when ``method == "orca"``)."""
+    from sb3_crowd.evaluation import evaluate
+
+    if method == "orca":
+        from sb3_crowd.baselines import ORCAPolicy
+
+        policy = ORCAPolicy(safety_space=ORCA_SAFETY_SPACE[setting])
+        overrides = dict(overrides, action_type="velocity")
+        overrides.pop("lookahead", None)  # ORCA does not look ahead
+    else:
+        from sb3_crowd.models import load_model
+
+        policy = load_model(model_path)
+    start = time.perf_counter()
+    m = evaluate(policy, SETTINGS[setting], episodes, progress=progress, **overrides)
+    return {k: m[k] for k in METRICS} | {"episodes": m["episodes"], "eval_seconds": time.perf_counter() - start}
+
+
+def mean_row(rows: List[Dict[str, Any]]) -> Dict[str, Any]:
+    """The mean over seeds of each metric (``nav_time`` over the seeds that had successes)."""
+    out = {}
+    for key in METRICS:
+        values = [r[key] for r in rows if r[key] is not None]
+        out[key] = float(np.mean(values)) if values else None
+    return out
+
+
+def spread(rows: List[Dict[str, Any]], key: str) -> Optional[float]:
+    values = [r[key] for r in rows if r[key] is not None]
+    return float(np.std(values)) if len(values) > 1 else None
+
+
+def reproduce(setting: str = "both", episodes: int = TEST_EPISODES, source: str = "shipped",
+              out: str = "results", runs_dir: str = "runs/reproduce", seeds: Sequence[int] = (0,),
+              methods: Sequence[str] = METHODS, variants: Sequence[str] = (),
+              overrides: Optional[Dict[str, Any]] = None, train_kwargs: Optional[Dict[str, Any]] = None,
+              progress: bool = True) -> Dict[str, Any]:
+    """Evaluate (and with ``source="train"`` first train) every method; write the tables.
+
+    ``overrides``: hyperparameters replacing the YAML recipe's; ``train_kwargs``: passed to
+    :func:`sb3_crowd.training.train` (``val_cases``, ``val_freq``, ...). Returns
+    ``{setting: {method: {"mean": row, "seeds": [row, ...]}}}`` (``row``: metrics, seed, paths, times)."""
+    if source not in ("shipped", "train"):
+        raise ValueError(f"source must be 'shipped' or 'train', got {source!r}")
+    unknown = sorted(set(methods) - set(METHODS))
+    if unknown:
+        raise ValueError(f"unknown method(s) {unknown} (choose from {list(METHODS)})")
+    bad = sorted(set(variants) - set(VARIANTS))
+    if bad:
+        raise ValueError(f"unknown variant(s) {bad} (choose from {sorted(VARIANTS)})")
+    if int(episodes) < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    methods = [m for m in METHODS if m in methods]
+    os.makedirs(out, exist_ok=True)
+    results: Dict[str, Any] = {}
+    extra: Dict[str, Any] = {}
+    started = time.perf_counter()
+    for s in settings_of(setting):
+        results[s] = {}
+        for method in methods:
+            models = ([dict(seed=None, path=None, train_seconds=None)] if method == "orca" else
+                      learned_models(s, method, source, runs_dir, seeds, overrides, progress, train_kwargs))
+            rows = []
+            for model in models:
+                row = evaluate_method(s, method, model["path"], episodes, progress)
+                rows.append(row | model)
+                for v in variants:
+                    metrics = evaluate_method(s, method, model["path"], episodes, progress, **VARIANTS[v])
+                    extra.setdefault(s, {}).setdefault(v, {}).setdefault(method, []).append(metrics | model)
+            results[s][method] = dict(mean=mean_row(rows), seeds=rows)
+            if progress:
+                print(f"{s} {NAMES[method]}: {_brief(results[s][method]['mean'])}", flush=True)
+    command = _command(setting, episodes, source, seeds, methods, variants)
+    write_outputs(results, out, command, episodes, time.perf_counter() - started)
+    if extra:
+        write_variants(results, extra, out, command)
+    return results
+
+
+def _brief(m: Dict[str, Any]) -> str:
+    t = f"{m['nav_time']:.2f}" if m["nav_time"] is not None else "n/a"
+    return f"success {m['success_rate']:.3f}, collision {m['collision_rate']:.3f}, time {t}, reward {m['reward']:.3f}"
+
+
+def _command(setting, episodes, source, seeds, methods, variants) -> str:
+    cmd = f"sb3-crowd reproduce --setting {setting} --episodes {episodes} "
+    cmd += "--use-shipped" if source == "shipped" else "--train --seeds " + " ".join(map(str, seeds))
+    if list(methods) != list(METHODS):
+        cmd += " --methods " + " ".join(methods)
+    if variants:
+        cmd += " --variants " + " ".join(variants)
+    return cmd
+
+
+def _cell(ours: Optional[float], paper: Optional[float], digits: int, sd: Optional[float] = None) -> str:
+    if ours is None:
+        return "n/a"
+    text = f"{ours:.{digits}f}" + (f" ± {sd:.{digits}f}" if sd is not None else "")
+    if paper is None:
+        return text
+    return f"{text} ({paper:.{digits}f}, {ours - paper:+.{digits}f})"
+
+
+def _columns(setting: str) -> List[tuple]:
+    cols = [("success_rate", "success", 3), ("collision_rate", "collision", 3), ("nav_time", "time (s)", 2)]
+    if setting == "visible":
+        cols.append(("discomfort_freq", "discomfort", 3))
+    return cols + [("reward", "reward", 3)]
+
+
+def _ordering(results_s: Dict[str, Any]) -> str:
+    """Does the paper's reward ordering hold: SARL and LM-SARL ahead of LSTM-RL ahead of CADRL."""
+    have = {m: results_s[m]["mean"]["reward"] for m in ("cadrl", "lstm_rl", "sarl", "lm_sarl") if m in results_s}
+    if len(have) < 4:
+        return "Ordering: not all four learned methods were evaluated."
+    holds = min(have["sarl"], have["lm_sarl"]) > have["lstm_rl"] > have["cadrl"]
+    order = " > ".join(f"{NAMES[m]} {r:.3f}" for m, r in sorted(have.items(), key=lambda kv: -kv[1]))
+    return (f"Paper's reward ordering (SARL, LM-SARL > LSTM-RL > CADRL): **{'holds' if holds else 'does not hold'}** "
+            f"(ours, by mean reward: {order}).")
+
+
+def write_outputs(results: Dict[str, Any], out: str, command: str, episodes: int, seconds: float) -> None:
+    """``table_<setting>.md``, ``results.json``, ``results.csv`` and the bar plots."""
+    with open(os.path.join(out, "results.json"), "w") as f:
+        json.dump({s: {m: results[s][m]["mean"] for m in results[s]} for s in results}, f, indent=2)
+        f.write("\n")
+    with open(os.path.join(out, "results.csv"), "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["setting", "method", "seed", *METRICS, *(f"paper_{k}" for k in METRICS), "train_seconds", "model"])
+        for s, by_method in results.items():
+            paper = PAPER_TABLES[s]
+            for m, entry in by_method.items():
+                for r in entry["seeds"]:
+                    w.writerow([s, m, r.get("seed"), *(r[k] for k in METRICS), *(paper[m].get(k) for k in METRICS),
+                                r.get("train_seconds"), r.get("path")])
+    for s, by_method in results.items():
+        paper = PAPER_TABLES[s]
+        cols = _columns(s)
+        n_seeds = max(len(e["seeds"]) for e in by_method.values())
+        lines = [f"# {'Table I' if s == 'invisible' else 'Table II'}: {s} robot ({SETTINGS[s]}), {episodes} reference test cases", "",
+                 f"Command: `{command}` ({seconds:.0f} s for this call, 2 shared CPU cores).", "",
+                 "Each cell: ours (paper, ours − paper)" + (f"; ours is the mean ± std over {n_seeds} training seeds" if n_seeds > 1 else "") + ". "
+                 "Tolerance (issue): success ≥ paper − 0.03, collision ≤ paper + 0.03, time ≤ paper + 0.5 s, reward ≥ paper − 0.02.", "",
+                 "| method | " + " | ".join(c[1] for c in cols) + " | within tolerance | training wall-clock (s) |",
+                 "|---|" + "---|" * (len(cols) + 2)]
+        for m, entry in by_method.items():
+            mean, rows = entry["mean"], entry["seeds"]
+            cells = [_cell(mean[k], paper[m].get(k), d, spread(rows, k)) for k, _, d in cols]
+            ok = within_tolerance(mean, paper[m])
+            verdict = "yes" if all(ok.values()) else "no: " + ", ".join(k for k, v in ok.items() if not v)
+            secs = [r["train_seconds"] for r in rows if r.get("train_seconds") is not None]
+            train_s = " / ".join(f"{x:.0f}" for x in secs) if secs else ("–" if m == "orca" else "n/a")
+            lines.append(f"| {NAMES[m]} | " + " | ".join(cells) + f" | {verdict} | {train_s} |")
+        lines += ["", _ordering(by_method), ""]
+        if s == "visible" and "orca" in by_method:
+            lines += [f"ORCA's robot uses a {ORCA_SAFETY_SPACE[s]} m safety space here (the paper's row); "
+                      "see README \"Differences from the paper\".", ""]
+        with open(os.path.join(out, f"table_{s}.md"), "w") as f:
+            f.write("\n".join(lines))
+    plot_bars(results, os.path.join(out, "figures"))
+
+
+def write_variants(results: Dict[str, Any], extra: Dict[str, Any], out: str, command: str) -> None:
+    """``table_<setting>_<variant>.md`` (each beside the five-human, true-lookahead row) and JSON."""
+    summary = {s: {v: {m: mean_row(rows) for m, rows in by_m.items()} for v, by_m in by_v.items()}
+               for s, by_v in extra.items()}
+    with open(os.path.join(out, "results_variants.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+        f.write("\n")
+    for s, by_v in summary.items():
+        cols = _columns(s)
+        for v, by_m in by_v.items():
+            lines = [f"# {s} robot, {VARIANT_TITLES[v]}", "", f"Command: `{command}`.", "",
+                     "Each cell: this variant (the paper's setting with the same model, difference). "
+                     "No target: none of the paper's tables covers this.", "",
+                     "| method | " + " | ".join(c[1] for c in cols) + " |", "|---|" + "---|" * len(cols)]
+            for m, row in by_m.items():
+                base = results[s][m]["mean"]
+                lines.append(f"| {NAMES[m]} | " + " | ".join(_cell(row[k], base[k], d) for k, _, d in cols) + " |")
+            with open(os.path.join(out, f"table_{s}_{v}.md"), "w") as f:
+                f.write("\n".join(lines) + "\n")
+
+
+def plot_bars(results: Dict[str, Any], fig_dir: str) -> List[str]:
+    """One bar plot per metric: ours against the paper, per setting and method."""
+    from matplotlib.figure import Figure
+
+    os.makedirs(fig_dir, exist_ok=True)
+    paths = []
+    for key in ("success_rate", "collision_rate", "nav_time", "discomfort_freq", "reward"):
+        settings = [s for s in results if key != "discomfort_freq" or s == "visible"]
+        if not settings:
+            continue
+        fig = Figure(figsize=(4.5 * len(settings), 3.4))
+        axes = fig.subplots(1, len(settings), squeeze=False)[0]
+        for ax, s in zip(axes, settings):
+            methods = list(results[s])
+            x = np.arange(len(methods))
+            ours = [results[s][m]["mean"][key] or 0.0 for m in methods]
+            err = [spread(results[s][m]["seeds"], key) or 0.0 for m in methods]
+            paper = [PAPER_TABLES[s][m].get(key, np.nan) for m in methods]
+            ax.bar(x - 0.2, ours, 0.4, yerr=err, label="ours", color="#3b75af")
+            ax.bar(x + 0.2, paper, 0.4, label="paper", color="#c8c8c8", edgecolor="#555555")
+            ax.set_xticks(x, [NAMES[m] for m in methods], fontsize=8)
+            ax.set_title(f"{s}: {key.replace('_', ' ')}", fontsize=9)
+            ax.grid(axis="y", alpha=0.3)
+        axes[0].legend(fontsize=8)
+        fig.tight_layout()
+        path = os.path.join(fig_dir, f"reproduce_{key}.png")
+        fig.savefig(path, dpi=90)
+        paths.append(path)
+    return paths

@@ -1,0 +1,153 @@
+"""`sb3-crowd reproduce`: every method on the same cases, tables, JSON, CSV and plots."""
+
+import csv
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from sb3_crowd import reproduce as rp
+from sb3_crowd.paper import TABLE_INVISIBLE
+
+TINY = dict(n_timesteps=64, n_envs=4, il_episodes=4, il_epochs=1, batch_size=16, learning_starts=0)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """All four learned methods, tiny, trained through ``reproduce(source="train")``."""
+    root = tmp_path_factory.mktemp("reproduce")
+    results = rp.reproduce("invisible", episodes=2, source="train", out=str(root / "out"), runs_dir=str(root / "runs"),
+                           seeds=[0], variants=["linear", "humans10"], overrides=TINY,
+                           train_kwargs=dict(val_cases=2, val_freq=32), progress=False)
+    return root, results
+
+
+def test_reproduce_trains_every_method_and_writes_the_tables(trained):
+    root, results = trained
+    out = root / "out"
+    data = json.loads((out / "results.json").read_text())
+    assert list(data) == ["invisible"]
+    assert list(data["invisible"]) == list(rp.METHODS)
+    for method, row in data["invisible"].items():
+        assert set(row) == set(rp.METRICS), method
+        assert 0 <= row["success_rate"] <= 1 and abs(row["success_rate"] + row["collision_rate"] + row["timeout_rate"] - 1) < 1e-9
+    table = (out / "table_invisible.md").read_text()
+    for name in ("ORCA", "CADRL", "LSTM-RL", "SARL", "LM-SARL"):
+        assert f"| {name} |" in table
+    # the paper's number is beside ours: ORCA's invisible success 0.43
+    assert f"({TABLE_INVISIBLE['orca']['success_rate']:.3f}," in table
+    assert "ordering" in table
+    with open(out / "results.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["method"] for r in rows] == list(rp.METHODS)
+    assert float(rows[0]["paper_success_rate"]) == TABLE_INVISIBLE["orca"]["success_rate"]
+    for metric in ("success_rate", "collision_rate", "nav_time", "reward"):
+        assert (out / "figures" / f"reproduce_{metric}.png").stat().st_size > 1000
+    assert not (out / "figures" / "reproduce_discomfort_freq.png").exists()  # Table I has no discomfort
+    for variant in ("linear", "humans10"):
+        assert (out / f"table_invisible_{variant}.md").exists()
+    variants = json.loads((out / "results_variants.json").read_text())
+    assert set(variants["invisible"]) == {"linear", "humans10"}
+    # training wall-clock is reported per learned method
+    for method in rp.LEARNED:
+        assert results["invisible"][method]["seeds"][0]["train_seconds"] > 0
+
+
+def test_reproduce_runs_are_resumed_not_retrained(trained, monkeypatch):
+    root, results = trained
+
+    def fail(*args, **kwargs):
+        raise AssertionError("retrained a finished run")
+
+    monkeypatch.setattr("sb3_crowd.training.train", fail)
+    again = rp.reproduce("invisible", episodes=2, source="train", out=str(root / "again"), runs_dir=str(root / "runs"),
+                         seeds=[0], methods=["sarl"], overrides=TINY, progress=False)
+    assert again["invisible"]["sarl"]["mean"] == results["invisible"]["sarl"]["mean"]  # same model, same cases
+
+
+def test_cadrl_trains_with_one_human_and_validates_with_five(trained):
+    root, _ = trained
+    hp = json.loads((root / "runs" / "invisible_cadrl_s0" / "hyperparameters.json").read_text())
+    assert hp["env_kwargs"] == {"human_num": 1, "max_humans": 5}
+    from sb3_crowd.models import load_model
+
+    model = load_model(root / "runs" / "invisible_cadrl_s0" / "model.zip")
+    assert model.observation_space["humans"].shape[0] == 5  # tested with five by maximin
+
+
+def test_use_shipped_reads_the_package_models(trained, tmp_path, monkeypatch):
+    root, results = trained
+    shipped = tmp_path / "pretrained"
+    shipped.mkdir()
+    for method in rp.LEARNED:
+        shutil.copy(root / "runs" / f"invisible_{method}_s0" / "model.zip", shipped / f"{method}-invisible.zip")
+    (shipped / "sarl-invisible.json").write_text(json.dumps({"seed": 0, "wall_clock_s": 12.5}))
+    monkeypatch.setattr("sb3_crowd.models.PRETRAINED_DIR", shipped)
+    from sb3_crowd.cli import main
+
+    out = tmp_path / "out"
+    assert main(["reproduce", "--setting", "invisible", "--use-shipped", "--episodes", "2", "--out", str(out),
+                 "--no-progress"]) == 0
+    data = json.loads((out / "results.json").read_text())
+    for method in rp.METHODS:
+        assert data["invisible"][method] == results["invisible"][method]["mean"], method
+    assert "12" in (out / "table_invisible.md").read_text().split("| SARL |")[1].splitlines()[0]
+    (shipped / "cadrl-invisible.zip").unlink()
+    with pytest.raises(FileNotFoundError, match="cadrl-invisible.zip"):
+        rp.reproduce("invisible", episodes=2, out=str(tmp_path / "x"), progress=False)
+
+
+def test_bad_arguments_are_rejected(tmp_path):
+    with pytest.raises(ValueError, match="unknown setting"):
+        rp.reproduce("both-ways", out=str(tmp_path))
+    with pytest.raises(ValueError, match="unknown method"):
+        rp.reproduce("invisible", methods=["dqn"], out=str(tmp_path))
+    with pytest.raises(ValueError, match="unknown variant"):
+        rp.reproduce("invisible", variants=["humans99"], out=str(tmp_path))
+    with pytest.raises(ValueError, match="source"):
+        rp.reproduce("invisible", source="download", out=str(tmp_path))
+
+
+def test_tolerance_and_ordering_verdicts():
+    paper = TABLE_INVISIBLE["sarl"]
+    good = dict(paper, success_rate=paper["success_rate"] - 0.03, nav_time=paper["nav_time"] + 0.5)
+    assert all(rp.within_tolerance(good, paper).values())
+    bad = dict(paper, reward=paper["reward"] - 0.03, collision_rate=0.04)
+    ok = rp.within_tolerance(bad, paper)
+    assert not ok["reward"] and not ok["collision_rate"] and ok["success_rate"]
+    assert not rp.within_tolerance(dict(paper, nav_time=None), paper)["nav_time"]
+
+    def entry(reward):
+        return {"mean": {"reward": reward}}
+
+    holds = {"cadrl": entry(0.2), "lstm_rl": entry(0.28), "sarl": entry(0.34), "lm_sarl": entry(0.33)}
+    assert "**holds**" in rp._ordering(holds)
+    holds["lstm_rl"] = entry(0.35)
+    assert "**does not hold**" in rp._ordering(holds)
+
+
+def test_mean_and_spread_over_seeds():
+    rows = [dict(success_rate=1.0, collision_rate=0.0, timeout_rate=0.0, nav_time=10.0, discomfort_freq=0.0, reward=0.3),
+            dict(success_rate=0.0, collision_rate=1.0, timeout_rate=0.0, nav_time=None, discomfort_freq=0.0, reward=0.1)]
+    mean = rp.mean_row(rows)
+    assert mean["success_rate"] == 0.5 and mean["nav_time"] == 10.0 and np.isclose(mean["reward"], 0.2)
+    assert np.isclose(rp.spread(rows, "reward"), 0.1)
+    assert rp.spread(rows[:1], "reward") is None
+
+
+def test_value_policies_accept_other_crowd_sizes():
+    """A model trained on 5 humans predicts on 10 (SB3's shape check would refuse)."""
+    import gymnasium as gym
+
+    from sb3_crowd.dvl import DVL
+
+    env = gym.make("CrowdNav/CircleCrossing-v0")
+    model = DVL("SARLPolicy", env, il_episodes=0, learning_starts=0, seed=0)
+    big = gym.make("CrowdNav/CircleCrossing-v0", human_num=10)
+    obs, _ = big.reset(seed=1)
+    action, _ = model.predict(obs, deterministic=True)
+    assert big.action_space.contains(int(action))
+    batch = {k: np.stack([v, v]) for k, v in obs.items()}
+    actions, _ = model.predict(batch, deterministic=True)
+    assert actions.shape == (2,) and actions[0] == actions[1] == action
