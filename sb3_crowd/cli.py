@@ -229,6 +229,8 @@ def _add_reproduce(sub) -> None:
     p.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY=VALUE",
                    help="override training hyperparameters (with --train)")
     p.add_argument("--val-cases", type=int, default=500, help="validation cases for model selection (with --train)")
+    p.add_argument("--ship", action="store_true",
+                   help="with --train: copy the first seed's models into the package's shipped models")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_reproduce)
 
@@ -236,10 +238,18 @@ def _add_reproduce(sub) -> None:
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from sb3_crowd.reproduce import METHODS, reproduce
 
+    if args.ship and args.source != "train":
+        raise ValueError("--ship needs --train")
     reproduce(args.setting, args.episodes, args.source, args.out, args.runs, args.seeds,
               args.methods or METHODS, args.variants, dict(_parse_kv(kv) for kv in args.hyperparams) or None,
               train_kwargs=dict(val_cases=args.val_cases), progress=not args.no_progress)
     print(f"wrote {args.out}/table_*.md, results.json, results.csv, figures/reproduce_*.png")
+    if args.ship:
+        from sb3_crowd.reproduce import LEARNED, run_dir, settings_of, ship
+
+        for setting in settings_of(args.setting):
+            for method in [m for m in (args.methods or LEARNED) if m in LEARNED]:
+                print("shipped", ship(run_dir(args.runs, setting, method, args.seeds[0]), method, setting))
     return 0
 
 

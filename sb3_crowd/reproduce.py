@@ -106,6 +106,32 @@ def learned_models(setting: str, method: str, source: str, runs_dir: str, seeds:
     return out
 
 
+def ship(run: str, method: str, setting: str, dest: Optional[str] = None) -> str:
+    """Copy a training run's selected model into the package's shipped models (for maintainers).
+
+    Writes ``{method}-{setting}.zip`` and ``{method}-{setting}.json`` (the run's seed, wall-clock,
+    CPU time, env steps and directory) to ``dest`` (default ``sb3_crowd/pretrained/``).
+    """
+    import shutil
+
+    from sb3_crowd.models import PRETRAINED_DIR
+
+    if method not in LEARNED or setting not in SETTINGS:
+        raise ValueError(f"cannot ship {method!r}/{setting!r} (methods {list(LEARNED)}, settings {list(SETTINGS)})")
+    summary = json.load(open(os.path.join(run, "summary.json")))
+    dest = str(dest or PRETRAINED_DIR)
+    target = os.path.join(dest, f"{method}-{setting}.zip")
+    shutil.copyfile(os.path.join(run, "model.zip"), target)
+    history = summary.get("history") or [{}]
+    meta = dict(method=method, setting=setting, env=SETTINGS[setting], seed=summary.get("seed"),
+                wall_clock_s=summary.get("wall_clock_s"), cpu_time_s=history[-1].get("cpu_time"),
+                timesteps=summary.get("timesteps"), run=os.path.normpath(run))
+    with open(os.path.join(dest, f"{method}-{setting}.json"), "w") as f:
+        json.dump(meta, f, indent=2)
+        f.write("\n")
+    return target
+
+
 def evaluate_method(setting: str, method: str, model_path: Optional[str], episodes: int, progress: bool,
                     **overrides: Any) -> Dict[str, Any]:
     """The paper's metrics of one method (a model path, or ORCA when ``method == "orca"``)."""

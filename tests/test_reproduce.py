@@ -151,3 +151,18 @@ def test_value_policies_accept_other_crowd_sizes():
     batch = {k: np.stack([v, v]) for k, v in obs.items()}
     actions, _ = model.predict(batch, deterministic=True)
     assert actions.shape == (2,) and actions[0] == actions[1] == action
+
+
+def test_ship_copies_a_run_with_its_metadata(trained, tmp_path):
+    root, _ = trained
+    target = rp.ship(str(root / "runs" / "invisible_sarl_s0"), "sarl", "invisible", dest=str(tmp_path))
+    meta = json.loads((tmp_path / "sarl-invisible.json").read_text())
+    assert meta["seed"] == 0 and meta["wall_clock_s"] > 0 and meta["timesteps"] == 64
+    from sb3_crowd.models import load_model
+
+    assert load_model(target).num_timesteps == 64
+    with pytest.raises(ValueError, match="cannot ship"):
+        rp.ship(str(root / "runs" / "invisible_sarl_s0"), "orca", "invisible", dest=str(tmp_path))
+    from sb3_crowd.cli import main
+
+    assert main(["reproduce", "--use-shipped", "--ship", "--out", str(tmp_path / "o")]) == 2  # needs --train
