@@ -138,7 +138,13 @@ def _read_jsonl(path: str) -> List[Dict[str, Any]]:
 
 
 class CheckpointCallback(BaseCallback):
-    """Every ``save_freq`` env steps, atomically save the model and its replay buffer (for resuming)."""
+    """Every ``save_freq`` env steps, atomically save the model and its replay buffer (for resuming).
+
+    The save happens when the next rollout starts, not in ``on_step``: SB3 calls ``on_step``
+    after counting a step but before storing its transition, updating the schedules and
+    training on it, so a checkpoint written there resumes one step short (one transition, one
+    target-update count and that step's gradient steps fewer than an uninterrupted run).
+    """
 
     def __init__(self, save_dir: str, save_freq: int = 20_000, save_replay_buffer: bool = True, verbose: int = 0):
         super().__init__(verbose)
@@ -149,15 +155,18 @@ class CheckpointCallback(BaseCallback):
 
     def _init_callback(self) -> None:
         os.makedirs(self.save_dir, exist_ok=True)
-        self._last = self.num_timesteps
+        self._last = self.model.num_timesteps
+
+    def _on_rollout_start(self) -> None:
+        # the previous rollout's transitions are stored and trained on: a consistent state
+        if self.model.num_timesteps - self._last >= self.save_freq:
+            self.save()
 
     def _on_step(self) -> bool:
-        if self.num_timesteps - self._last >= self.save_freq:
-            self.save()
         return True
 
     def save(self) -> None:
-        self._last = self.num_timesteps
+        self._last = self.model.num_timesteps
         save_checkpoint(self.model, self.save_dir, self.save_replay_buffer)
 
 

@@ -292,7 +292,9 @@ def train(algo: str = "dvl", policy: str = "sarl", env_id: str = "CrowdNav/Circl
     remaining = max(n_timesteps - model.num_timesteps, 0)
     if remaining > 0 or not resumed:
         model.learn(remaining, callback=callbacks, progress_bar=progress_bar, reset_num_timesteps=not resumed)
-    callbacks[1].save()
+        callbacks[1].save()
+    else:  # killed after its last checkpoint: nothing to train, read the curve back for the summary
+        callbacks[0].init_callback(model)
     seconds = time.perf_counter() - start
     history = callbacks[0].history
     summary_path = os.path.join(out, "summary.json")

@@ -59,6 +59,10 @@ Differences from RVO2
   deterministic finite answer (see ``_collision_direction``).
 * ``max_speed <= 0`` returns exactly zero velocity (RVO2 returns zero up to
   rounding, or NaN in the degenerate cases).
+* In float64 the same linearProgram3 cancellation can still put the result up
+  to ~3e-5 (relative) outside the max-speed disc (found by fuzzing dense and
+  coincident crowds); such a result is projected back onto the disc, so
+  ``|v| <= max_speed * (1 + 1e-9)`` always holds.
 
 Implementation notes
 --------------------
@@ -82,6 +86,9 @@ __all__ = ["orca_velocities"]
 
 #: RVO2's RVO_EPSILON (Vector2.cc): threshold on |det| for "(almost) parallel".
 RVO_EPSILON = 1e-5
+#: Squared relative slack above the max speed that linearProgram3's result may show before it is
+#: projected back onto the max-speed disc (rounding of ~1e-16 is left alone).
+SPEED_SLACK_SQ = (1.0 + 1e-9) ** 2
 
 
 # --------------------------------------------------------------------------
@@ -386,6 +393,14 @@ def _orca_kernel(pos, vel, pref, radii, speeds, sees, use_sees,
             if fail < cnt:
                 lp3 = 1
                 rx, ry = _lp3(ld, lp, cnt, fail, max_speed, rx, ry, pd, pp)
+                # linearProgram3 on almost parallel lines loses precision (see "Differences from
+                # RVO2"): its result can leave the max-speed disc by up to ~3e-5 relative. Project
+                # it back when it is beyond rounding (1e-9), so |v| <= max_speed always holds.
+                sp2 = rx * rx + ry * ry
+                if sp2 > max_speed * max_speed * SPEED_SLACK_SQ:
+                    scale = max_speed / np.sqrt(sp2)
+                    rx *= scale
+                    ry *= scale
             out[w, i, 0] = rx
             out[w, i, 1] = ry
             if record:

@@ -28,6 +28,12 @@ MIXED_DYNAMIC_HUMAN_NUM = {1: 0.3, 2: 0.3, 3: 0.2, 4: 0.1, 5: 0.1}
 MIXED_STATIC_AREA = (4.0, 8.0)
 #: Where the reference code parks a dummy human when a static "mixed" crowd has none.
 MIXED_DUMMY_POSITION = (0.0, -10.0)
+#: Rejection-sampling attempts allowed for one human's start (or goal) before giving up: far more
+#: than any feasible scene needs (the 5,000 val/test/train reference cases of each scenario need at
+#: most 36 attempts for a whole scene), so the draws of
+#: every scene that can be sampled are unchanged, but an infeasible request (e.g. 30 humans on the
+#: default 4 m circle) raises instead of looping forever as the reference code does.
+MAX_SAMPLING_ATTEMPTS = 100_000
 
 
 class RandomLike(Protocol):
@@ -106,10 +112,18 @@ def _too_close(x: float, y: float, radius: float, agents: Sequence[_Agent], marg
     return False
 
 
+def _give_up(config: CrowdNavConfig, agents: Sequence[_Agent], what: str) -> ValueError:
+    return ValueError(
+        f"scenario {config.scenario!r}: no free {what} for human {len(agents) - 1} (0-based) after "
+        f"{MAX_SAMPLING_ATTEMPTS} attempts; the scene is too crowded for human_num={config.human_num} "
+        f"(circle_radius={config.circle_radius}, square_width={config.square_width}, "
+        f"human_radius={config.human_radius}): use fewer humans or a larger scene")
+
+
 def _circle_crossing_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequence[_Agent]) -> _Agent:
     radius, v_pref = _attributes(rng, config)
     margin = config.discomfort_dist
-    while True:
+    for _ in range(MAX_SAMPLING_ATTEMPTS):
         angle = rng.random() * np.pi * 2
         px_noise = (rng.random() - 0.5) * v_pref
         py_noise = (rng.random() - 0.5) * v_pref
@@ -118,6 +132,8 @@ def _circle_crossing_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequ
         if not (_too_close(px, py, radius, agents, margin, against_goal=False)
                 or _too_close(px, py, radius, agents, margin, against_goal=True)):
             break
+    else:
+        raise _give_up(config, agents, "start")
     return _Agent(float(px), float(py), float(-px), float(-py), radius, v_pref)
 
 
@@ -126,16 +142,20 @@ def _square_crossing_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequ
     margin = config.discomfort_dist
     width = config.square_width
     sign = -1 if rng.random() > 0.5 else 1
-    while True:
+    for _ in range(MAX_SAMPLING_ATTEMPTS):
         px = rng.random() * width * 0.5 * sign
         py = (rng.random() - 0.5) * width
         if not _too_close(px, py, radius, agents, margin, against_goal=False):
             break
-    while True:
+    else:
+        raise _give_up(config, agents, "start")
+    for _ in range(MAX_SAMPLING_ATTEMPTS):
         gx = rng.random() * width * 0.5 * -sign
         gy = (rng.random() - 0.5) * width
         if not _too_close(gx, gy, radius, agents, margin, against_goal=True):
             break
+    else:
+        raise _give_up(config, agents, "goal")
     return _Agent(float(px), float(py), float(gx), float(gy), radius, v_pref)
 
 
@@ -161,11 +181,13 @@ def _mixed_humans(rng: RandomLike, config: CrowdNavConfig, agents: List[_Agent])
             # The reference code does not randomise the attributes of static humans.
             radius, v_pref = config.human_radius, config.human_v_pref
             sign = -1 if rng.random() > 0.5 else 1
-            while True:
+            for _ in range(MAX_SAMPLING_ATTEMPTS):
                 px = rng.random() * width * 0.5 * sign
                 py = (rng.random() - 0.5) * height
                 if not _too_close(px, py, radius, agents, config.discomfort_dist, against_goal=False):
                     break
+            else:
+                raise _give_up(config, agents, "position")
             agents.append(_Agent(float(px), float(py), float(px), float(py), radius, v_pref))
     else:
         for i in range(human_num):
