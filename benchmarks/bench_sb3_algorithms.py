@@ -449,7 +449,7 @@ def write_report(rows: List[Dict[str, Any]], settings: Dict[str, Any], episodes:
             "set-up (DVL's ORCA imitation pretraining included); `learn()` stops at the first env step past it. "
             f"Validation (model selection: the first {settings['val_cases']} val cases at the start and "
             f"{settings['validations']} times over the budget, equally spaced, the last at the end; best by "
-            "success rate, then reward, for every algorithm) pauses the clock; its seconds are listed apart. "
+            "5 × success rate + reward, for every algorithm) pauses the clock; its seconds are listed apart. "
             + ("Schedules (learning-rate and exploration decay) run over the budget, not over the recipe's "
                "n_timesteps (`--schedule time`)." if settings["schedule"] == "time" else
                "Each recipe keeps its n_timesteps and step-based schedules and is cut at the budget "

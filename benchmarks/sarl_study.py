@@ -69,9 +69,13 @@ def study_seed(setting: str, seed: int, root: str, overrides: dict) -> dict:
     cache_path = os.path.join(out, "test_evals.json")
     cache = json.load(open(cache_path)) if os.path.exists(cache_path) else {}
     il_only = cached_eval(cache, cache_path, history[0]["snapshot"], env_id)
+    # Selection is recomputed from the curve with the current rule (every validated model is a
+    # snapshot), so a run made before a change of the rule is judged by the rule of this code.
+    from sb3_crowd.callbacks import selection_score
+
     selected, time_to_quality, cpu_to_quality, checked = None, None, None, []
     for point in history:
-        if point.get("best"):
+        if selected is None or selection_score(point) > selection_score(selected):
             selected = point
         metrics = cached_eval(cache, cache_path, selected["snapshot"], env_id)
         checked.append(dict(wall_clock=point["wall_clock"], timesteps=point["timesteps"],
@@ -79,12 +83,13 @@ def study_seed(setting: str, seed: int, root: str, overrides: dict) -> dict:
         if meets(metrics, setting):
             time_to_quality, cpu_to_quality = point["wall_clock"], point.get("cpu_time")
             break
-    final = cached_eval(cache, cache_path, os.path.join(out, "model.zip"), env_id)
-    final_linear = cached_eval(cache, cache_path, os.path.join(out, "model.zip"), env_id, lookahead="linear")
+    best = max(history, key=selection_score)["snapshot"]  # model.zip, for runs made with this rule
+    final = cached_eval(cache, cache_path, best, env_id)
+    final_linear = cached_eval(cache, cache_path, best, env_id, lookahead="linear")
     return dict(seed=seed, il_only=il_only, il_seconds=summary["pretrain_s"], il_wall_clock=history[0]["wall_clock"],
                 final=final, final_linear=final_linear, wall_clock=summary["wall_clock_s"],
                 timesteps=summary["timesteps"], episodes=summary["episodes"], time_to_quality=time_to_quality,
-                cpu_to_quality=cpu_to_quality, cpu_time=history[-1].get("cpu_time"), checked=checked, history=history, final_meets=meets(final, setting))
+                cpu_to_quality=cpu_to_quality, cpu_time=history[-1].get("cpu_time"), checked=checked, history=history, final_meets=meets(final, setting), final_model=best)
 
 
 def fmt(m: dict) -> str:

@@ -20,13 +20,20 @@ def atomic_save(model, path: str) -> None:
     os.replace(tmp, path)
 
 
+#: Model selection's exchange rate between validation success rate and discounted reward: one val
+#: case in 500 turned from a collision into a success (+0.002 success) is worth 0.01 of mean reward,
+#: about 0.3 s of mean navigation time at the paper's speeds.
+SELECTION_SUCCESS_WEIGHT = 5.0
+
+
 def selection_score(point: Dict[str, Any]) -> tuple:
-    """Model selection order: validation success rate first, then discounted reward.
+    """Model selection order: ``SELECTION_SUCCESS_WEIGHT * success rate + reward`` (validation), then reward.
 
     Reward alone favours fast robots that collide now and then; the paper's rows (and a user)
-    care first about never colliding, then about time.
+    care first about never colliding, then about time. Success alone, to the last case, lets one
+    val case (0.998 against 0.996) outweigh a slow robot (11.5 s against 10.5 s mean time).
     """
-    return (point["success_rate"], point["reward"])
+    return (SELECTION_SUCCESS_WEIGHT * point["success_rate"] + point["reward"], point["reward"])
 
 
 class ValidationCallback(BaseCallback):
@@ -37,7 +44,7 @@ class ValidationCallback(BaseCallback):
     ``val/wall_clock`` (s since training started; ``cpu_time`` is the process's CPU seconds, the
     wall-clock a dedicated core would have taken for a single-threaded run), appends each point to
     ``<save_dir>/validation.jsonl`` (the learning curve), and saves the best model so far (by
-    :func:`selection_score`: success rate, then reward) to ``<save_dir>/model.zip``. Validation uses the val split only, never the test cases.
+    :func:`selection_score`: 5 × success rate + reward) to ``<save_dir>/model.zip``. Validation uses the val split only, never the test cases.
     """
 
     def __init__(self, env_id: Any, eval_freq: int = 20_000, n_cases: int = 300,

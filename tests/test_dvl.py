@@ -268,3 +268,17 @@ def test_load_model_errors_name_the_file(tmp_path):
     with pytest.raises(ValueError, match="foreign.zip.*not a Stable-Baselines3 model"):
         load_model(foreign)
     assert load_model(tmp_path / "good").num_timesteps == 0  # the .zip suffix is optional
+
+
+def test_model_selection_weighs_success_against_reward():
+    from sb3_crowd.callbacks import selection_score
+
+    def point(success, reward):
+        return dict(success_rate=success, reward=reward)
+
+    # one val case in 500 (0.998 vs 0.996) does not outweigh a much slower robot (lower reward)
+    assert selection_score(point(0.996, 0.332)) > selection_score(point(0.998, 0.309))
+    # five cases do: collisions first
+    assert selection_score(point(0.99, 0.30)) > selection_score(point(0.98, 0.34))
+    # equal success: reward decides
+    assert max([point(0.95, 0.2), point(1.0, 0.1), point(1.0, 0.3)], key=selection_score)["reward"] == 0.3
