@@ -3,7 +3,7 @@
 import pytest
 
 from sb3_crowd.evaluation import evaluate
-from sb3_crowd.models import load_model, shipped_models
+from sb3_crowd.models import load_model, resolve_model_path, shipped_models
 
 # Issue targets ("at least the paper, on every column").
 TARGETS = {
@@ -41,3 +41,44 @@ def test_eval_cli_accepts_a_shipped_name(tmp_path, capsys):
     assert set(row) == {"success_rate", "collision_rate", "timeout_rate", "nav_time", "discomfort_freq",
                         "reward", "episodes"}
     assert row["episodes"] == 10
+
+
+# -- every shipped model: named {method}-{setting}, with its training metadata ---------------------
+@pytest.mark.parametrize("name", shipped_models())
+def test_every_shipped_model_has_metadata_and_the_method_s_policy(name):
+    import json
+
+    from sb3_crowd.models import PRETRAINED_DIR
+    from sb3_crowd.reproduce import LEARNED, SETTINGS
+    from sb3_crowd.training import POLICIES
+    from sb3_crowd.vec_env import make_crowd_vec_env
+
+    method, setting = name.rsplit("-", 1)
+    assert method in LEARNED and setting in SETTINGS, name
+    meta = json.loads((PRETRAINED_DIR / f"{name}.json").read_text())
+    assert (meta["method"], meta["setting"], meta["env"]) == (method, setting, SETTINGS[setting])
+    assert meta["wall_clock_s"] > 0 and meta["timesteps"] > 0
+    model = load_model(name)
+    assert type(model.policy).__name__ == POLICIES[method], (name, type(model.policy).__name__)
+    assert model.crowd_config.robot_visible == (setting == "visible")
+    obs = make_crowd_vec_env(SETTINGS[setting], n_envs=4, seed=0).reset()  # the paper's five humans
+    actions, _ = model.predict(obs, deterministic=True)
+    assert actions.shape == (4,) and ((0 <= actions) & (actions < 81)).all()
+
+
+@pytest.mark.slow
+def test_results_json_is_what_the_shipped_models_give():
+    """``results/results.json`` (from ``sb3-crowd reproduce --use-shipped``) is reproducible."""
+    import json
+    from pathlib import Path
+
+    from sb3_crowd.reproduce import evaluate_method
+
+    table = json.loads((Path(__file__).resolve().parents[1] / "results" / "results.json").read_text())
+    for setting, rows in table.items():
+        for method, row in rows.items():
+            name = f"{method}-{setting}"
+            path = None if method == "orca" else str(resolve_model_path(name))
+            ours = evaluate_method(setting, method, path, 500, progress=False)
+            for key, value in row.items():
+                assert ours[key] == pytest.approx(value, abs=1e-9), (name, key)

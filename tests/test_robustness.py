@@ -30,6 +30,7 @@ import pytest
 
 import crowd_sim
 from crowd_sim.env import CrowdNavEnv, CrowdNavVectorEnv
+from sb3_crowd.models import shipped_models
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV_IDS = sorted(crowd_sim.ENV_IDS)
@@ -602,7 +603,7 @@ def _serialized_keys(path) -> set:
     return {k for k, v in data.items() if isinstance(v, dict) and ":serialized:" in v}
 
 
-@pytest.mark.parametrize("name", ["sarl-invisible", "sarl-visible"])
+@pytest.mark.parametrize("name", shipped_models())
 def test_shipped_models_load_without_unpickling(name, monkeypatch):
     import cloudpickle
     import torch as th
