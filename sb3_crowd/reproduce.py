@@ -27,6 +27,7 @@ import csv
 import json
 import os
 import time
+from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
@@ -255,6 +256,15 @@ def _ordering(results_s: Dict[str, Any]) -> str:
             f"(ours, by mean reward: {order}).")
 
 
+def _model_label(path: Optional[str]) -> Optional[str]:
+    """A shipped model by its name, any other by its path relative to the working directory."""
+    if path is None:
+        return None
+    from sb3_crowd.models import is_shipped
+
+    return Path(path).stem if is_shipped(path) else os.path.relpath(path)
+
+
 def write_outputs(results: Dict[str, Any], out: str, command: str, episodes: int, seconds: float) -> None:
     """``table_<setting>.md``, ``results.json``, ``results.csv`` and the bar plots."""
     with open(os.path.join(out, "results.json"), "w") as f:
@@ -268,7 +278,7 @@ def write_outputs(results: Dict[str, Any], out: str, command: str, episodes: int
             for m, entry in by_method.items():
                 for r in entry["seeds"]:
                     w.writerow([s, m, r.get("seed"), *(r[k] for k in METRICS), *(paper[m].get(k) for k in METRICS),
-                                r.get("train_seconds"), r.get("path")])
+                                r.get("train_seconds"), _model_label(r.get("path"))])
     for s, by_method in results.items():
         paper = PAPER_TABLES[s]
         cols = _columns(s)
