@@ -391,11 +391,23 @@ def test_paper_sized_orca_crowds_do_not_collide(scenario, n):
     assert counts["during"] <= 1e-4 * counts["pairs"]
 
 
-def test_too_crowded_scenes_raise_instead_of_hanging():
+def test_too_crowded_scenes_raise_instead_of_hanging(monkeypatch):
     """The reference sampler loops forever when the humans cannot be placed; here it raises."""
+    from crowd_sim import scenarios
+
+    monkeypatch.setattr(scenarios, "MAX_SAMPLING_ATTEMPTS", 20_000)  # the real limit takes ~1 min here
     config = CrowdNavConfig(scenario="circle_crossing", human_num=40)
     with pytest.raises(ValueError, match="too crowded for human_num=40"):
         sample_humans(np.random.default_rng(0), config)
+
+
+def test_dense_but_feasible_crowds_are_placed():
+    """20 humans on the 4 m circle (reproduce's ``humans20`` variant) are hard but feasible: test
+    case 66 needs ~380,000 draws in all, more than an earlier limit of 100,000 per human allowed."""
+    from crowd_sim.scenarios import reference_rng
+
+    humans = sample_humans(reference_rng("test", 66), CrowdNavConfig(human_num=20))
+    assert humans.position.shape == (20, 2) and np.isfinite(humans.position).all()
 
 
 @pytest.mark.slow

@@ -29,11 +29,12 @@ MIXED_STATIC_AREA = (4.0, 8.0)
 #: Where the reference code parks a dummy human when a static "mixed" crowd has none.
 MIXED_DUMMY_POSITION = (0.0, -10.0)
 #: Rejection-sampling attempts allowed for one human's start (or goal) before giving up: far more
-#: than any feasible scene needs (the 5,000 val/test/train reference cases of each scenario need at
-#: most 36 attempts for a whole scene), so the draws of
-#: every scene that can be sampled are unchanged, but an infeasible request (e.g. 30 humans on the
-#: default 4 m circle) raises instead of looping forever as the reference code does.
-MAX_SAMPLING_ATTEMPTS = 100_000
+#: than any feasible scene needs, so the draws of every scene that can be sampled are unchanged,
+#: but an infeasible request (e.g. 30 humans on the default 4 m circle) raises instead of looping
+#: forever as the reference code does. The 5,000 val/test/train reference cases of each scenario
+#: need at most 36 attempts for a whole 5-human scene; 20 humans on the 4 m circle (the 500 test
+#: cases: 18 s in all) need up to ~380,000 for a whole scene, which a limit of 100,000 broke.
+MAX_SAMPLING_ATTEMPTS = 2_000_000
 
 
 class RandomLike(Protocol):
