@@ -119,7 +119,7 @@ def _progress(total: int, enabled: bool):
 def _run_batch(policy, config: CrowdNavConfig, split: str, cases: np.ndarray, gamma: float,
                deterministic: bool, bar) -> List[EpisodeRecord]:
     n = len(cases)
-    venv = CrowdNavVectorEnv(num_envs=n, config=config)
+    venv = CrowdNavVectorEnv(num_envs=n, config=config, autoreset=False)  # each world runs one case
     obs, _ = venv.reset(options={"split": split, "cases": cases})
     active = np.ones(n, dtype=bool)
     ret = np.zeros(n)

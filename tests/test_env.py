@@ -546,3 +546,23 @@ def test_holonomic_discrete_headings_are_world_frame():
         a = 2 * np.pi * h / 16
         np.testing.assert_allclose(obs["robot"][2:4], [np.cos(a), np.sin(a)], atol=1e-6)
         assert obs["robot"][8] == pytest.approx(np.pi / 2)
+
+
+def test_vector_env_without_autoreset_leaves_ended_worlds_alone():
+    from gymnasium.vector import AutoresetMode
+
+    from crowd_sim.env import CrowdNavVectorEnv
+
+    venv = CrowdNavVectorEnv(num_envs=3, autoreset=False)
+    assert venv.metadata["autoreset_mode"] == AutoresetMode.DISABLED
+    assert CrowdNavVectorEnv.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP  # class default kept
+    venv.reset(options={"split": "test", "cases": [0, 1, 2]})
+    ended = np.zeros(3, dtype=bool)
+    for _ in range(200):
+        obs, _, terminated, truncated, info = venv.step(np.zeros(3, dtype=np.int64))  # stand still
+        assert "final_obs" not in info
+        ended |= terminated | truncated
+        if ended.all():
+            break
+    assert ended.all()  # the timeout ends them; no world was given a new scene
+    assert (obs["robot"][:, 0:2] == venv.world.robot_pos).all()

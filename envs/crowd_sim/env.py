@@ -237,14 +237,22 @@ class CrowdNavVectorEnv(VectorEnv):
     ``infos["_final_obs"]`` is True). ``reset(seed=s)`` seeds world i with ``s + i``;
     ``reset(options={"split": "test", "cases": [k0, k1, ...]})`` starts world i on reference
     case ``k_i`` (then each world draws the split's next cases, ``k_i + num_envs``, ...).
+
+    ``autoreset=False`` (``metadata["autoreset_mode"]`` ``DISABLED``) leaves ended worlds as they
+    are: they keep stepping until the next ``reset()`` (their rewards and events then mean
+    nothing), and no next scene is drawn. Evaluation uses it: it runs each world once, and
+    drawing unused next scenes costs time (seconds for 500 dense 20-human scenes).
     """
 
     metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.SAME_STEP, "render_fps": 4}
 
     def __init__(self, num_envs: int = 1, render_mode: Optional[str] = None,
-                 config: Optional[CrowdNavConfig] = None, **kwargs: Any):
+                 config: Optional[CrowdNavConfig] = None, autoreset: bool = True, **kwargs: Any):
         config = _resolve_config(config, kwargs, render_mode, self.metadata["render_modes"])
         self.config = config
+        self.autoreset = bool(autoreset)
+        if not self.autoreset:
+            self.metadata = dict(self.metadata, autoreset_mode=AutoresetMode.DISABLED)
         self.num_envs = int(num_envs)
         self.world = CrowdWorld(config, self.num_envs)
         self.render_mode = render_mode
@@ -316,7 +324,7 @@ class CrowdNavVectorEnv(VectorEnv):
             "min_dist": result["min_dist"], "_min_dist": np.ones(n, bool),
             "time": result["time"], "_time": np.ones(n, bool),
         }
-        if done.any():
+        if done.any() and self.autoreset:
             ended = np.flatnonzero(done)
             infos["final_obs"] = {k: v.copy() for k, v in obs.items()}
             infos["_final_obs"] = done.copy()
