@@ -376,14 +376,15 @@ def trained(algo: str, seed: int, root: str, settings: Dict[str, Any]) -> Dict[s
         record = train_sb3(algo, out, seed, settings, overrides, make)
     record.update(algo=algo, seed=seed, settings=settings, overrides=overrides,
                   total_wall_clock=time.perf_counter() - start)
-    with open(done + ".tmp", "w") as f:
-        json.dump(record, f, indent=1, default=str)
-    os.replace(done + ".tmp", done)
+    from sb3_crowd.callbacks import write_json_atomic
+
+    write_json_atomic(done, record, indent=1, default=str)
     return record
 
 
 def test_metrics(record: Dict[str, Any], episodes: int) -> Dict[str, Dict[str, Any]]:
     """Test-case metrics of the final and the validation-selected model (cached in test_evals.json)."""
+    from sb3_crowd.callbacks import write_json_atomic
     from sb3_crowd.evaluation import evaluate
 
     out = os.path.dirname(record["final_model"])
@@ -402,9 +403,7 @@ def test_metrics(record: Dict[str, Any], episodes: int) -> Dict[str, Dict[str, A
             m = evaluate(model, ENV_ID, episodes, progress=False)
             cache[key] = {k: m[k] for k in METRICS} | {"episodes": m["episodes"],
                                                       "eval_seconds": time.perf_counter() - start}
-            with open(cache_path + ".tmp", "w") as f:
-                json.dump(cache, f, indent=1)
-            os.replace(cache_path + ".tmp", cache_path)
+            write_json_atomic(cache_path, cache, indent=1)
         results[kind] = cache[key]
     return results
 

@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import json
-import os
 import platform
 import sys
 import time
@@ -236,10 +234,9 @@ def run(total_steps: int = 1_000_000, seed: int = 0, out: Optional[str] = None,
                    seconds=time.perf_counter() - start, python=sys.version.split()[0], machine=platform.machine(),
                    command=" ".join(["python", "benchmarks/fuzz_long.py"] + sys.argv[1:]) if __name__ == "__main__" else None)
     if out:
-        os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-        with open(out + ".tmp", "w") as f:
-            json.dump(summary, f, indent=2)
-        os.replace(out + ".tmp", out)
+        from sb3_crowd.callbacks import write_json_atomic
+
+        write_json_atomic(out, summary, indent=2)
     return summary
 
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import os
 import sys
 import tempfile
@@ -114,10 +113,9 @@ def run(seconds: float, *, env_id: str = "CrowdNav/CircleCrossing-v0", buffer_si
                        rss_slope_mb_per_hour=(later[-1]["rss_mb"] - base["rss_mb"]) / hours if hours > 0 else None)
     summary["command"] = " ".join(["python", "benchmarks/soak.py"] + sys.argv[1:]) if __name__ == "__main__" else None
     if out:
-        os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-        with open(out + ".tmp", "w") as f:
-            json.dump(summary, f, indent=2)
-        os.replace(out + ".tmp", out)
+        from sb3_crowd.callbacks import write_json_atomic
+
+        write_json_atomic(out, summary, indent=2)
     return summary
 
 

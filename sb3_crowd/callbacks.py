@@ -12,6 +12,15 @@ from stable_baselines3.common.callbacks import BaseCallback
 from sb3_crowd.evaluation import evaluate
 
 
+def write_json_atomic(path: str, obj: Any, **dump_kwargs: Any) -> None:
+    """``json.dump`` to ``path`` so that a kill never leaves a truncated file (write, then rename)."""
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    with open(path + ".tmp", "w") as f:
+        json.dump(obj, f, **dump_kwargs)
+    os.replace(path + ".tmp", path)
+
+
 def atomic_save(model, path: str) -> None:
     """Save an SB3 model so that a kill never leaves a truncated file (write, then rename)."""
     path = path if path.endswith(".zip") else path + ".zip"

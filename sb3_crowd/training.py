@@ -240,7 +240,7 @@ def train(algo: str = "dvl", policy: str = "sarl", env_id: str = "CrowdNav/Circl
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecMonitor
 
-    from sb3_crowd.callbacks import CheckpointCallback, ValidationCallback, recover_checkpoint
+    from sb3_crowd.callbacks import CheckpointCallback, ValidationCallback, recover_checkpoint, write_json_atomic
     from sb3_crowd.dvl import DVL
     from sb3_crowd.vec_env import make_crowd_vec_env
 
@@ -306,9 +306,7 @@ def train(algo: str = "dvl", policy: str = "sarl", env_id: str = "CrowdNav/Circl
         "best_val_reward": callbacks[0].best_reward, "model": os.path.join(out, "model.zip"),
         "history": history,
     }
-    with open(summary_path + ".tmp", "w") as f:  # write, then rename: a kill never truncates it
-        json.dump(summary, f, indent=2)
-    os.replace(summary_path + ".tmp", summary_path)
+    write_json_atomic(summary_path, summary, indent=2)  # a kill never truncates it
     env.close()
     return summary
 
