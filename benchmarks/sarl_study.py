@@ -55,14 +55,14 @@ def cached_eval(cache: dict, cache_path: str, model_path: str, env_id: str, **ov
     return cache[key]
 
 
-def study_seed(setting: str, seed: int, root: str, overrides: dict) -> dict:
+def study_seed(setting: str, seed: int, root: str, overrides: dict, threads: int = 1) -> dict:
     from sb3_crowd.training import train
 
     env_id = ENV_IDS[setting]
     out = os.path.join(root, f"{setting}_s{seed}")
     summary_path = os.path.join(out, "summary.json")
     if not os.path.exists(summary_path):  # written when a run ends; a killed run resumes
-        train("dvl", "sarl", env_id, out, seed=seed, threads=1, progress_bar=False, snapshots=True,
+        train("dvl", "sarl", env_id, out, seed=seed, threads=threads, progress_bar=False, snapshots=True,
               overrides=overrides, verbose=1)
     summary = json.load(open(summary_path))
     history = summary["history"]
@@ -98,7 +98,17 @@ def fmt(m: dict) -> str:
             f"{m['reward']:.4f}")
 
 
-def write_report(setting: str, rows: list, command: str, results_dir: str, note: str = "") -> None:
+def machine_sentence(threads: int) -> str:
+    if threads == 1:
+        return ("Machine: 2 shared CPU cores, torch single-threaded (one training process per core). "
+                "CPU time is the training process's CPU seconds over the same span: the process is single-threaded, "
+                "so it is the wall-clock the run takes on a core of its own, whatever else shares the machine.")
+    return (f"Machine: 2 CPU cores, torch with {threads} threads, one training run at a time (the seeds one after "
+            "another, each with the machine to itself; its test evaluations run after its timed run). "
+            "CPU time is the training process's CPU seconds over the same span (summed over threads).")
+
+
+def write_report(setting: str, rows: list, command: str, results_dir: str, note: str = "", threads: int = 1) -> None:
     path = os.path.join(results_dir, f"sarl_{setting}")
     with open(path + ".json", "w") as f:
         json.dump(dict(setting=setting, env=ENV_IDS[setting], targets=TARGETS[setting], command=command,
@@ -106,10 +116,8 @@ def write_report(setting: str, rows: list, command: str, results_dir: str, note:
     head = "| seed | model | success | collision | time (s) | discomfort | reward | wall-clock (s) |\n|---|---|---|---|---|---|---|---|"
     lines = [f"# SARL, {setting} setting ({ENV_IDS[setting]}), 500 reference test cases", "",
              f"Command: `{command}`", "",
-             "Machine: 2 shared CPU cores, one training process per core, torch single-threaded. "
-             "Wall-clock counts from the start of `learn()`: imitation pretraining and validation included. "
-             "CPU time is the training process's CPU seconds over the same span: the process is single-threaded, "
-             "so it is the wall-clock the run takes on a core of its own, whatever else shares the machine." +
+             machine_sentence(threads) + " Wall-clock counts from the start of `learn()`: imitation pretraining "
+             "and validation included." +
              (f" {note}" if note else ""), "",
              "Target (issue): " + ", ".join(f"{k} {op} {v}" for k, (op, v) in TARGETS[setting].items()), "",
              "## Imitation only vs imitation + RL (same seeds)", "", head]
@@ -164,6 +172,9 @@ def main(argv=None) -> int:
     parser.add_argument("--root", default="runs/study")
     parser.add_argument("--results", default="results")
     parser.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch threads per training run (1: run seeds side by side, one per core; 2: one run "
+                             "with the whole 2-core machine)")
     parser.add_argument("--note", default="", help="a sentence on the machine's load, for the report")
     args = parser.parse_args(argv)
     from sb3_crowd.cli import _parse_kv
@@ -172,10 +183,12 @@ def main(argv=None) -> int:
     command = f"python benchmarks/sarl_study.py --setting {args.setting} --seeds {' '.join(map(str, args.seeds))}"
     if args.hyperparams:
         command += " --hyperparams " + " ".join(args.hyperparams)
+    if args.threads != 1:
+        command += f" --threads {args.threads}"
     rows = []
     for seed in args.seeds:
-        rows.append(study_seed(args.setting, seed, args.root, overrides))
-        write_report(args.setting, rows, command, args.results, args.note)
+        rows.append(study_seed(args.setting, seed, args.root, overrides, args.threads))
+        write_report(args.setting, rows, command, args.results, args.note, args.threads)
         print(f"seed {seed}: time to quality {rows[-1]['time_to_quality']}, final {rows[-1]['final']}", flush=True)
     return 0
 

@@ -33,7 +33,7 @@ def mlp(input_dim: int, dims: Sequence[int], last_relu: bool = False) -> nn.Sequ
     for i, d in enumerate(dims):
         layers.append(nn.Linear(input_dim, d))
         if i < len(dims) - 1 or last_relu:
-            layers.append(nn.ReLU())
+            layers.append(nn.ReLU(inplace=True))  # in place: no extra activation copy
         input_dim = d
     return nn.Sequential(*layers)
 
@@ -97,13 +97,26 @@ class SARLExtractor(BaseFeaturesExtractor):
         e = self.embedding(state)  # [b, h, 100]
         h = self.interaction(e)  # [b, h, 50]
         m = mask[..., None].to(e.dtype)
-        mean_e = (e * m).sum(dim=1, keepdim=True) / m.sum(dim=1, keepdim=True).clamp(min=1.0)
-        scores = self.attention(th.cat([e, mean_e.expand_as(e)], dim=2)).squeeze(2)  # [b, h]
+        mean_e = (e * m).sum(dim=1, keepdim=True) / m.sum(dim=1, keepdim=True).clamp(min=1.0)  # [b, 1, 100]
+        scores = self.attention_scores(e, mean_e)  # [b, h]
         scores = scores.masked_fill(~mask, float("-inf"))
         weights = th.softmax(scores, dim=1)
         weights = th.where(mask, weights, th.zeros_like(weights))  # no human at all: c = 0
         self.attention_weights = weights.detach()
         return (weights[..., None] * h).sum(dim=1)
+
+    def attention_scores(self, e: th.Tensor, mean_e: th.Tensor) -> th.Tensor:
+        """ψ_α([e_i, mean e]) ``[b, h]`` for ``e`` ``[b, h, d]`` and ``mean_e`` ``[b, 1, d]``.
+
+        ψ_α's first layer W [e_i, ē] + b is computed as W_e e_i + (W_ē ē + b), the two halves of
+        the same weight: ē's share once per observation instead of once per human, and no
+        concatenated ``[b, h, 2d]`` copy (the same parameters and function as the concatenation).
+        """
+        first, rest = self.attention[0], self.attention[1:]
+        d = e.shape[-1]
+        hidden = nn.functional.linear(e, first.weight[:, :d])
+        hidden += nn.functional.linear(mean_e, first.weight[:, d:], first.bias)
+        return rest(hidden).squeeze(-1)
 
 
 class LMSARLExtractor(SARLExtractor):
