@@ -21,8 +21,8 @@ every run; for DVL it replaces ``train()``'s own validation callback for the dur
   is reported);
 - model selection is the same for all: validation on the first ``--val-cases`` (500) cases of the
   val split at the start and ``--validations`` (16) times over the budget (equally spaced on the
-  training clock, the last when ``learn()`` stops), keeping the best by ``selection_score`` (5 ×
-  success rate + reward), as
+  training clock, the last when ``learn()`` stops), keeping the best by ``selection_score`` (reward
+  among val success >= 0.99, else 5 × success rate + reward), as
   ``train()`` does for DVL over its steps. Validation
   is model selection, not training: the clock is paused while it runs (DVL's 81-action lookahead
   makes its validation ~10x dearer than a PPO/DQN forward pass); its seconds are reported;

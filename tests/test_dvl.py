@@ -60,6 +60,21 @@ def test_extractor_rejects_non_crowd_space():
         SARLExtractor(gym.spaces.Box(-1, 1, (3,)))
 
 
+def test_attention_scores_are_psi_alpha_of_the_concatenation():
+    """ψ_α's first layer is computed in two halves; it must be ψ_α([e_i, mean e]) of the paper."""
+    env = CrowdNavEnv(human_num=5, max_humans=5)
+    th.manual_seed(1)
+    ext = SARLExtractor(env.observation_space)
+    e = th.rand(7, 5, 100)
+    mean_e = e.mean(dim=1, keepdim=True)
+    reference = ext.attention(th.cat([e, mean_e.expand_as(e)], dim=2)).squeeze(2)
+    th.testing.assert_close(ext.attention_scores(e, mean_e), reference, rtol=1e-5, atol=1e-6)
+    # ... and gradients reach both halves of the first layer's weight.
+    ext.attention_scores(e, mean_e).sum().backward()
+    grad = ext.attention[0].weight.grad
+    assert grad[:, :100].abs().sum() > 0 and grad[:, 100:].abs().sum() > 0
+
+
 @pytest.mark.parametrize("algo", ["PPO", "DQN"])
 def test_extractor_works_under_ppo_and_dqn(algo):
     import stable_baselines3 as sb3
@@ -271,14 +286,18 @@ def test_load_model_errors_name_the_file(tmp_path):
 
 
 def test_model_selection_weighs_success_against_reward():
-    from sb3_crowd.callbacks import selection_score
+    from sb3_crowd.callbacks import ValidationCallback, selection_score
 
     def point(success, reward):
         return dict(success_rate=success, reward=reward)
 
-    # one val case in 500 (0.998 vs 0.996) does not outweigh a much slower robot (lower reward)
-    assert selection_score(point(0.996, 0.332)) > selection_score(point(0.998, 0.309))
-    # five cases do: collisions first
-    assert selection_score(point(0.99, 0.30)) > selection_score(point(0.98, 0.34))
-    # equal success: reward decides
-    assert max([point(0.95, 0.2), point(1.0, 0.1), point(1.0, 0.3)], key=selection_score)["reward"] == 0.3
+    # at or above the 0.99 line, reward decides (a val case or two does not outweigh a slower robot)
+    assert selection_score(point(0.992, 0.344)) > selection_score(point(0.998, 0.328))
+    assert selection_score(point(0.996, 0.332)) > selection_score(point(1.0, 0.331))
+    # any model at the line beats every model below it, however fast
+    assert selection_score(point(0.99, 0.30)) > selection_score(point(0.988, 0.36))
+    # below the line: five val cases outweigh 0.04 of reward, one case does not outweigh 0.02
+    assert selection_score(point(0.98, 0.30)) > selection_score(point(0.97, 0.34))
+    assert selection_score(point(0.96, 0.332)) > selection_score(point(0.962, 0.309))
+    assert max([point(0.95, 0.2), point(1.0, 0.1), point(0.99, 0.3)], key=selection_score)["reward"] == 0.3
+    assert ValidationCallback("CrowdNav/CircleCrossing-v0").best_score < selection_score(point(0.0, -1.0))
