@@ -58,6 +58,7 @@ def main(argv=None) -> int:
     parser.add_argument("--model", default="sarl-invisible", help="model path or shipped name")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--episodes", type=int, default=500, help="validation cases")
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch thread counts to measure")
     parser.add_argument("--results", default="results")
     args = parser.parse_args(argv)
 
@@ -81,7 +82,7 @@ def main(argv=None) -> int:
     variants = {"concatenated": concatenated, "split": lambda p: contextlib.nullcontext()}
     times = {}
     metrics = {}
-    for threads in (1, 2):
+    for threads in args.threads:
         th.set_num_threads(threads)
         for rep in range(args.repeats):
             for name, ctx in variants.items():
@@ -103,12 +104,12 @@ def main(argv=None) -> int:
 
     rows = []
     for what, unit, scale in (("batch", "ms", 1e3), ("validation", "s", 1.0)):
-        base = med((what, "concatenated", 1))
-        for threads in (1, 2):
+        base = med((what, "concatenated", args.threads[0]))
+        for threads in args.threads:
             for name in variants:
                 t = med((what, name, threads))
                 rows.append(dict(what=what, variant=name, threads=threads, median=t * scale, unit=unit,
-                                 speedup_vs_concatenated_1_thread=base / t))
+                                 speedup_vs_concatenated_first_threads=base / t))
     same = all(abs(metrics["split"][k] - metrics["concatenated"][k]) < 1e-6 for k in metrics["split"])
     result = dict(command="python benchmarks/bench_forward.py " + " ".join(argv or sys.argv[1:]), model=args.model,
                   torch=th.__version__, machine=platform.processor() or platform.machine(), cpus=os.cpu_count(),
@@ -120,12 +121,12 @@ def main(argv=None) -> int:
              f"Command: `{result['command']}` (model `{args.model}`; medians of {args.repeats} alternating repetitions)", "",
              "`concatenated`: ψ_α on [e_i, mean e] (the earlier code). `split`: ψ_α's first layer as W_e e_i + (W_ē ē + b), "
              "in-place ReLUs (the current code). Same parameters, same function.", "",
-             "| what | variant | torch threads | median | speed-up vs concatenated, 1 thread |", "|---|---|---|---|---|"]
+             f"| what | variant | torch threads | median | speed-up vs concatenated, {args.threads[0]} thread(s) |", "|---|---|---|---|---|"]
     for r in rows:
         what = ("one lookahead batch (32 obs x 81 actions x 5 humans)" if r["what"] == "batch"
                 else f"one validation ({args.episodes} val cases)")
         lines.append(f"| {what} | {r['variant']} | {r['threads']} | {r['median']:.1f} {r['unit']} | "
-                     f"{r['speedup_vs_concatenated_1_thread']:.2f}x |")
+                     f"{r['speedup_vs_concatenated_first_threads']:.2f}x |")
     lines += ["", f"Validation metrics identical between the variants (to 1e-6): {same} "
               f"({metrics['split']}).", ""]
     with open(os.path.join(args.results, "forward_benchmark.md"), "w") as f:

@@ -108,8 +108,10 @@ def machine_sentence(threads: int) -> str:
             "CPU time is the training process's CPU seconds over the same span (summed over threads).")
 
 
-def write_report(setting: str, rows: list, command: str, results_dir: str, note: str = "", threads: int = 1) -> None:
-    path = os.path.join(results_dir, f"sarl_{setting}")
+def write_report(setting: str, rows: list, command: str, results_dir: str, note: str = "", threads: int = 1,
+                 tag: str = "") -> None:
+    name = f"sarl_{setting}{tag}"
+    path = os.path.join(results_dir, name)
     with open(path + ".json", "w") as f:
         json.dump(dict(setting=setting, env=ENV_IDS[setting], targets=TARGETS[setting], command=command,
                        seeds=rows), f, indent=1)
@@ -134,7 +136,7 @@ def write_report(setting: str, rows: list, command: str, results_dir: str, note:
         cpu = f"{r['cpu_to_quality']:.0f}" if r.get("cpu_to_quality") is not None else "–"
         run_cpu = f"{r['cpu_time']:.0f}" if r.get("cpu_time") is not None else "–"
         lines.append(f"| {r['seed']} | {ttq} | {cpu} | {steps} | {r['final_meets']} | {r['wall_clock']:.0f} | {run_cpu} | {r['episodes']} |")
-    lines += ["", f"Learning curves (validation success and reward on the 500 val cases used for selection): `sarl_{setting}_curve.png`.", ""]
+    lines += ["", f"Learning curves (validation success and reward on the 500 val cases used for selection): `{name}_curve.png`.", ""]
     with open(path + ".md", "w") as f:
         f.write("\n".join(lines))
     plot_curves(rows, setting, path + "_curve.png")
@@ -175,6 +177,7 @@ def main(argv=None) -> int:
     parser.add_argument("--threads", type=int, default=1,
                         help="torch threads per training run (1: run seeds side by side, one per core; 2: one run "
                              "with the whole 2-core machine)")
+    parser.add_argument("--tag", default="", help="suffix of the report's file names (sarl_<setting><tag>.md)")
     parser.add_argument("--note", default="", help="a sentence on the machine's load, for the report")
     args = parser.parse_args(argv)
     from sb3_crowd.cli import _parse_kv
@@ -183,12 +186,13 @@ def main(argv=None) -> int:
     command = f"python benchmarks/sarl_study.py --setting {args.setting} --seeds {' '.join(map(str, args.seeds))}"
     if args.hyperparams:
         command += " --hyperparams " + " ".join(args.hyperparams)
+    command += f" --root {args.root}"
     if args.threads != 1:
         command += f" --threads {args.threads}"
     rows = []
     for seed in args.seeds:
         rows.append(study_seed(args.setting, seed, args.root, overrides, args.threads))
-        write_report(args.setting, rows, command, args.results, args.note, args.threads)
+        write_report(args.setting, rows, command, args.results, args.note, args.threads, args.tag)
         print(f"seed {seed}: time to quality {rows[-1]['time_to_quality']}, final {rows[-1]['final']}", flush=True)
     return 0
 

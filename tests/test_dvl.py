@@ -69,10 +69,20 @@ def test_attention_scores_are_psi_alpha_of_the_concatenation():
     mean_e = e.mean(dim=1, keepdim=True)
     reference = ext.attention(th.cat([e, mean_e.expand_as(e)], dim=2)).squeeze(2)
     th.testing.assert_close(ext.attention_scores(e, mean_e), reference, rtol=1e-5, atol=1e-6)
-    # ... and gradients reach both halves of the first layer's weight.
-    ext.attention_scores(e, mean_e).sum().backward()
-    grad = ext.attention[0].weight.grad
-    assert grad[:, :100].abs().sum() > 0 and grad[:, 100:].abs().sum() > 0
+    # ... with the same gradients for every parameter (the in-place ReLUs included)
+    obs = {k: th.as_tensor(np.stack([env.reset(seed=i)[0][k] for i in range(16)])) for k in env.observation_space.spaces}
+    ext(obs).sum().backward()
+    grads = {n: p.grad.clone() for n, p in ext.named_parameters()}
+    ext.zero_grad()
+    reference_ext = SARLExtractor(env.observation_space)
+    reference_ext.load_state_dict(ext.state_dict())
+    for m in reference_ext.modules():
+        if isinstance(m, th.nn.ReLU):
+            m.inplace = False
+    reference_ext.attention_scores = lambda e, m: reference_ext.attention(th.cat([e, m.expand_as(e)], dim=2)).squeeze(2)
+    reference_ext(obs).sum().backward()
+    for n, p in reference_ext.named_parameters():
+        th.testing.assert_close(grads[n], p.grad, rtol=1e-4, atol=1e-4, msg=n)
 
 
 @pytest.mark.parametrize("algo", ["PPO", "DQN"])
