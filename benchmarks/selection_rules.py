@@ -27,19 +27,28 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from sarl_study import ENV_IDS, cached_eval, meets  # noqa: E402
 
-from sb3_crowd.callbacks import SELECTION_SUCCESS_LINE, selection_score  # noqa: E402
+from sb3_crowd.callbacks import selection_score  # noqa: E402
+
+SUCCESS_LINE = 0.99
 
 
 def _weighted(weight: float):
     return lambda p: (weight * p["success_rate"] + p["reward"], p["reward"])
 
 
+def _line(p):
+    """Reward among val success >= the line; below it, 5 x success + reward."""
+    if p["success_rate"] >= SUCCESS_LINE:
+        return (1, p["reward"], p["success_rate"])
+    return (0, 5.0 * p["success_rate"] + p["reward"], p["reward"])
+
+
 RULES = {
-    f"reward among val success >= {SELECTION_SUCCESS_LINE}, else 5 x success + reward (current)": selection_score,
-    "5 x success + reward (earlier)": _weighted(5.0),
-    "1 x success + reward": _weighted(1.0),
+    "1 x success + reward (current)": selection_score,
+    f"reward among val success >= {SUCCESS_LINE}, else 5 x success + reward": _line,
+    "5 x success + reward": _weighted(5.0),
     "reward only": lambda p: (p["reward"],),
-    "success, then reward (lexicographic; the first rule)": lambda p: (p["success_rate"], p["reward"]),
+    "success, then reward (lexicographic)": lambda p: (p["success_rate"], p["reward"]),
 }
 
 

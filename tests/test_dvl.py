@@ -301,13 +301,11 @@ def test_model_selection_weighs_success_against_reward():
     def point(success, reward):
         return dict(success_rate=success, reward=reward)
 
-    # at or above the 0.99 line, reward decides (a val case or two does not outweigh a slower robot)
+    # a val case or two (1.000 vs 0.996) does not outweigh a robot 0.2-0.3 s slower (lower reward)
     assert selection_score(point(0.992, 0.344)) > selection_score(point(0.998, 0.328))
-    assert selection_score(point(0.996, 0.332)) > selection_score(point(1.0, 0.331))
-    # any model at the line beats every model below it, however fast
-    assert selection_score(point(0.99, 0.30)) > selection_score(point(0.988, 0.36))
-    # below the line: five val cases outweigh 0.04 of reward, one case does not outweigh 0.02
-    assert selection_score(point(0.98, 0.30)) > selection_score(point(0.97, 0.34))
-    assert selection_score(point(0.96, 0.332)) > selection_score(point(0.962, 0.309))
-    assert max([point(0.95, 0.2), point(1.0, 0.1), point(0.99, 0.3)], key=selection_score)["reward"] == 0.3
+    assert selection_score(point(0.996, 0.340)) > selection_score(point(1.0, 0.333))
+    # ... but many cases do: collisions are not bought with speed
+    assert selection_score(point(0.99, 0.33)) > selection_score(point(0.97, 0.345))
+    # equal success: reward decides
+    assert max([point(0.95, 0.2), point(1.0, 0.1), point(1.0, 0.3)], key=selection_score)["reward"] == 0.3
     assert ValidationCallback("CrowdNav/CircleCrossing-v0").best_score < selection_score(point(0.0, -1.0))
