@@ -10,7 +10,7 @@ CrowdNav/CircleCrossing-v0: &fast
   n_timesteps: !!float 1.2e5
   n_envs: 32
   learning_rate: 'lin_1e-3'     # linear decay to 0 over training (rl-zoo3 notation)
-  buffer_size: 100000
+  buffer_size: 200000           # holds the ~40k demonstrations and all 120k RL steps: none is overwritten
   batch_size: 256
   gamma: 0.9
   train_freq: 1
@@ -18,7 +18,7 @@ CrowdNav/CircleCrossing-v0: &fast
   target_update_interval: 4000
   exploration_fraction: 0.3
   exploration_initial_eps: 0.3  # the paper's 0.5 slows the robot early on; see README
-  exploration_final_eps: 0.1
+  exploration_final_eps: 0.05   # V learns the epsilon-greedy robot's value; 0.1 made it slow (README)
   optimizer: 'adam'
   il_episodes: 1000
   il_epochs: 10

@@ -11,7 +11,7 @@ CrowdNav/CircleCrossing-v0: &dvl_lm_sarl
   n_timesteps: 120000.0
   n_envs: 32
   learning_rate: lin_1e-3
-  buffer_size: 100000
+  buffer_size: 200000
   batch_size: 256
   gamma: 0.9
   train_freq: 1
@@ -19,7 +19,7 @@ CrowdNav/CircleCrossing-v0: &dvl_lm_sarl
   target_update_interval: 4000
   exploration_fraction: 0.3
   exploration_initial_eps: 0.3
-  exploration_final_eps: 0.1
+  exploration_final_eps: 0.05
   optimizer: adam
   il_episodes: 1000
   il_epochs: 10
