@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -106,6 +107,13 @@ class ValidationCallback(BaseCallback):
     def validate(self) -> Dict[str, Any]:
         self._last_eval = self.num_timesteps
         began = time.perf_counter()
+        # A DVL model with averaging_tau is validated (and saved) as its averaged value network.
+        averaged = getattr(self.model, "averaged_value_net", contextlib.nullcontext)
+        with averaged():
+            self._validate(began)
+        return self.history[-1]
+
+    def _validate(self, began: float) -> None:
         metrics = evaluate(self.model, self.env_id, self.n_cases, split="val", progress=False, **self.env_overrides)
         point = {k: metrics[k] for k in ("success_rate", "collision_rate", "timeout_rate", "nav_time", "reward")}
         point.update(timesteps=int(self.num_timesteps), wall_clock=time.perf_counter() - self._start,
@@ -137,7 +145,6 @@ class ValidationCallback(BaseCallback):
             print(f"[val {self.num_timesteps:>8d} steps, {point['wall_clock']:6.0f} s] success "
                   f"{point['success_rate']:.3f} collision {point['collision_rate']:.3f} time {nav} "
                   f"reward {point['reward']:.4f}{'  *best*' if improved else ''}", flush=True)
-        return point
 
 
 def _read_jsonl(path: str) -> List[Dict[str, Any]]:

@@ -309,3 +309,47 @@ def test_model_selection_weighs_success_against_reward():
     # equal success: reward decides
     assert max([point(0.95, 0.2), point(1.0, 0.1), point(1.0, 0.3)], key=selection_score)["reward"] == 0.3
     assert ValidationCallback("CrowdNav/CircleCrossing-v0").best_score < selection_score(point(0.0, -1.0))
+
+
+# -- averaged value network ----------------------------------------------------------------------
+def _params(net):
+    return [p.detach().clone() for p in net.parameters()]
+
+
+def test_averaged_value_net_is_a_polyak_average_that_validation_saves(tmp_path):
+    from sb3_crowd.callbacks import ValidationCallback
+
+    tau = 0.25
+    model = tiny_model(averaging_tau=tau, learning_starts=0, batch_size=16)
+    policy = model.policy
+    model.learn(8)  # sets up the buffer and the logger
+    before = _params(policy.value_net_average)
+    online_before = _params(policy.value_net)
+    model.train(gradient_steps=1, batch_size=16)
+    online = _params(policy.value_net)
+    assert any(not th.equal(a, b) for a, b in zip(online, online_before))
+    for avg, old, new in zip(policy.value_net_average.parameters(), before, online):
+        th.testing.assert_close(avg.detach(), (1 - tau) * old + tau * new)
+
+    average = _params(policy.value_net_average)
+    assert any(not th.equal(a, b) for a, b in zip(average, online))
+    with model.averaged_value_net():
+        assert all(th.equal(p, a) for p, a in zip(policy.value_net.parameters(), average))
+    assert all(th.equal(p, o) for p, o in zip(policy.value_net.parameters(), online))  # restored exactly
+
+    callback = ValidationCallback(ENV_ID, eval_freq=10**9, n_cases=4, save_dir=str(tmp_path))
+    callback.init_callback(model)
+    callback.validate()
+    assert all(th.equal(p, o) for p, o in zip(policy.value_net.parameters(), online))
+    selected = DVL.load(tmp_path / "model.zip", device="cpu")
+    assert all(th.equal(p, a) for p, a in zip(selected.policy.value_net.parameters(), average))
+    assert selected.averaging_tau == tau
+
+
+def test_averaging_off_by_default_and_checked():
+    model = tiny_model()
+    assert not hasattr(model.policy, "value_net_average")
+    with model.averaged_value_net():  # a no-op without an average
+        pass
+    with pytest.raises(ValueError, match="averaging_tau"):
+        tiny_model(averaging_tau=1.5)

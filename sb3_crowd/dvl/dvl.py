@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
-from typing import Any, ClassVar, Dict, Optional, Type, TypeVar
+from typing import Any, ClassVar, Dict, Iterator, Optional, Type, TypeVar
 
 import numpy as np
 import torch as th
@@ -55,6 +56,10 @@ class DVL(OffPolicyAlgorithm):
     :param optimizer: ``"adam"`` or ``"sgd"`` (momentum 0.9, the authors' code); used for
         both imitation and RL unless ``policy_kwargs`` sets ``optimizer_class``.
     :param max_grad_norm: gradient clipping.
+    :param averaging_tau: with a value, the model also keeps a Polyak average of the value
+        network, V̄ ← (1 - τ) V̄ + τ V after every gradient step, and validation evaluates and
+        saves that average (:meth:`averaged_value_net`); training still acts with V. ``None``
+        (default): no average.
     :param il_episodes: ORCA demonstrations before RL (0: none).
     :param il_epochs: epochs of value regression on them.
     :param il_learning_rate: learning rate of that regression.
@@ -91,6 +96,7 @@ class DVL(OffPolicyAlgorithm):
         exploration_final_eps: float = 0.1,
         optimizer: str = "adam",
         max_grad_norm: float = 10.0,
+        averaging_tau: Optional[float] = None,
         il_episodes: int = 1000,
         il_epochs: int = 20,
         il_learning_rate: float = 1e-3,
@@ -106,6 +112,8 @@ class DVL(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
+        if averaging_tau is not None and not 0.0 < float(averaging_tau) <= 1.0:
+            raise ValueError(f"averaging_tau must be in (0, 1] or None, got {averaging_tau}")
         if optimizer not in OPTIMIZERS:
             raise ValueError(f"optimizer must be one of {sorted(OPTIMIZERS)}, got {optimizer!r}")
         for name, value in (("il_episodes", il_episodes), ("il_epochs", il_epochs)):
@@ -125,6 +133,7 @@ class DVL(OffPolicyAlgorithm):
         self.target_update_interval = int(target_update_interval)
         self.optimizer = optimizer
         self.max_grad_norm = max_grad_norm
+        self.averaging_tau = None if averaging_tau is None else float(averaging_tau)
         self.il_episodes = int(il_episodes)
         self.il_epochs = int(il_epochs)
         self.il_learning_rate = float(il_learning_rate)
@@ -147,6 +156,10 @@ class DVL(OffPolicyAlgorithm):
             self.policy_kwargs["optimizer_class"] = cls
             self.policy_kwargs["optimizer_kwargs"] = {**kwargs, **self.policy_kwargs.get("optimizer_kwargs", {})}
         super()._setup_model()
+        if self.averaging_tau is not None:  # part of the policy's state dict: saved and loaded with it
+            self.policy.value_net_average = self.policy.make_value_net().to(self.device)
+            self.policy.value_net_average.load_state_dict(self.policy.value_net.state_dict())
+            self.policy.value_net_average.set_training_mode(False)
         self.exploration_schedule = LinearSchedule(
             self.exploration_initial_eps, self.exploration_final_eps, self.exploration_fraction
         )
@@ -213,6 +226,9 @@ class DVL(OffPolicyAlgorithm):
             loss.backward()
             th.nn.utils.clip_grad_norm_(self.policy.value_net.parameters(), self.max_grad_norm)
             self.policy.optimizer.step()
+            if self.averaging_tau is not None:
+                polyak_update(self.policy.value_net.parameters(), self.policy.value_net_average.parameters(),
+                              self.averaging_tau)
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/loss", float(np.mean(losses)))
@@ -267,6 +283,8 @@ class DVL(OffPolicyAlgorithm):
                 total += loss.item() * len(idx)
             loss_value = total / n
         policy.value_net_target.load_state_dict(policy.value_net.state_dict())
+        if self.averaging_tau is not None:  # the average starts from the imitation model
+            policy.value_net_average.load_state_dict(policy.value_net.state_dict())
         policy.set_training_mode(False)
         if seed_buffer and self.replay_buffer is not None:
             self._seed_replay_buffer(demos)
@@ -323,6 +341,25 @@ class DVL(OffPolicyAlgorithm):
                                  progress_bar=progress_bar)
         finally:
             self.wall_clock["learn"] += time.perf_counter() - start
+
+    @contextlib.contextmanager
+    def averaged_value_net(self) -> Iterator["DVL"]:
+        """Within the block, the policy's value network holds the Polyak average V̄.
+
+        Acting, evaluating and saving inside it use V̄ (a model saved there loads as the average,
+        with no special code); on exit the online weights are restored exactly. Without
+        ``averaging_tau`` it changes nothing.
+        """
+        average = getattr(self.policy, "value_net_average", None)
+        if average is None:
+            yield self
+            return
+        online = {k: v.detach().clone() for k, v in self.policy.value_net.state_dict().items()}
+        self.policy.value_net.load_state_dict(average.state_dict())
+        try:
+            yield self
+        finally:
+            self.policy.value_net.load_state_dict(online)
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer"], []
