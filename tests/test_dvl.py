@@ -353,3 +353,13 @@ def test_averaging_off_by_default_and_checked():
         pass
     with pytest.raises(ValueError, match="averaging_tau"):
         tiny_model(averaging_tau=1.5)
+
+
+def test_averaging_does_not_change_training():
+    """The average is only read at validation: the online network learns exactly as without it."""
+    def trained(tau):  # one after the other: the seed sets the global RNGs that learn() draws from
+        return tiny_model(averaging_tau=tau, il_episodes=4, il_epochs=1, learning_starts=0, batch_size=16).learn(64)
+
+    plain, averaged = trained(None), trained(0.1)
+    assert all(th.equal(a, b) for a, b in zip(plain.policy.value_net.parameters(),
+                                              averaged.policy.value_net.parameters()))

@@ -157,7 +157,8 @@ class DVL(OffPolicyAlgorithm):
             self.policy_kwargs["optimizer_kwargs"] = {**kwargs, **self.policy_kwargs.get("optimizer_kwargs", {})}
         super()._setup_model()
         if self.averaging_tau is not None:  # part of the policy's state dict: saved and loaded with it
-            self.policy.value_net_average = self.policy.make_value_net().to(self.device)
+            with th.random.fork_rng(devices=[]):  # its throwaway init leaves the seeded RNG stream as it was
+                self.policy.value_net_average = self.policy.make_value_net().to(self.device)
             self.policy.value_net_average.load_state_dict(self.policy.value_net.state_dict())
             self.policy.value_net_average.set_training_mode(False)
         self.exploration_schedule = LinearSchedule(
