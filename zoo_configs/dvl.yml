@@ -20,6 +20,7 @@ CrowdNav/CircleCrossing-v0: &fast
   exploration_initial_eps: 0.3  # the paper's 0.5 slows the robot early on; see README
   exploration_final_eps: 0.05   # V learns the epsilon-greedy robot's value; 0.1 made it slow (README)
   optimizer: 'adam'
+  averaging_tau: 0.005          # validate and ship a Polyak average of V (~200 updates): smoother than V itself
   il_episodes: 1000
   il_epochs: 10
   il_learning_rate: !!float 1e-3

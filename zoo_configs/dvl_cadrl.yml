@@ -24,6 +24,7 @@ CrowdNav/CircleCrossing-v0: &dvl_cadrl
   exploration_initial_eps: 0.3
   exploration_final_eps: 0.05
   optimizer: adam
+  averaging_tau: 0.005
   il_episodes: 1000
   il_epochs: 10
   il_learning_rate: 0.001
