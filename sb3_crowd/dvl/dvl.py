@@ -36,7 +36,9 @@ class DVL(OffPolicyAlgorithm):
     ``il_episodes`` ORCA-robot demonstrations, V regressed on their discounted returns, and the
     demonstrations seed the replay buffer.
 
-    Defaults are the fast recipe (see ``zoo_configs/dvl.yml`` for it and the paper's recipe).
+    Defaults follow SPEC.md's recipe (γ 0.9, lr 0.001, batch 100, buffer 100k, ε 0.5 → 0.1);
+    ``sb3-crowd train`` uses the fast recipe of ``zoo_configs/dvl.yml`` (the paper's is
+    ``zoo_configs/dvl_paper.yml``).
 
     :param policy: ``"SARLPolicy"``, ``"LMSARLPolicy"``, ``"MultiInputPolicy"`` (any crowd
         extractor via ``policy_kwargs``) or a ValuePolicy class.
