@@ -160,7 +160,9 @@ def test_ship_copies_a_run_with_its_metadata(trained, tmp_path):
     assert meta["seed"] == 0 and meta["wall_clock_s"] > 0 and meta["timesteps"] == 64
     from sb3_crowd.models import load_model
 
-    assert load_model(target).num_timesteps == 64
+    lines = (root / "runs" / "invisible_sarl_s0" / "validation.jsonl").read_text().splitlines()
+    selected = [p["timesteps"] for p in map(json.loads, lines) if p.get("best")][-1]
+    assert load_model(target).num_timesteps == selected  # the run's selected model, not its last
     with pytest.raises(ValueError, match="cannot ship"):
         rp.ship(str(root / "runs" / "invisible_sarl_s0"), "orca", "invisible", dest=str(tmp_path))
     from sb3_crowd.cli import main
