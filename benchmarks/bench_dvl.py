@@ -45,7 +45,6 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     import gymnasium as gym
-    import numpy as np
     import torch as th
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -57,10 +56,15 @@ def main(argv=None) -> int:
 
     th.set_num_threads(args.threads)
     env_id = "CrowdNav/CircleCrossing-v0"
-    model = load_model(args.model) if args.model else DVL("SARLPolicy", make_crowd_vec_env(env_id), il_episodes=0, seed=0)
+    model = (
+        load_model(args.model) if args.model else DVL("SARLPolicy", make_crowd_vec_env(env_id), il_episodes=0, seed=0)
+    )
     repeats, number = (5, 50) if args.quick else (9, 200)
-    out = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared, noisy)",
-           "torch_threads": args.threads, "model": args.model or "untrained SARL"}
+    out = {
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared, noisy)",
+        "torch_threads": args.threads,
+        "model": args.model or "untrained SARL",
+    }
 
     # 1. decision latency
     venv = make_crowd_vec_env(env_id, n_envs=1, seed=0)
@@ -77,17 +81,28 @@ def main(argv=None) -> int:
             t_bare.append(b)
             t_decide.append(d)
             ratios.append(d / b)
-    out["latency"] = {"bare_forward_us": min(t_bare) * 1e6, "predict_us": min(t_decide) * 1e6,
-                      "ratio_median": statistics.median(ratios), "goal": "<= 2"}
-    print(f"decision latency: predict {min(t_decide) * 1e6:.0f} us, bare forward {min(t_bare) * 1e6:.0f} us, "
-          f"ratio {statistics.median(ratios):.2f} (goal <= 2)")
+    out["latency"] = {
+        "bare_forward_us": min(t_bare) * 1e6,
+        "predict_us": min(t_decide) * 1e6,
+        "ratio_median": statistics.median(ratios),
+        "goal": "<= 2",
+    }
+    print(
+        f"decision latency: predict {min(t_decide) * 1e6:.0f} us, bare forward {min(t_bare) * 1e6:.0f} us, "
+        f"ratio {statistics.median(ratios):.2f} (goal <= 2)"
+    )
 
     # 2. evaluation
     start = time.perf_counter()
     metrics = evaluate(model, env_id, args.episodes, progress=False)
     seconds = time.perf_counter() - start
-    out["evaluation"] = {"episodes": args.episodes, "seconds": seconds, "goal_seconds": 60,
-                         "success_rate": metrics["success_rate"], "reward": metrics["reward"]}
+    out["evaluation"] = {
+        "episodes": args.episodes,
+        "seconds": seconds,
+        "goal_seconds": 60,
+        "success_rate": metrics["success_rate"],
+        "reward": metrics["reward"],
+    }
     print(f"evaluation: {args.episodes} test episodes in {seconds:.1f} s (goal < 60 s)")
 
     # 3. rollout throughput: batched adapter vs DummyVecEnv, same worlds, same model settings
@@ -102,9 +117,15 @@ def main(argv=None) -> int:
         start = time.perf_counter()
         m.learn(steps, reset_num_timesteps=False)
         rates[name] = steps / (time.perf_counter() - start)
-    out["rollout"] = {"n_envs": n_envs, "steps_per_s": rates, "ratio_batched_over_dummy": rates["batched"] / rates["dummy"]}
-    print(f"collection with random actions (no policy, no updates), {n_envs} worlds: batched {rates['batched']:.0f} steps/s, "
-          f"DummyVecEnv {rates['dummy']:.0f} steps/s, ratio {rates['batched'] / rates['dummy']:.2f}")
+    out["rollout"] = {
+        "n_envs": n_envs,
+        "steps_per_s": rates,
+        "ratio_batched_over_dummy": rates["batched"] / rates["dummy"],
+    }
+    print(
+        f"collection with random actions (no policy, no updates), {n_envs} worlds: batched {rates['batched']:.0f} steps/s, "
+        f"DummyVecEnv {rates['dummy']:.0f} steps/s, ratio {rates['batched'] / rates['dummy']:.2f}"
+    )
 
     os.makedirs(args.results, exist_ok=True)
     with open(os.path.join(args.results, "dvl_benchmark.json"), "w") as f:
@@ -112,14 +133,20 @@ def main(argv=None) -> int:
     command = "python benchmarks/bench_dvl.py " + " ".join(sys.argv[1:] if argv is None else argv)
     lat, ev, ro = out["latency"], out["evaluation"], out["rollout"]
     md = [
-        "# DVL speed (side by side in one run)", "", f"Command: `{command}`", "",
-        f"Machine: {out['machine']}; torch threads: {args.threads}; model: {out['model']}.", "",
-        "| measure | value | goal |", "|---|---|---|",
+        "# DVL speed (side by side in one run)",
+        "",
+        f"Command: `{command}`",
+        "",
+        f"Machine: {out['machine']}; torch threads: {args.threads}; model: {out['model']}.",
+        "",
+        "| measure | value | goal |",
+        "|---|---|---|",
         f"| decision latency: predict / bare forward of the same 81 states (median ratio) | {lat['ratio_median']:.2f}× "
         f"({lat['predict_us']:.0f} µs vs {lat['bare_forward_us']:.0f} µs, best of {repeats}) | ≤ 2× |",
         f"| evaluation of {ev['episodes']} test episodes (batched) | {ev['seconds']:.1f} s | < 60 s |",
         f"| collection steps/s with random actions (env + SB3 loop), batched adapter / DummyVecEnv ({ro['n_envs']} worlds) | {ro['ratio_batched_over_dummy']:.2f}× "
-        f"({ro['steps_per_s']['batched']:.0f} vs {ro['steps_per_s']['dummy']:.0f}) | – |", "",
+        f"({ro['steps_per_s']['batched']:.0f} vs {ro['steps_per_s']['dummy']:.0f}) | – |",
+        "",
     ]
     with open(os.path.join(args.results, "dvl_benchmark.md"), "w") as f:
         f.write("\n".join(md))

@@ -67,7 +67,7 @@ def main(argv=None) -> int:
 
     from crowd_sim.env import CrowdNavVectorEnv
     from sb3_crowd.callbacks import write_json_atomic
-    from sb3_crowd.evaluation import env_config, evaluate
+    from sb3_crowd.evaluation import HEADLINE_KEYS, env_config, evaluate
     from sb3_crowd.models import load_model
 
     env_id = "CrowdNav/CircleCrossing-v0"
@@ -95,9 +95,12 @@ def main(argv=None) -> int:
                     start = time.perf_counter()
                     m = evaluate(model, env_id, args.episodes, split="val", progress=False)
                     times.setdefault(("validation", name, threads), []).append(time.perf_counter() - start)
-                metrics[name] = {k: m[k] for k in ("success_rate", "collision_rate", "nav_time", "reward")}
-                print(f"threads {threads} rep {rep} {name}: batch {times[('batch', name, threads)][-1] * 1e3:.1f} ms, "
-                      f"validation {times[('validation', name, threads)][-1]:.1f} s", flush=True)
+                metrics[name] = {k: m[k] for k in HEADLINE_KEYS}
+                print(
+                    f"threads {threads} rep {rep} {name}: batch {times[('batch', name, threads)][-1] * 1e3:.1f} ms, "
+                    f"validation {times[('validation', name, threads)][-1]:.1f} s",
+                    flush=True,
+                )
 
     def med(key):
         return statistics.median(times[key])
@@ -108,27 +111,54 @@ def main(argv=None) -> int:
         for threads in args.threads:
             for name in variants:
                 t = med((what, name, threads))
-                rows.append(dict(what=what, variant=name, threads=threads, median=t * scale, unit=unit,
-                                 speedup_vs_concatenated_first_threads=base / t))
+                rows.append(
+                    dict(
+                        what=what,
+                        variant=name,
+                        threads=threads,
+                        median=t * scale,
+                        unit=unit,
+                        speedup_vs_concatenated_first_threads=base / t,
+                    )
+                )
     same = all(abs(metrics["split"][k] - metrics["concatenated"][k]) < 1e-6 for k in metrics["split"])
-    result = dict(command="python benchmarks/bench_forward.py " + " ".join(argv or sys.argv[1:]), model=args.model,
-                  torch=th.__version__, machine=platform.processor() or platform.machine(), cpus=os.cpu_count(),
-                  repeats=args.repeats, episodes=args.episodes, rows=rows, validation_metrics=metrics,
-                  same_validation_metrics=same, raw={"/".join(map(str, k)): v for k, v in times.items()})
+    result = dict(
+        command="python benchmarks/bench_forward.py " + " ".join(argv or sys.argv[1:]),
+        model=args.model,
+        torch=th.__version__,
+        machine=platform.processor() or platform.machine(),
+        cpus=os.cpu_count(),
+        repeats=args.repeats,
+        episodes=args.episodes,
+        rows=rows,
+        validation_metrics=metrics,
+        same_validation_metrics=same,
+        raw={"/".join(map(str, k)): v for k, v in times.items()},
+    )
     os.makedirs(args.results, exist_ok=True)
     write_json_atomic(os.path.join(args.results, "forward_benchmark.json"), result)
-    lines = ["# SARL value network: the forward pass as it was vs as it is", "",
-             f"Command: `{result['command']}` (model `{args.model}`; medians of {args.repeats} alternating repetitions)", "",
-             "`concatenated`: ψ_α on [e_i, mean e] (the earlier code). `split`: ψ_α's first layer as W_e e_i + (W_ē ē + b), "
-             "in-place ReLUs (the current code). Same parameters, same function.", "",
-             f"| what | variant | torch threads | median | speed-up vs concatenated, {args.threads[0]} thread(s) |", "|---|---|---|---|---|"]
+    lines = [
+        "# SARL value network: the forward pass as it was vs as it is",
+        "",
+        f"Command: `{result['command']}` (model `{args.model}`; medians of {args.repeats} alternating repetitions)",
+        "",
+        "`concatenated`: ψ_α on [e_i, mean e] (the earlier code). `split`: ψ_α's first layer as W_e e_i + (W_ē ē + b), "
+        "in-place ReLUs (the current code). Same parameters, same function.",
+        "",
+        f"| what | variant | torch threads | median | speed-up vs concatenated, {args.threads[0]} thread(s) |",
+        "|---|---|---|---|---|",
+    ]
     for r in rows:
-        what = ("one lookahead batch (32 obs x 81 actions x 5 humans)" if r["what"] == "batch"
-                else f"one validation ({args.episodes} val cases)")
-        lines.append(f"| {what} | {r['variant']} | {r['threads']} | {r['median']:.1f} {r['unit']} | "
-                     f"{r['speedup_vs_concatenated_first_threads']:.2f}x |")
-    lines += ["", f"Validation metrics identical between the variants (to 1e-6): {same} "
-              f"({metrics['split']}).", ""]
+        what = (
+            "one lookahead batch (32 obs x 81 actions x 5 humans)"
+            if r["what"] == "batch"
+            else f"one validation ({args.episodes} val cases)"
+        )
+        lines.append(
+            f"| {what} | {r['variant']} | {r['threads']} | {r['median']:.1f} {r['unit']} | "
+            f"{r['speedup_vs_concatenated_first_threads']:.2f}x |"
+        )
+    lines += ["", f"Validation metrics identical between the variants (to 1e-6): {same} ({metrics['split']}).", ""]
     with open(os.path.join(args.results, "forward_benchmark.md"), "w") as f:
         f.write("\n".join(lines))
     print("\n".join(lines))

@@ -57,8 +57,7 @@ def circle_crossing(batch, n, seed=0, warm_steps=6, circle=4.0, noise=0.3):
     vel = np.zeros_like(pos)
     for _ in range(warm_steps):
         pref = pref_toward(pos, goal)
-        vel = orca_velocities(pos, vel, pref, rad, ms, time_horizon=TH, dt=DT,
-                              neighbor_dist=ND, max_neighbors=MN)
+        vel = orca_velocities(pos, vel, pref, rad, ms, time_horizon=TH, dt=DT, neighbor_dist=ND, max_neighbors=MN)
         pos = pos + vel * DT
     return pos, vel, pref_toward(pos, goal), rad, ms
 
@@ -81,8 +80,16 @@ class PyrvoBatch:
         for w in range(batch):
             sim = pyrvo.RVOSimulator(DT, ND, MN, TH, TH, 0.3, 1.0)
             for i in range(n):
-                sim.add_agent(tuple(pos[w, i].tolist()), ND, MN, TH, TH, float(rad[w, i]),
-                              float(ms[w, i]), tuple(vel[w, i].tolist()))
+                sim.add_agent(
+                    tuple(pos[w, i].tolist()),
+                    ND,
+                    MN,
+                    TH,
+                    TH,
+                    float(rad[w, i]),
+                    float(ms[w, i]),
+                    tuple(vel[w, i].tolist()),
+                )
             self.sims.append(sim)
         self.n = n
 
@@ -143,21 +150,21 @@ def orca_lines(X, pos, vel, rad, th, dt, nd, mn):
     d2 = ((pos[:, None, :, :] - pos[:, :, None, :]) ** 2).sum(-1)  # [W, i, j]
     ar = X.arange(n, pos)
     d2[:, ar, ar] = float("inf")
-    order = X.argsort(d2)[..., :K]                                  # stable = RVO2 ties
+    order = X.argsort(d2)[..., :K]  # stable = RVO2 ties
     flat = (order + (X.arange(W, pos) * n)[:, None, None]).reshape(M, K)
     Pf = pos.reshape(M, 2)
     Vf = vel.reshape(M, 2)
     Rf = rad.reshape(M)
     rel = Pf[flat] - Pf[:, None, :]
     rv = Vf[:, None, :] - Vf[flat]
-    dist_sq = (rel ** 2).sum(-1)
+    dist_sq = (rel**2).sum(-1)
     valid = dist_sq < nd * nd
     cr = Rf[:, None] + Rf[flat]
     cr_sq = cr * cr
     rx, ry = rel[..., 0], rel[..., 1]
     # no collision
     w = rv - rel / th
-    wl2 = (w ** 2).sum(-1)
+    wl2 = (w**2).sum(-1)
     dot = (w * rel).sum(-1)
     cut = (dot < 0) & (dot * dot > cr_sq * wl2)
     wl = X.sqrt(wl2)
@@ -171,19 +178,15 @@ def orca_lines(X, pos, vel, rad, th, dt, nd, mn):
     dv = rv[..., 0] * lx + rv[..., 1] * ly
     # collision (1/dt cut-off); |w| = 0 guard like the numba kernel (simplified)
     wc = rv - rel / dt
-    wcl = X.sqrt((wc ** 2).sum(-1))
+    wcl = X.sqrt((wc**2).sum(-1))
     pl = X.sqrt(dist_sq)
-    cx = X.where(wcl > 0, wc[..., 0] / X.where(wcl > 0, wcl, 1.0),
-                 X.where(pl > 0, -rx / X.where(pl > 0, pl, 1.0), 1.0))
-    cy = X.where(wcl > 0, wc[..., 1] / X.where(wcl > 0, wcl, 1.0),
-                 X.where(pl > 0, -ry / X.where(pl > 0, pl, 1.0), 0.0))
+    cx = X.where(wcl > 0, wc[..., 0] / X.where(wcl > 0, wcl, 1.0), X.where(pl > 0, -rx / X.where(pl > 0, pl, 1.0), 1.0))
+    cy = X.where(wcl > 0, wc[..., 1] / X.where(wcl > 0, wcl, 1.0), X.where(pl > 0, -ry / X.where(pl > 0, pl, 1.0), 0.0))
     coll = dist_sq <= cr_sq
     dx = X.where(coll, cy, X.where(cut, uwy, lx))
     dy = X.where(coll, -cx, X.where(cut, -uwx, ly))
-    ux = X.where(coll, (cr / dt - wcl) * cx,
-                 X.where(cut, (cr / th - wl) * uwx, dv * lx - rv[..., 0]))
-    uy = X.where(coll, (cr / dt - wcl) * cy,
-                 X.where(cut, (cr / th - wl) * uwy, dv * ly - rv[..., 1]))
+    ux = X.where(coll, (cr / dt - wcl) * cx, X.where(cut, (cr / th - wl) * uwx, dv * lx - rv[..., 0]))
+    uy = X.where(coll, (cr / dt - wcl) * cy, X.where(cut, (cr / th - wl) * uwy, dv * ly - rv[..., 1]))
     D = X.stack([dx, dy], -1)
     P = Vf[:, None, :] + 0.5 * X.stack([ux, uy], -1)
     return Vf, D, P, valid
@@ -225,8 +228,7 @@ def _lp2_vec(D, P, active, radius, opt, dir_opt):
     else:
         o2 = (opt * opt).sum(-1)
         outside = o2 > radius * radius
-        res = np.where(outside[:, None], opt / np.sqrt(np.where(outside, o2, 1.0))[:, None]
-                       * radius[:, None], opt)
+        res = np.where(outside[:, None], opt / np.sqrt(np.where(outside, o2, 1.0))[:, None] * radius[:, None], opt)
     fail = np.full(m, -1)
     alive = np.ones(m, bool)
     for i in range(L):
@@ -262,8 +264,7 @@ def _lp3_vec(D, P, count, begin, radius, res):
             par = np.abs(det_ij) <= EPS
             same = par & ((Di[:, None, :] * Dj).sum(-1) > 0)
             s = _det(Dj, Pi[:, None, :] - Pj) / np.where(par, 1.0, det_ij)
-            pt = np.where(par[..., None], 0.5 * (Pi[:, None, :] + Pj),
-                          Pi[:, None, :] + s[..., None] * Di[:, None, :])
+            pt = np.where(par[..., None], 0.5 * (Pi[:, None, :] + Pj), Pi[:, None, :] + s[..., None] * Di[:, None, :])
             e = Dj - Di[:, None, :]
             en = np.sqrt((e * e).sum(-1))
             pd = e / np.where(same, 1.0, en)[..., None]
@@ -374,6 +375,7 @@ def main(argv=None):
 
     try:
         import pyrvo  # noqa: F401
+
         have_pyrvo = True
     except ImportError:
         have_pyrvo = False
@@ -393,37 +395,40 @@ def main(argv=None):
 
     def bench(batch, n, contenders):
         pos, vel, pref, rad, ms = circle_crossing(batch, n, seed=batch * 1000 + n)
-        ours_out = orca_velocities(pos, vel, pref, rad, ms, time_horizon=TH, dt=DT,
-                                   neighbor_dist=ND, max_neighbors=MN)
+        ours_out = orca_velocities(pos, vel, pref, rad, ms, time_horizon=TH, dt=DT, neighbor_dist=ND, max_neighbors=MN)
         row = {"batch": batch, "n": n}
-        _, info = _orca_velocities_info(pos, vel, pref, rad, ms, time_horizon=TH, dt=DT,
-                                        neighbor_dist=ND, max_neighbors=MN)
+        _, info = _orca_velocities_info(
+            pos, vel, pref, rad, ms, time_horizon=TH, dt=DT, neighbor_dist=ND, max_neighbors=MN
+        )
         row["mean_neighbors"] = float(info[..., 0].mean())
         row["frac_colliding"] = float((info[..., 1] > 0).mean())
         row["frac_lp3"] = float(info[..., 2].mean())
-        best, med = timeit(lambda: orca_velocities(pos, vel, pref, rad, ms, time_horizon=TH,
-                                                   dt=DT, neighbor_dist=ND, max_neighbors=MN),
-                           repeats, min_time)
+        best, med = timeit(
+            lambda: orca_velocities(
+                pos, vel, pref, rad, ms, time_horizon=TH, dt=DT, neighbor_dist=ND, max_neighbors=MN
+            ),
+            repeats,
+            min_time,
+        )
         row["ours_s"], row["ours_median_s"] = best, med
         if "numpy" in contenders:
             np_out = numpy_orca(pos, vel, pref, rad, ms)
             row["numpy_agree"] = float((np.abs(np_out - ours_out).max(-1) <= 1e-6).mean())
             row["numpy_s"], row["numpy_median_s"] = timeit(
-                lambda: numpy_orca(pos, vel, pref, rad, ms), repeats, min_time)
+                lambda: numpy_orca(pos, vel, pref, rad, ms), repeats, min_time
+            )
         if "pyrvo" in contenders and have_pyrvo:
             pb = PyrvoBatch(pos, vel, rad, ms)
             ref = pb.step(pos, vel, pref)
             row["pyrvo_agree"] = float((np.abs(ref - ours_out).max(-1) <= 1e-3).mean())
-            row["pyrvo_s"], row["pyrvo_median_s"] = timeit(
-                lambda: pb.step(pos, vel, pref), repeats, min_time)
-            row["pyrvo_python_only_s"], _ = timeit(
-                lambda: pb.step(pos, vel, pref, run=False), repeats, min_time)
+            row["pyrvo_s"], row["pyrvo_median_s"] = timeit(lambda: pb.step(pos, vel, pref), repeats, min_time)
+            row["pyrvo_python_only_s"], _ = timeit(lambda: pb.step(pos, vel, pref, run=False), repeats, min_time)
         if "torch" in contenders and torch is not None:
             tp, tv, tr = (torch.from_numpy(a) for a in (pos, vel, rad))
             row["torch_lines_s"], row["torch_lines_median_s"] = timeit(
-                lambda: orca_lines(TorchNS, tp, tv, tr, TH, DT, ND, MN), repeats, min_time)
-            row["numpy_lines_s"], _ = timeit(
-                lambda: orca_lines(_NP, pos, vel, rad, TH, DT, ND, MN), repeats, min_time)
+                lambda: orca_lines(TorchNS, tp, tv, tr, TH, DT, ND, MN), repeats, min_time
+            )
+            row["numpy_lines_s"], _ = timeit(lambda: orca_lines(_NP, pos, vel, rad, TH, DT, ND, MN), repeats, min_time)
         rows.append(row)
         line = f"  B={batch:5d} n={n:3d}  ours {fmt_us(best)} us/call"
         for k in ("pyrvo", "numpy", "torch_lines"):
@@ -448,45 +453,56 @@ def main(argv=None):
     ts = np.array([r["ours_s"] for r in size_rows])
     exponent = float(np.polyfit(np.log(ns), np.log(ts), 1)[0])
     ex_last = float(np.log(ts[-1] / ts[-2]) / np.log(ns[-1] / ns[-2]))
-    cpp_t = np.array([(r["pyrvo_s"] - r["pyrvo_python_only_s"]) if "pyrvo_s" in r else np.nan
-                      for r in size_rows])
+    cpp_t = np.array([(r["pyrvo_s"] - r["pyrvo_python_only_s"]) if "pyrvo_s" in r else np.nan for r in size_rows])
     ex_cpp = float(np.polyfit(np.log(ns), np.log(cpp_t), 1)[0]) if np.isfinite(cpp_t).all() else None
-    ex_pairs = {f"{int(ns[k])}->{int(ns[k + 1])}": float(np.log(ts[k + 1] / ts[k]) / np.log(ns[k + 1] / ns[k]))
-                for k in range(len(ns) - 1)}
+    ex_pairs = {
+        f"{int(ns[k])}->{int(ns[k + 1])}": float(np.log(ts[k + 1] / ts[k]) / np.log(ns[k + 1] / ns[k]))
+        for k in range(len(ns) - 1)
+    }
 
-    hdr = ("| batch | humans | pyrvo loop µs/world-step | numpy µs/world-step | ours µs/world-step "
-           "| ours µs/call | pyrvo / ours | numpy / ours | torch lines-only / ours "
-           "| ours µs/agent | RVO2 C++ do_step µs/agent | neighbours/agent | LP3 % | colliding % |")
+    hdr = (
+        "| batch | humans | pyrvo loop µs/world-step | numpy µs/world-step | ours µs/world-step "
+        "| ours µs/call | pyrvo / ours | numpy / ours | torch lines-only / ours "
+        "| ours µs/agent | RVO2 C++ do_step µs/agent | neighbours/agent | LP3 % | colliding % |"
+    )
     sep = "|" + "---|" * 14
     table = [hdr, sep]
     for r in rows:
         b = r["batch"]
+
         def per(k):
             return fmt_us(r[k] / b) if k in r else "–"
+
         def ratio(k):
             return f"{r[k] / r['ours_s']:.1f}×" if k in r else "–"
+
         def cpp(r):
             if "pyrvo_s" not in r:
                 return "–"
             return f"{(r['pyrvo_s'] - r['pyrvo_python_only_s']) / (r['batch'] * r['n']) * 1e6:.2f}"
-        table.append(f"| {b} | {r['n']} | {per('pyrvo_s')} | {per('numpy_s')} | {per('ours_s')} "
-                     f"| {fmt_us(r['ours_s'])} | {ratio('pyrvo_s')} | {ratio('numpy_s')} "
-                     f"| {ratio('torch_lines_s')} | {r['ours_s'] / (b * r['n']) * 1e6:.2f} "
-                     f"| {cpp(r)} | {r['mean_neighbors']:.1f} | {100 * r['frac_lp3']:.1f} "
-                     f"| {100 * r['frac_colliding']:.1f} |")
+
+        table.append(
+            f"| {b} | {r['n']} | {per('pyrvo_s')} | {per('numpy_s')} | {per('ours_s')} "
+            f"| {fmt_us(r['ours_s'])} | {ratio('pyrvo_s')} | {ratio('numpy_s')} "
+            f"| {ratio('torch_lines_s')} | {r['ours_s'] / (b * r['n']) * 1e6:.2f} "
+            f"| {cpp(r)} | {r['mean_neighbors']:.1f} | {100 * r['frac_lp3']:.1f} "
+            f"| {100 * r['frac_colliding']:.1f} |"
+        )
     print()
     print("\n".join(table))
-    print(f"\nours, batch {B}: implied exponent t ~ n^k over n={sizes}: k = {exponent:.2f}; "
-          "pairwise " + ", ".join(f"{k}: {v:.2f}" for k, v in ex_pairs.items()))
+    print(
+        f"\nours, batch {B}: implied exponent t ~ n^k over n={sizes}: k = {exponent:.2f}; "
+        "pairwise " + ", ".join(f"{k}: {v:.2f}" for k, v in ex_pairs.items())
+    )
     main_row = next(r for r in rows if r["batch"] == B and r["n"] == 5)
     if "pyrvo_s" in main_row:
         sp = main_row["pyrvo_s"] / main_row["ours_s"]
-        print(f"batch {B} x 5 humans: pyrvo / ours = {sp:.1f}x (goal >= 5x): "
-              f"{'OK' if sp >= 5 else 'MISSED'}")
-    verdict = ("not judged (--quick measures n <= 20 only)" if args.quick
-               else ("OK" if exponent <= 2 else "MISSED"))
-    print(f"exponent goal (<= 2): {verdict} (k = {exponent:.3f}); "
-          f"RVO2's own C++ do_step on the same scenes: k = {ex_cpp if ex_cpp is None else round(ex_cpp, 2)}")
+        print(f"batch {B} x 5 humans: pyrvo / ours = {sp:.1f}x (goal >= 5x): {'OK' if sp >= 5 else 'MISSED'}")
+    verdict = "not judged (--quick measures n <= 20 only)" if args.quick else ("OK" if exponent <= 2 else "MISSED")
+    print(
+        f"exponent goal (<= 2): {verdict} (k = {exponent:.3f}); "
+        f"RVO2's own C++ do_step on the same scenes: k = {ex_cpp if ex_cpp is None else round(ex_cpp, 2)}"
+    )
 
     cmd = "python benchmarks/bench_orca.py" + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip()
     machine = {
@@ -499,12 +515,22 @@ def main(argv=None):
         "torch": getattr(torch, "__version__", None),
         "note": "2 cores, shared with other jobs (noisy); times are best of repeats",
     }
-    result = {"command": cmd.strip(), "quick": args.quick, "repeats": repeats,
-              "min_time_per_repeat_s": min_time, "params": dict(time_horizon=TH, dt=DT,
-              neighbor_dist=ND, max_neighbors=MN, radius=0.3, max_speed=1.0, circle=4.0),
-              "compile_or_cache_load_s": compile_s, "machine": machine, "rows": rows,
-              "exponent_ours_batch64": exponent, "exponent_last_pair": ex_last,
-              "exponent_pairs": ex_pairs, "exponent_rvo2_cpp_do_step": ex_cpp}
+    result = {
+        "command": cmd.strip(),
+        "quick": args.quick,
+        "repeats": repeats,
+        "min_time_per_repeat_s": min_time,
+        "params": dict(
+            time_horizon=TH, dt=DT, neighbor_dist=ND, max_neighbors=MN, radius=0.3, max_speed=1.0, circle=4.0
+        ),
+        "compile_or_cache_load_s": compile_s,
+        "machine": machine,
+        "rows": rows,
+        "exponent_ours_batch64": exponent,
+        "exponent_last_pair": ex_last,
+        "exponent_pairs": ex_pairs,
+        "exponent_rvo2_cpp_do_step": ex_cpp,
+    }
 
     if args.quick and not args.write:
         return result
@@ -548,15 +574,16 @@ def render_md(res, table, B, sizes, exponent, ex_pairs):
         "(With 50 humans the circle is over-full, so there are overlapping pairs: the collision "
         "branch and linearProgram3 are exercised too.)",
         "",
-        "\"world-step\" = one ORCA velocity update of all humans of one world; "
-        "\"µs/call\" = one `orca_velocities` call on the whole batch.",
+        '"world-step" = one ORCA velocity update of all humans of one world; '
+        '"µs/call" = one `orca_velocities` call on the whole batch.',
         "",
         *table,
         "",
         f"* **Batch {B} × 5 humans: pyrvo loop / ours = {main.get('pyrvo_s', float('nan')) / main['ours_s']:.1f}×** "
         "(goal ≥ 5×).",
         f"* Scaling of ours at batch {B}, n = {sizes}: time ∝ n^{exponent:.2f} (least-squares on "
-        "log-log; pairwise " + ", ".join(f"{k.replace('->', '→')}: {v:.2f}" for k, v in ex_pairs.items())
+        "log-log; pairwise "
+        + ", ".join(f"{k.replace('->', '→')}: {v:.2f}" for k, v in ex_pairs.items())
         + f"); goal: no worse than quadratic. For reference RVO2's own C++ `do_step` on the same "
         f"scenes scales as n^{res['exponent_rvo2_cpp_do_step'] or float('nan'):.2f} (it has a similar, "
         "smaller 5→10 jump and uses a k-d tree for the neighbour query, where we scan all n agents "
@@ -575,7 +602,7 @@ def render_md(res, table, B, sizes, exponent, ex_pairs):
         f"* Batch 1: ours costs {fmt_us(next(r for r in rows if r['batch'] == 1)['ours_s'])} µs per call, "
         "most of it fixed Python-side argument preparation and numba dispatch (~4–5 µs); the kernel "
         "itself is well under 1 µs for 5 agents.",
-        "* \"RVO2 C++ do_step µs/agent\" = (pyrvo loop − the same loop without `do_step`) / agents: "
+        '* "RVO2 C++ do_step µs/agent" = (pyrvo loop − the same loop without `do_step`) / agents: '
         "the cost of RVO2's own C++ kd-tree + ORCA, for reference; the rest of the pyrvo loop is "
         "Python/pybind11 overhead.",
         "",

@@ -6,14 +6,15 @@ SARL features extractor, given the same wall-clock: each algorithm trains for ``
 seconds on ``CrowdNav/CircleCrossing-v0`` (robot invisible), then its final model and its model
 selected on the validation split are evaluated on the paper's 500 reference test cases.
 
-- **DVL+SARL**: ``sb3_crowd.training.train`` with the fast default recipe (``zoo_configs/dvl.yml``,
-  ORCA imitation pretraining included in the budget), selected model = its ``model.zip``.
-- **PPO+SARL** / **DQN+SARL**: ``stable_baselines3.PPO`` / ``DQN`` with the hyperparameters of
-  ``zoo_configs/ppo.yml`` / ``dqn.yml`` (``SARLExtractor``), on batched worlds
-  (``make_crowd_vec_env``, the recipe's ``n_envs``).
+- **DVL+SARL**: ``sb3_crowd.training.train(..., budget=...)`` with the fast default recipe
+  (``zoo_configs/dvl.yml``, ORCA imitation pretraining included in the budget), selected model =
+  its ``model.zip``.
+- **PPO+SARL** / **DQN+SARL**: ``sb3_crowd.budget.train_sb3``: ``stable_baselines3.PPO`` / ``DQN``
+  with the hyperparameters of ``zoo_configs/ppo.yml`` / ``dqn.yml`` (``SARLExtractor``), on batched
+  worlds (``make_crowd_vec_env``, the recipe's ``n_envs``).
 
-How the budget is made the same for all three (one callback, :class:`BudgetCallback`, drives
-every run; for DVL it replaces ``train()``'s own validation callback for the duration of the call):
+How the budget is made the same for all three (one callback, ``sb3_crowd.budget.BudgetCallback``,
+drives every run, with the same ``Budget``):
 
 - the clock (``--clock wall``, default; or ``cpu``, the process's CPU seconds) starts when
   ``learn()`` sets up (before DVL's imitation pretraining) and ``learn()`` is stopped at the first
@@ -21,9 +22,8 @@ every run; for DVL it replaces ``train()``'s own validation callback for the dur
   is reported);
 - model selection is the same for all: validation on the first ``--val-cases`` (500) cases of the
   val split at the start and ``--validations`` (16) times over the budget (equally spaced on the
-  training clock, the last when ``learn()`` stops), keeping the best by ``selection_score`` (reward
-  among val success >= 0.99, else 5 × success rate + reward), as
-  ``train()`` does for DVL over its steps. Validation
+  training clock, the last when ``learn()`` stops), keeping the best by
+  ``sb3_crowd.callbacks.selection_score``, as ``train()`` does for DVL over its steps. Validation
   is model selection, not training: the clock is paused while it runs (DVL's 81-action lookahead
   makes its validation ~10x dearer than a PPO/DQN forward pass); its seconds are reported;
 - ``--schedule time`` (default): every schedule of each recipe (learning-rate decay, DQN's and
@@ -50,7 +50,6 @@ Writes ``<results>/sb3_algorithms.md`` and ``.json`` (``--results``, default ``r
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import platform
@@ -63,9 +62,8 @@ from typing import Any, Dict, List, Optional
 ENV_ID = "CrowdNav/CircleCrossing-v0"
 ALGOS = ("dvl", "ppo", "dqn")
 LABELS = {"dvl": "DVL+SARL", "ppo": "PPO+SARL", "dqn": "DQN+SARL"}
-METRICS = ("success_rate", "collision_rate", "timeout_rate", "nav_time", "discomfort_freq", "reward")
 #: Steps cap of ``--schedule time`` runs: the budget, not this, ends them.
-STEP_CAP = 10 ** 9
+STEP_CAP = 10**9
 #: ``--quick``: tiny recipes so that a whole run takes seconds (a smoke test, not a result).
 QUICK = dict(budget=2.0, validations=2, val_cases=4, episodes=6, step_cap=20_000)
 QUICK_OVERRIDES = {
@@ -75,269 +73,88 @@ QUICK_OVERRIDES = {
 }
 
 
-# -- the budget -------------------------------------------------------------------------------------
-class TrainingClock:
-    """Seconds of training: wall-clock (or CPU) since :meth:`start`, minus the paused spans."""
-
-    def __init__(self, kind: str = "wall"):
-        if kind not in ("wall", "cpu"):
-            raise ValueError(f"clock must be 'wall' or 'cpu', got {kind!r}")
-        self.kind = kind
-        self._start: Optional[tuple] = None
-        self._paused = [0.0, 0.0]  # wall, cpu
-
-    @staticmethod
-    def _now() -> tuple:
-        return time.perf_counter(), time.process_time()
-
-    def start(self) -> None:
-        self._start = self._now()
-
-    def both(self) -> tuple:
-        """(wall, cpu) seconds of training so far."""
-        if self._start is None:
-            return 0.0, 0.0
-        now = self._now()
-        return now[0] - self._start[0] - self._paused[0], now[1] - self._start[1] - self._paused[1]
-
-    def seconds(self) -> float:
-        """Training seconds on the budget's clock."""
-        return self.both()[0 if self.kind == "wall" else 1]
-
-    @contextlib.contextmanager
-    def paused(self):
-        before = self._now()
-        try:
-            yield
-        finally:
-            after = self._now()
-            self._paused[0] += after[0] - before[0]
-            self._paused[1] += after[1] - before[1]
-
-
-def _clock_progress(self, num_timesteps: int, total_timesteps: int) -> None:
-    """SB3's progress_remaining from the training clock (see :func:`follow_clock`)."""
-    self._current_progress_remaining = type(self)._budget_progress()
-
-
-def follow_clock(model, progress_remaining) -> type:
-    """Make ``model``'s schedules follow ``progress_remaining()`` (``--schedule time``); returns its class.
-
-    The model's class is swapped for a subclass overriding ``_update_current_progress_remaining``;
-    nothing is added to the instance, so saved files are those of the original class.
-    """
-    base = type(model)
-    model.__class__ = type(base.__name__, (base,), {"_update_current_progress_remaining": _clock_progress,
-                                                   "_budget_progress": staticmethod(progress_remaining)})
-    return base
-
-
-def budget_callback_class():
-    from sb3_crowd.callbacks import ValidationCallback
-
-    class BudgetCallback(ValidationCallback):
-        """:class:`~sb3_crowd.callbacks.ValidationCallback` on a training clock with a budget.
-
-        Stops ``learn()`` once ``budget`` training seconds are spent; validates at the start and
-        ``validations`` times over the budget, equally spaced, the last at the end (``eval_freq`` is
-        ignored); the clock is paused while validating. With ``follow_schedule``, the model's
-        schedules run over the budget (:func:`follow_clock`). Accepts ``ValidationCallback``'s
-        arguments, so ``train()`` can build it in place of its own.
-        """
-
-        def __init__(self, env_id, eval_freq: int = 0, n_cases: int = 500, save_dir=None, snapshots: bool = False,
-                     verbose: int = 0, *, budget: float, validations: int = 16, clock: str = "wall",
-                     follow_schedule: bool = True, **env_overrides):
-            super().__init__(env_id, eval_freq=max(int(eval_freq), 1), n_cases=n_cases, save_dir=save_dir,
-                             snapshots=snapshots, verbose=verbose, **env_overrides)
-            if budget <= 0 or validations < 1:
-                raise ValueError(f"budget must be > 0 and validations >= 1, got {budget}, {validations}")
-            self.budget = float(budget)
-            self.validations = int(validations)
-            self.clock = TrainingClock(clock)
-            self.follow_schedule = bool(follow_schedule)
-            self.validation_seconds = 0.0
-            self.stopped_by_budget = False
-            self.train_seconds: Optional[float] = None
-            self.train_cpu_seconds: Optional[float] = None
-            self.progress_remaining_at_end: Optional[float] = None
-            self._next_mark = 1
-            self._rl_start = 0.0
-            self._base_class: Optional[type] = None
-
-        def _init_callback(self) -> None:
-            super()._init_callback()
-            if self.follow_schedule and self._base_class is None:
-                self._base_class = follow_clock(self.model, self.progress_remaining)
-            self.clock.start()  # before DVL's imitation pretraining (run later in _setup_learn)
-
-        def _on_training_start(self) -> None:
-            self._rl_start = self.clock.seconds()  # after DVL's imitation pretraining
-            super()._on_training_start()  # the first validation
-
-        def progress_remaining(self) -> float:
-            """1 when the env steps start, 0 when the budget is spent: the recipe's schedules (set
-            over its RL steps, imitation excluded) run over the time left for them."""
-            left = self.budget - self._rl_start
-            return max(0.0, 1.0 - (self.clock.seconds() - self._rl_start) / left) if left > 0 else 0.0
-
-        def _on_step(self) -> bool:
-            t = self.clock.seconds()
-            if t >= self.budget:
-                self.stopped_by_budget = True
-                return False
-            if self._next_mark < self.validations and t >= self._next_mark * self.budget / self.validations:
-                while self._next_mark < self.validations and t >= self._next_mark * self.budget / self.validations:
-                    self._next_mark += 1
-                self.validate()
-            return True
-
-        def _on_training_end(self) -> None:
-            self.train_seconds, self.train_cpu_seconds = self.clock.both()
-            self.progress_remaining_at_end = float(self.model._current_progress_remaining)
-            super()._on_training_end()  # the final validation (if any step since the last)
-            if self._base_class is not None:
-                self.model.__class__ = self._base_class
-                self._base_class = None
-
-        def validate(self) -> Dict[str, Any]:
-            if self.train_seconds is not None:  # the final validation, once training has ended
-                train_seconds, train_cpu = self.train_seconds, self.train_cpu_seconds
-            else:
-                train_seconds, train_cpu = self.clock.both()
-            start = time.perf_counter()
-            with self.clock.paused():
-                point = super().validate()
-            self.validation_seconds += time.perf_counter() - start
-            point.update(train_seconds=train_seconds, train_cpu_seconds=train_cpu)
-            return point
-
-        def report(self) -> Dict[str, Any]:
-            return dict(train_seconds=self.train_seconds, train_cpu_seconds=self.train_cpu_seconds,
-                        validation_seconds=self.validation_seconds, stopped_by_budget=self.stopped_by_budget,
-                        progress_remaining_at_end=self.progress_remaining_at_end, clock=self.clock.kind,
-                        budget=self.budget, env_steps_start_seconds=self._rl_start)
-
-    return BudgetCallback
-
-
-@contextlib.contextmanager
-def train_with_budget_callback(factory):
-    """Within the block, ``sb3_crowd.training.train()`` builds ``factory(...)`` as its validation callback."""
-    import sb3_crowd.callbacks as callbacks_module
-    import sb3_crowd.training as training_module
-
-    patched = [m for m in (callbacks_module, training_module) if hasattr(m, "ValidationCallback")]
-    saved = [m.ValidationCallback for m in patched]
-    for m in patched:
-        m.ValidationCallback = factory
-    try:
-        yield
-    finally:
-        for m, original in zip(patched, saved):
-            m.ValidationCallback = original
-
-
-# -- hyperparameters ------------------------------------------------------------------------------------
-def _policy_kwargs(value: Any) -> Dict[str, Any]:
-    """rl-zoo3's ``policy_kwargs`` string of the shipped YAML, with the crowd extractors resolvable."""
-    if not isinstance(value, str):
-        return dict(value or {})
-    from sb3_crowd import extractors
-
-    names = {n: getattr(extractors, n) for n in ("SARLExtractor", "LMSARLExtractor", "LSTMRLExtractor",
-                                                 "CADRLExtractor")}
-    return eval(value, {"__builtins__": {}}, {"dict": dict, **names})  # noqa: S307  (our own shipped file)
-
-
-def sb3_recipe(algo: str, overrides: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
-    """The entry of ``zoo_configs/<algo>.yml`` for :data:`ENV_ID`, ready for the SB3 constructor."""
-    from sb3_crowd.training import load_hyperparameters, parse_schedule
-
-    params = load_hyperparameters(algo, ENV_ID, overrides=overrides)
-    params["n_timesteps"] = int(float(params["n_timesteps"]))
-    params["n_envs"] = int(params.get("n_envs", 1))
-    params["policy_kwargs"] = _policy_kwargs(params.get("policy_kwargs"))
-    for key in ("learning_rate", "clip_range", "clip_range_vf"):
-        if isinstance(params.get(key), str):
-            params[key] = parse_schedule(key, params[key])
-    return params
-
-
 # -- one run ---------------------------------------------------------------------------------------------
-def _model_class(algo: str):
-    import stable_baselines3 as sb3
+def budget_of(settings: Dict[str, Any]):
+    from sb3_crowd.budget import Budget
 
-    from sb3_crowd.dvl import DVL
+    return Budget(
+        settings["budget"],
+        validations=settings["validations"],
+        clock=settings["clock"],
+        follow_schedule=settings["schedule"] == "time",
+    )
 
-    return DVL if algo == "dvl" else getattr(sb3, algo.upper())
 
-
-def train_dvl(out: str, seed: int, settings: Dict[str, Any], overrides: Dict[str, Any], factory) -> Dict[str, Any]:
-    from sb3_crowd.training import load_hyperparameters, train
+def train_dvl(out: str, seed: int, settings: Dict[str, Any], overrides: Dict[str, Any]) -> Dict[str, Any]:
+    from sb3_crowd.budget import BUDGET_FILE
+    from sb3_crowd.hyperparams import load_entry
+    from sb3_crowd.training import train
 
     overrides = dict(overrides)
     if settings["schedule"] == "time":
         overrides["n_timesteps"] = settings["step_cap"]
-    created = []
-
-    def make(*args, **kwargs):
-        callback = factory(*args, **kwargs)
-        created.append(callback)
-        return callback
-
-    with train_with_budget_callback(make):
-        # val_freq: no step-based checkpoints during the run (they would be charged to the budget)
-        summary = train("dvl", "sarl", ENV_ID, out, seed=seed, overrides=overrides, val_freq=10 ** 12,
-                        val_cases=settings["val_cases"], threads=1, progress_bar=False, verbose=1)
-    if len(created) != 1:
-        raise RuntimeError("sb3_crowd.training.train() did not use the budget callback "
-                           "(does it still build sb3_crowd.callbacks.ValidationCallback inside the call?)")
+    # val_freq: no step-based checkpoints during the run (they would be charged to the budget)
+    summary = train(
+        "dvl",
+        "sarl",
+        ENV_ID,
+        out,
+        seed=seed,
+        overrides=overrides,
+        val_freq=10**12,
+        val_cases=settings["val_cases"],
+        threads=1,
+        progress_bar=False,
+        verbose=1,
+        budget=budget_of(settings),
+    )
     buffer = os.path.join(out, "replay_buffer.pkl")
     if os.path.exists(buffer):  # only needed to resume, which a budgeted run never does
         os.remove(buffer)
-    callback = created[0]
-    recipe = load_hyperparameters("dvl", ENV_ID, overrides=overrides, policy="sarl")
-    return dict(callback.report(), timesteps=summary["timesteps"], episodes=summary["episodes"],
-                pretrain_seconds=summary["pretrain_s"], history=callback.history,
-                final_model=os.path.join(out, "checkpoint.zip"), selected_model=os.path.join(out, "model.zip"),
-                hyperparameters={k: str(v) for k, v in recipe.items()})
+    with open(os.path.join(out, BUDGET_FILE)) as f:
+        report = json.load(f)
+    recipe = load_entry("dvl", ENV_ID, overrides=overrides, method="sarl")
+    return dict(
+        report,
+        timesteps=summary["timesteps"],
+        episodes=summary["episodes"],
+        pretrain_seconds=summary["pretrain_s"],
+        history=summary["history"],
+        final_model=os.path.join(out, "checkpoint.zip"),
+        selected_model=os.path.join(out, "model.zip"),
+        hyperparameters={k: str(v) for k, v in recipe.items()},
+    )
 
 
-def train_sb3(algo: str, out: str, seed: int, settings: Dict[str, Any], overrides: Dict[str, Any],
-              factory) -> Dict[str, Any]:
-    import torch as th
-    from stable_baselines3.common.logger import configure
-    from stable_baselines3.common.vec_env import VecMonitor
+def train_sb3(algo: str, out: str, seed: int, settings: Dict[str, Any], overrides: Dict[str, Any]) -> Dict[str, Any]:
+    from sb3_crowd.budget import train_sb3 as train_with_budget
 
-    from sb3_crowd.vec_env import make_crowd_vec_env
-
-    th.set_num_threads(1)
-    params = sb3_recipe(algo, overrides)
-    recorded = {k: str(v) for k, v in params.items()}
-    n_timesteps = params.pop("n_timesteps") if settings["schedule"] == "steps" else settings["step_cap"]
-    params.pop("n_timesteps", None)
-    n_envs = params.pop("n_envs")
-    policy = params.pop("policy")
-    os.makedirs(out, exist_ok=True)
-    env = VecMonitor(make_crowd_vec_env(ENV_ID, n_envs=n_envs, seed=seed))
-    model = _model_class(algo)(policy, env, seed=seed, device="cpu", verbose=0, **params)
-    model.set_logger(configure(os.path.join(out, "logs"), ["csv"]))
-    callback = factory(ENV_ID, n_cases=settings["val_cases"], save_dir=out, verbose=1)
-    model.learn(n_timesteps, callback=callback, progress_bar=False)
-    final = os.path.join(out, "final.zip")
-    model.save(final)
-    episodes = int(env.episode_count)  # VecMonitor's (PPO does not count episodes itself)
-    env.close()
-    return dict(callback.report(), timesteps=int(model.num_timesteps), episodes=episodes,
-                pretrain_seconds=0.0, history=callback.history, final_model=final,
-                selected_model=os.path.join(out, "model.zip"), hyperparameters=recorded)
+    record = train_with_budget(
+        algo,
+        ENV_ID,
+        out,
+        budget_of(settings),
+        seed=seed,
+        overrides=overrides,
+        n_timesteps=settings["step_cap"] if settings["schedule"] == "time" else None,
+        val_cases=settings["val_cases"],
+        threads=1,
+        verbose=1,
+    )
+    return dict(record, pretrain_seconds=0.0)
 
 
 def run_settings(args, quick: bool) -> Dict[str, Any]:
-    return dict(env=ENV_ID, budget=float(args.budget), clock=args.clock, schedule=args.schedule,
-                validations=int(args.validations), val_cases=int(args.val_cases), quick=quick,
-                step_cap=QUICK["step_cap"] if quick else STEP_CAP)
+    return dict(
+        env=ENV_ID,
+        budget=float(args.budget),
+        clock=args.clock,
+        schedule=args.schedule,
+        validations=int(args.validations),
+        val_cases=int(args.val_cases),
+        quick=quick,
+        step_cap=QUICK["step_cap"] if quick else STEP_CAP,
+    )
 
 
 def settings_dir(root: str, settings: Dict[str, Any]) -> str:
@@ -361,21 +178,19 @@ def trained(algo: str, seed: int, root: str, settings: Dict[str, Any]) -> Dict[s
         shutil.rmtree(out)
     os.makedirs(out)
     overrides = QUICK_OVERRIDES[algo] if settings["quick"] else {}
-    factory = budget_callback_class()
-
-    def make(*args, **kwargs):
-        return factory(*args, budget=settings["budget"], validations=settings["validations"],
-                       clock=settings["clock"], follow_schedule=settings["schedule"] == "time", **kwargs)
-
-    print(f"{LABELS[algo]} seed {seed}: training for {settings['budget']:g} s ({settings['clock']} clock, "
-          f"{settings['schedule']} schedules) in {out}", flush=True)
+    print(
+        f"{LABELS[algo]} seed {seed}: training for {settings['budget']:g} s ({settings['clock']} clock, "
+        f"{settings['schedule']} schedules) in {out}",
+        flush=True,
+    )
     start = time.perf_counter()
     if algo == "dvl":
-        record = train_dvl(out, seed, settings, overrides, make)
+        record = train_dvl(out, seed, settings, overrides)
     else:
-        record = train_sb3(algo, out, seed, settings, overrides, make)
-    record.update(algo=algo, seed=seed, settings=settings, overrides=overrides,
-                  total_wall_clock=time.perf_counter() - start)
+        record = train_sb3(algo, out, seed, settings, overrides)
+    record.update(
+        algo=algo, seed=seed, settings=settings, overrides=overrides, total_wall_clock=time.perf_counter() - start
+    )
     from sb3_crowd.callbacks import write_json_atomic
 
     write_json_atomic(done, record, indent=1, default=str)
@@ -385,7 +200,8 @@ def trained(algo: str, seed: int, root: str, settings: Dict[str, Any]) -> Dict[s
 def test_metrics(record: Dict[str, Any], episodes: int) -> Dict[str, Dict[str, Any]]:
     """Test-case metrics of the final and the validation-selected model (cached in test_evals.json)."""
     from sb3_crowd.callbacks import write_json_atomic
-    from sb3_crowd.evaluation import evaluate
+    from sb3_crowd.evaluation import RESULT_KEYS, evaluate
+    from sb3_crowd.hyperparams import algorithm_class
 
     out = os.path.dirname(record["final_model"])
     cache_path = os.path.join(out, "test_evals.json")
@@ -393,7 +209,7 @@ def test_metrics(record: Dict[str, Any], episodes: int) -> Dict[str, Dict[str, A
     if os.path.exists(cache_path):
         with open(cache_path) as f:
             cache = json.load(f)
-    cls = _model_class(record["algo"])
+    cls = algorithm_class(record["algo"])
     results = {}
     for kind in ("final", "selected"):
         key = f"{kind}:{episodes}"
@@ -401,8 +217,10 @@ def test_metrics(record: Dict[str, Any], episodes: int) -> Dict[str, Dict[str, A
             model = cls.load(record[f"{kind}_model"], device="cpu")
             start = time.perf_counter()
             m = evaluate(model, ENV_ID, episodes, progress=False)
-            cache[key] = {k: m[k] for k in METRICS} | {"episodes": m["episodes"],
-                                                      "eval_seconds": time.perf_counter() - start}
+            cache[key] = {k: m[k] for k in RESULT_KEYS} | {
+                "episodes": m["episodes"],
+                "eval_seconds": time.perf_counter() - start,
+            }
             write_json_atomic(cache_path, cache, indent=1)
         results[kind] = cache[key]
     return results
@@ -419,41 +237,58 @@ def _f(value, fmt: str = "{:.3f}") -> str:
     return "n/a" if value is None else fmt.format(value)
 
 
-def write_report(rows: List[Dict[str, Any]], settings: Dict[str, Any], episodes: int, command: str,
-                 results_dir: str, note: str = "") -> None:
+def write_report(
+    rows: List[Dict[str, Any]], settings: Dict[str, Any], episodes: int, command: str, results_dir: str, note: str = ""
+) -> None:
     import stable_baselines3
     import torch
 
     os.makedirs(results_dir, exist_ok=True)
-    machine = dict(platform=platform.platform(), machine=platform.machine(), cpu_count=os.cpu_count(),
-                   torch=torch.__version__, torch_threads=torch.get_num_threads(),
-                   stable_baselines3=stable_baselines3.__version__, python=platform.python_version())
+    machine = dict(
+        platform=platform.platform(),
+        machine=platform.machine(),
+        cpu_count=os.cpu_count(),
+        torch=torch.__version__,
+        torch_threads=torch.get_num_threads(),
+        stable_baselines3=stable_baselines3.__version__,
+        python=platform.python_version(),
+    )
     path = os.path.join(results_dir, "sb3_algorithms")
     with open(path + ".json", "w") as f:
-        json.dump(dict(command=command, settings=settings, test_episodes=episodes, machine=machine, note=note,
-                       runs=rows), f, indent=1, default=str)
+        json.dump(
+            dict(command=command, settings=settings, test_episodes=episodes, machine=machine, note=note, runs=rows),
+            f,
+            indent=1,
+            default=str,
+        )
     b = settings["budget"]
     lines = [
         f"# SB3 algorithms with the SARL extractor vs DVL+SARL, {b:g} s of training each ({ENV_ID}, robot invisible)",
         "",
         f"Command: `{command}`",
         "",
-        ("**Smoke run (`--quick`): tiny recipes and budget, not a result.**\n" if settings["quick"] else "") +
-        f"Test: the paper's first {episodes} reference test cases, deterministic actions. "
+        ("**Smoke run (`--quick`): tiny recipes and budget, not a result.**\n" if settings["quick"] else "")
+        + f"Test: the paper's first {episodes} reference test cases, deterministic actions. "
         f"Machine: {machine['machine']}, {machine['cpu_count']} cores, torch {machine['torch']} with "
         f"{machine['torch_threads']} thread(s), SB3 {machine['stable_baselines3']}; one algorithm at a time."
         + (f" {note}" if note else ""),
         "",
-        "Budget: " + (
+        "Budget: "
+        + (
             f"{b:g} s of training on the {settings['clock']} clock per algorithm, counted from `learn()`'s "
             "set-up (DVL's ORCA imitation pretraining included); `learn()` stops at the first env step past it. "
             f"Validation (model selection: the first {settings['val_cases']} val cases at the start and "
             f"{settings['validations']} times over the budget, equally spaced, the last at the end; best by "
-            "5 × success rate + reward, for every algorithm) pauses the clock; its seconds are listed apart. "
-            + ("Schedules (learning-rate and exploration decay) run over the budget, not over the recipe's "
-               "n_timesteps (`--schedule time`)." if settings["schedule"] == "time" else
-               "Each recipe keeps its n_timesteps and step-based schedules and is cut at the budget "
-               "(`--schedule steps`).")),
+            "`sb3_crowd.callbacks.selection_score`, for every algorithm) pauses the clock; its seconds are "
+            "listed apart. "
+            + (
+                "Schedules (learning-rate and exploration decay) run over the budget, not over the recipe's "
+                "n_timesteps (`--schedule time`)."
+                if settings["schedule"] == "time"
+                else "Each recipe keeps its n_timesteps and step-based schedules and is cut at the budget "
+                "(`--schedule steps`)."
+            )
+        ),
         "",
         "Recipes: DVL+SARL `sb3_crowd.training.train` with `zoo_configs/dvl.yml` (fast recipe); "
         "PPO+SARL `zoo_configs/ppo.yml`, DQN+SARL `zoo_configs/dqn.yml` (SARLExtractor, Discrete(81) actions, "
@@ -478,18 +313,26 @@ def write_report(rows: List[Dict[str, Any]], settings: Dict[str, Any], episodes:
                 f"| {LABELS[r['algo']]} | {r['seed']} | {label} | {m['success_rate']:.3f} | {m['collision_rate']:.3f} | "
                 f"{m['timeout_rate']:.3f} | {_f(m['nav_time'], '{:.2f}')} | {m['discomfort_freq']:.3f} | "
                 f"{m['reward']:.4f} | {steps} | {_f(r['train_seconds'], '{:.1f}')} | "
-                f"{_f(r['train_cpu_seconds'], '{:.1f}')} | {r['validation_seconds']:.0f} |")
-    lines += ["", "Time (s): mean navigation time of the successful episodes. Env steps: transitions collected "
-              "(one per world per step; DVL's imitation demonstrations not counted). Training (s): seconds "
-              "on the budget's clock when `learn()` stopped (the overshoot past the budget is PPO's last update "
-              "or an env step).", "",
-              "| method | seed | episodes | env steps/s | imitation (s) | validations | progress remaining at stop | "
-              "total wall-clock (s) |", "|---|---|---|---|---|---|---|---|"]
+                f"{_f(r['train_cpu_seconds'], '{:.1f}')} | {r['validation_seconds']:.0f} |"
+            )
+    lines += [
+        "",
+        "Time (s): mean navigation time of the successful episodes. Env steps: transitions collected "
+        "(one per world per step; DVL's imitation demonstrations not counted). Training (s): seconds "
+        "on the budget's clock when `learn()` stopped (the overshoot past the budget is PPO's last update "
+        "or an env step).",
+        "",
+        "| method | seed | episodes | env steps/s | imitation (s) | validations | progress remaining at stop | "
+        "total wall-clock (s) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         rate = r["timesteps"] / r["train_seconds"] if r.get("train_seconds") else None
-        lines.append(f"| {LABELS[r['algo']]} | {r['seed']} | {r['episodes']} | {_f(rate, '{:.0f}')} | "
-                     f"{r['pretrain_seconds']:.1f} | {len(r['history'])} | {_f(r['progress_remaining_at_end'], '{:.2f}')} | "
-                     f"{r['total_wall_clock']:.0f} |")
+        lines.append(
+            f"| {LABELS[r['algo']]} | {r['seed']} | {r['episodes']} | {_f(rate, '{:.0f}')} | "
+            f"{r['pretrain_seconds']:.1f} | {len(r['history'])} | {_f(r['progress_remaining_at_end'], '{:.2f}')} | "
+            f"{r['total_wall_clock']:.0f} |"
+        )
     lines.append("")
     with open(path + ".md", "w") as f:
         f.write("\n".join(lines))
@@ -500,10 +343,18 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument("--budget", type=float, default=None, help="training seconds per algorithm (480)")
     parser.add_argument("--algos", nargs="+", choices=ALGOS, default=list(ALGOS))
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
-    parser.add_argument("--clock", choices=("wall", "cpu"), default="wall",
-                        help="the budget's clock: wall-clock (default) or the process's CPU seconds")
-    parser.add_argument("--schedule", choices=("time", "steps"), default="time",
-                        help="schedules over the budget (default) or over each recipe's n_timesteps")
+    parser.add_argument(
+        "--clock",
+        choices=("wall", "cpu"),
+        default="wall",
+        help="the budget's clock: wall-clock (default) or the process's CPU seconds",
+    )
+    parser.add_argument(
+        "--schedule",
+        choices=("time", "steps"),
+        default="time",
+        help="schedules over the budget (default) or over each recipe's n_timesteps",
+    )
     parser.add_argument("--validations", type=int, default=None, help="validation marks over the budget (16)")
     parser.add_argument("--val-cases", type=int, default=None, help="val-split cases per validation (500)")
     parser.add_argument("--episodes", type=int, default=None, help="test cases per evaluation (500)")
@@ -520,8 +371,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     base = "runs/sb3_algorithms_quick" if quick else None
     root = args.root or (os.path.join(base, "runs") if quick else "runs/sb3_algorithms")
     results = args.results or (base if quick else "results")
-    command = " ".join(["python", "benchmarks/bench_sb3_algorithms.py", *map(shlex.quote, sys.argv[1:] if argv is None
-                                                                             else argv)])
+    command = " ".join(
+        ["python", "benchmarks/bench_sb3_algorithms.py", *map(shlex.quote, sys.argv[1:] if argv is None else argv)]
+    )
     import torch as th
 
     th.set_num_threads(1)
@@ -535,9 +387,12 @@ def main(argv: Optional[List[str]] = None) -> int:
             rows.append(row)
             write_report(rows, settings, args.episodes, command, results, args.note)
             f, s = row["test"]["final"], row["test"]["selected"]
-            print(f"{LABELS[algo]} seed {seed}: {row['timesteps']} steps in {row['train_seconds']:.0f} s; test "
-                  f"success final {f['success_rate']:.3f} / selected {s['success_rate']:.3f}, reward "
-                  f"{f['reward']:.4f} / {s['reward']:.4f}", flush=True)
+            print(
+                f"{LABELS[algo]} seed {seed}: {row['timesteps']} steps in {row['train_seconds']:.0f} s; test "
+                f"success final {f['success_rate']:.3f} / selected {s['success_rate']:.3f}, reward "
+                f"{f['reward']:.4f} / {s['reward']:.4f}",
+                flush=True,
+            )
     print(f"wrote {os.path.join(results, 'sb3_algorithms.md')} and .json", flush=True)
     return 0
 

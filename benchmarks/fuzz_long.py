@@ -5,8 +5,8 @@ kinematics, action type, visibility, collision check, randomised attributes, 0-5
 scenes from the samplers (through ``CrowdNavVectorEnv``, autoresets included) or generated ones
 (overlapping and coincident starts, humans at their goals, zero and maximal speeds, the robot on a
 human or at its goal); random, stopping and extreme actions. Every step is checked with the
-properties of ``tests/test_fuzz.py`` (no NaN/inf, speeds within limits, SPEC.md's reward cases);
-a failed check is counted as a violation and the run goes on.
+invariants of ``crowd_sim.checks`` (no NaN/inf, speeds within limits, the reward cases), by its
+``fuzz_steps``; a failed check is counted as a violation and the run goes on.
 
 Part 2 (``crowd_steps`` agent steps): ORCA-only crowds (what the humans do when the robot is
 invisible) from separated starts, by setting: how often two humans overlap, how deep, and why
@@ -21,7 +21,6 @@ Single-threaded (numba's ORCA kernel is serial); prints a summary and writes JSO
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import platform
 import sys
 import time
@@ -31,108 +30,6 @@ from typing import Any, Dict, Optional
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _fuzz_helpers():
-    """The scene generator and the step checks of tests/test_fuzz.py (one definition of each)."""
-    spec = importlib.util.spec_from_file_location("_test_fuzz", ROOT / "tests" / "test_fuzz.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def _random_config(rng: np.random.Generator, sampled: bool):
-    from crowd_sim.config import CrowdNavConfig
-
-    scenario = str(rng.choice(["circle_crossing", "square_crossing", "mixed"])) if sampled else "circle_crossing"
-    randomize = bool(rng.random() < 0.5) if sampled else False
-    n = int(rng.choice([0, 1, 2, 5, 10, 20, 35, 50]))
-    if sampled and scenario == "circle_crossing":
-        n = min(n, 6 if randomize else 12)
-    return CrowdNavConfig(
-        scenario=scenario, human_num=n, max_humans=max(n, 5 if scenario == "mixed" else 1) + int(rng.integers(0, 3)),
-        robot_visible=bool(rng.random() < 0.5), randomize_attributes=randomize,
-        kinematics=str(rng.choice(["holonomic", "unicycle"])), action_type=str(rng.choice(["discrete", "velocity"])),
-        collision_check=str(rng.choice(["reference", "exact"])),
-        discomfort_penalty_factor=float(rng.choice([0.0, 0.5])),
-        time_limit=float(rng.choice([3.0, 25.0])), time_step=float(rng.choice([0.25, 0.25, 0.1])),
-    )
-
-
-_STATE = ("time", "robot_pos", "robot_goal", "robot_radius", "human_pos", "human_vel", "human_next_vel",
-          "human_radius", "human_mask")
-
-
-def fuzz_steps(total_steps: int, seed: int, worlds: int = 32, horizon: int = 60) -> Dict[str, Any]:
-    """Part 1: ``total_steps`` checked world steps; counts of violations by kind."""
-    from crowd_sim.env import CrowdNavVectorEnv
-    from crowd_sim.scenarios import HumanSpec
-    from crowd_sim.world import EVENT_NAMES, CrowdWorld
-
-    F = _fuzz_helpers()
-    rng = np.random.default_rng(seed)
-    steps = batches = 0
-    violations, first = 0, []
-    events = {name: 0 for name in EVENT_NAMES}
-    max_human_speed_excess = 0.0
-    while steps < total_steps:
-        sampled = bool(rng.random() < 0.5)
-        config = _random_config(rng, sampled)
-        batch_seed = int(rng.integers(0, 2**32 - 1))
-        brng = np.random.default_rng(batch_seed)
-        if sampled:
-            env = CrowdNavVectorEnv(num_envs=worlds, config=config)
-            env.reset(seed=batch_seed)
-            world = env.world
-        else:
-            env = None
-            world = CrowdWorld(config, worlds)
-            n = config.human_num
-            layout = str(brng.choice(F.LAYOUTS))
-            speeds = str(brng.choice(["zero", "max", "mixed", "positive"]))
-            at_goal = float(brng.choice([0.0, 0.5, 1.0]))
-            specs = [HumanSpec(*F.make_scene(brng, n, layout, speeds, at_goal, "random")[:4]) for _ in range(worlds)]
-            world.reset_worlds(np.arange(worlds), specs)
-            place = brng.integers(0, 3)
-            if place == 1 and n:
-                world.robot_pos = world.human_pos[:, 0].copy()
-            elif place == 2:
-                world.robot_pos = world.robot_goal.copy()
-            world.compute_human_velocities()
-        for _ in range(horizon):
-            before = {k: np.array(getattr(world, k), copy=True) for k in _STATE}
-            actions = F._actions(brng, config, worlds)
-            vel, theta = world.robot_action_velocity(np.asarray(actions), config.action_type)
-            try:
-                if env is not None:
-                    obs, reward, terminated, truncated, info = env.step(actions)
-                    assert env.observation_space.contains(obs), "observation outside its space"
-                    for k, v in obs.items():
-                        assert np.isfinite(v).all(), f"non-finite {k}"
-                    event = np.array([EVENT_NAMES.index(e) for e in info["event"]])
-                    F.assert_spec_outcome(config, before, vel, event, reward, info["min_dist"])
-                    np.testing.assert_array_equal(terminated, np.isin(event, [2, 3]))
-                    np.testing.assert_array_equal(truncated, event == 4)
-                else:
-                    result = world.step(vel, theta)
-                    event = result["event"]
-                    F.check_step(config, world, before, vel, result)
-                speed = np.hypot(world.human_next_vel[..., 0], world.human_next_vel[..., 1])
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    excess = np.where(world.human_v_pref > 0, speed / world.human_v_pref - 1.0, 0.0)
-                max_human_speed_excess = max(max_human_speed_excess, float(excess.max(initial=0.0)))
-            except AssertionError as exc:
-                violations += 1
-                if len(first) < 10:
-                    first.append({"config": config.to_dict(), "sampled": sampled, "batch_seed": batch_seed,
-                                  "error": str(exc)[:500]})
-                break
-            for e in event:
-                events[EVENT_NAMES[int(e)]] += 1
-            steps += worlds
-        batches += 1
-    return {"world_steps": steps, "batches": batches, "violations": violations, "first_violations": first,
-            "events": events, "max_human_speed_excess_rel": max_human_speed_excess}
 
 
 #: ORCA-only crowd settings of part 2: (name, scenario, humans, randomised attributes, circle radius).
@@ -150,23 +47,36 @@ CROWDS = (
 
 def crowd_collisions(agent_steps_per_setting: int, seed: int, worlds: int = 50, horizon: int = 100) -> list:
     """Part 2: overlap statistics of ORCA-only crowds from sampled (separated) starts, per setting."""
+    from crowd_sim.checks import pair_min_gaps
     from crowd_sim.config import CrowdNavConfig
     from crowd_sim.orca import _orca_velocities_info
     from crowd_sim.scenarios import sample_humans
     from crowd_sim.world import preferred_velocities
 
-    F = _fuzz_helpers()
     rows = []
     for name, scenario, n, randomize, radius in CROWDS:
         config = CrowdNavConfig(scenario=scenario, human_num=n, randomize_attributes=randomize, circle_radius=radius)
         rng = np.random.default_rng(seed)
         margin, dt = config.orca_radius_margin, config.time_step
-        row = dict(setting=name, humans=n, pair_steps=0, agent_steps=0, lp3_agent_steps=0, overlapping_pair_steps=0,
-                   overlapping_pair_steps_at_step_end=0, new_overlaps=0, worst_overlap_m=0.0,
-                   new_overlaps_by_cause={"linearProgram3": 0, "not each other's neighbours": 0,
-                                          "both solved, started within the ORCA margin": 0,
-                                          "both solved, started apart": 0},
-                   worst_overlap_by_cause_m={}, step_end_overlaps_both_solved=0)
+        row = dict(
+            setting=name,
+            humans=n,
+            pair_steps=0,
+            agent_steps=0,
+            lp3_agent_steps=0,
+            overlapping_pair_steps=0,
+            overlapping_pair_steps_at_step_end=0,
+            new_overlaps=0,
+            worst_overlap_m=0.0,
+            new_overlaps_by_cause={
+                "linearProgram3": 0,
+                "not each other's neighbours": 0,
+                "both solved, started within the ORCA margin": 0,
+                "both solved, started apart": 0,
+            },
+            worst_overlap_by_cause_m={},
+            step_end_overlaps_both_solved=0,
+        )
         iu = np.triu_indices(n, 1)
         while row["agent_steps"] < agent_steps_per_setting:
             specs = [sample_humans(rng, config) for _ in range(worlds)]
@@ -177,12 +87,20 @@ def crowd_collisions(agent_steps_per_setting: int, seed: int, worlds: int = 50, 
             vel = np.zeros_like(pos)
             prev = np.zeros((worlds, len(iu[0])), bool)
             for _ in range(horizon):
-                new, info, nbr = _orca_velocities_info(pos, vel, preferred_velocities(pos, goal), rad + margin, vp,
-                                                       dt=dt, neighbor_dist=config.orca_neighbor_dist,
-                                                       max_neighbors=config.orca_max_neighbors, return_neighbors=True)
-                during = F.pair_min_gaps(pos, new, rad, dt)[:, iu[0], iu[1]]
-                start = F.pair_min_gaps(pos, np.zeros_like(pos), rad, dt)[:, iu[0], iu[1]]
-                end = F.pair_min_gaps(pos + new * dt, np.zeros_like(pos), rad, dt)[:, iu[0], iu[1]]
+                new, info, nbr = _orca_velocities_info(
+                    pos,
+                    vel,
+                    preferred_velocities(pos, goal),
+                    rad + margin,
+                    vp,
+                    dt=dt,
+                    neighbor_dist=config.orca_neighbor_dist,
+                    max_neighbors=config.orca_max_neighbors,
+                    return_neighbors=True,
+                )
+                during = pair_min_gaps(pos, new, rad, dt)[:, iu[0], iu[1]]
+                start = pair_min_gaps(pos, np.zeros_like(pos), rad, dt)[:, iu[0], iu[1]]
+                end = pair_min_gaps(pos + new * dt, np.zeros_like(pos), rad, dt)[:, iu[0], iu[1]]
                 over = during < 0
                 row["pair_steps"] += over.size
                 row["agent_steps"] += worlds * n
@@ -220,9 +138,12 @@ def crowd_collisions(agent_steps_per_setting: int, seed: int, worlds: int = 50, 
     return rows
 
 
-def run(total_steps: int = 1_000_000, seed: int = 0, out: Optional[str] = None,
-        crowd_steps: Optional[int] = None) -> Dict[str, Any]:
+def run(
+    total_steps: int = 1_000_000, seed: int = 0, out: Optional[str] = None, crowd_steps: Optional[int] = None
+) -> Dict[str, Any]:
     """Both parts; ``crowd_steps`` agent steps per crowd setting (default: ``total_steps``)."""
+    from crowd_sim.checks import fuzz_steps
+
     crowd_steps = total_steps if crowd_steps is None else crowd_steps
     start = time.perf_counter()
     summary = fuzz_steps(total_steps, seed)
@@ -230,9 +151,15 @@ def run(total_steps: int = 1_000_000, seed: int = 0, out: Optional[str] = None,
     t = time.perf_counter()
     summary["crowds"] = crowd_collisions(crowd_steps, seed)
     summary["crowd_seconds"] = time.perf_counter() - t
-    summary.update(seed=seed, total_steps=total_steps, crowd_agent_steps_per_setting=crowd_steps,
-                   seconds=time.perf_counter() - start, python=sys.version.split()[0], machine=platform.machine(),
-                   command=" ".join(["python", "benchmarks/fuzz_long.py"] + sys.argv[1:]) if __name__ == "__main__" else None)
+    summary.update(
+        seed=seed,
+        total_steps=total_steps,
+        crowd_agent_steps_per_setting=crowd_steps,
+        seconds=time.perf_counter() - start,
+        python=sys.version.split()[0],
+        machine=platform.machine(),
+        command=" ".join(["python", "benchmarks/fuzz_long.py"] + sys.argv[1:]) if __name__ == "__main__" else None,
+    )
     if out:
         from sb3_crowd.callbacks import write_json_atomic
 
@@ -248,17 +175,23 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=str(ROOT / "results" / "fuzz_long.json"))
     args = p.parse_args(argv)
     s = run(args.steps, args.seed, args.out, args.crowd_steps)
-    print(f"part 1: {s['world_steps']} world steps in {s['batches']} batches, {s['fuzz_seconds']:.0f} s: "
-          f"{s['violations']} violations; events {s['events']}; max human speed excess "
-          f"{s['max_human_speed_excess_rel']:.2e} (relative)")
-    print(f"part 2: ORCA-only crowds, {s['crowd_agent_steps_per_setting']} agent steps per setting, "
-          f"{s['crowd_seconds']:.0f} s")
+    print(
+        f"part 1: {s['world_steps']} world steps in {s['batches']} batches, {s['fuzz_seconds']:.0f} s: "
+        f"{s['violations']} violations; events {s['events']}; max human speed excess "
+        f"{s['max_human_speed_excess_rel']:.2e} (relative)"
+    )
+    print(
+        f"part 2: ORCA-only crowds, {s['crowd_agent_steps_per_setting']} agent steps per setting, "
+        f"{s['crowd_seconds']:.0f} s"
+    )
     for r in s["crowds"]:
-        print(f"  {r['setting']:<24} overlap rate {r['overlap_rate_per_pair_step']:.2e} per pair-step "
-              f"(at step ends {r['overlapping_pair_steps_at_step_end']}), new overlaps {r['new_overlaps']}, "
-              f"worst {r['worst_overlap_m']:.3f} m, LP3 {r['lp3_rate']:.3%}; causes {r['new_overlaps_by_cause']}, "
-              f"worst by cause {r['worst_overlap_by_cause_m']}, step-end overlaps of pairs both solved "
-              f"{r['step_end_overlaps_both_solved']}")
+        print(
+            f"  {r['setting']:<24} overlap rate {r['overlap_rate_per_pair_step']:.2e} per pair-step "
+            f"(at step ends {r['overlapping_pair_steps_at_step_end']}), new overlaps {r['new_overlaps']}, "
+            f"worst {r['worst_overlap_m']:.3f} m, LP3 {r['lp3_rate']:.3%}; causes {r['new_overlaps_by_cause']}, "
+            f"worst by cause {r['worst_overlap_by_cause_m']}, step-end overlaps of pairs both solved "
+            f"{r['step_end_overlaps_both_solved']}"
+        )
     print(f"wrote {args.out}")
     return 0 if s["violations"] == 0 else 1
 

@@ -48,8 +48,11 @@ PARTS = {  # (file suffix, function) -> part; cumulative times, the parts do not
 
 
 def cumulative(stats: pstats.Stats, file_suffix: str, func: str) -> float:
-    return sum(ct for (f, _, name), (_, _, _, ct, _) in stats.stats.items()
-               if name == func and f.replace(os.sep, "/").endswith(file_suffix))
+    return sum(
+        ct
+        for (f, _, name), (_, _, _, ct, _) in stats.stats.items()
+        if name == func and f.replace(os.sep, "/").endswith(file_suffix)
+    )
 
 
 def forward_split(repeats: int = 20) -> dict:
@@ -81,8 +84,12 @@ def forward_split(repeats: int = 20) -> dict:
             return (time.perf_counter() - start) / repeats
 
         parts = {
-            "joint state transform": timed(lambda: (observation_joint_state(nxt, ext.humans_key, ext.holonomic),
-                                                    self_state(nxt["robot"], ext.holonomic))),
+            "joint state transform": timed(
+                lambda: (
+                    observation_joint_state(nxt, ext.humans_key, ext.holonomic),
+                    self_state(nxt["robot"], ext.holonomic),
+                )
+            ),
             "φ_e embedding": timed(lambda: ext.embedding(state)),
             "ψ_h interaction": timed(lambda: ext.interaction(e)),
             "ψ_α attention": timed(lambda: ext.attention(pair)),
@@ -115,39 +122,71 @@ def main(argv=None) -> int:
         profiler = cProfile.Profile()
         start = time.perf_counter()
         profiler.enable()
-        train("dvl", "sarl", env_id, out, seed=0, threads=1, progress_bar=False, overrides=overrides,
-              val_freq=val_freq, verbose=0)
+        train(
+            "dvl",
+            "sarl",
+            env_id,
+            out,
+            seed=0,
+            threads=1,
+            progress_bar=False,
+            overrides=overrides,
+            val_freq=val_freq,
+            verbose=0,
+        )
         profiler.disable()
         total = time.perf_counter() - start
     stats = pstats.Stats(profiler)
     seconds = {part: sum(cumulative(stats, f, fn) for f, fn in keys) for part, keys in PARTS.items()}
     seconds["rest (SB3 loop, buffer writes, logging, set-up)"] = total - sum(seconds.values())
     forward = forward_split()
-    result = dict(env=env_id, recipe_val_freq=val_freq, validations=args.validations,
-                  il_episodes=overrides.get("il_episodes", recipe["il_episodes"]),
-                  n_envs=recipe["n_envs"], total_s=total, seconds=seconds,
-                  fractions={k: v / total for k, v in seconds.items()}, forward=forward, note=args.note)
+    result = dict(
+        env=env_id,
+        recipe_val_freq=val_freq,
+        validations=args.validations,
+        il_episodes=overrides.get("il_episodes", recipe["il_episodes"]),
+        n_envs=recipe["n_envs"],
+        total_s=total,
+        seconds=seconds,
+        fractions={k: v / total for k, v in seconds.items()},
+        forward=forward,
+        note=args.note,
+    )
     os.makedirs(args.results, exist_ok=True)
     with open(os.path.join(args.results, "dvl_profile.json"), "w") as f:
         json.dump(result, f, indent=1)
-    cmd = "python benchmarks/profile_dvl.py" + (f" --validations {args.validations}" if args.validations != 2 else "") + \
-        (f" --il-episodes {args.il_episodes}" if args.il_episodes is not None else "")
-    lines = ["# Where a default SARL training run spends its time", "", f"Command: `{cmd}`", "",
-             f"The default recipe (zoo_configs/dvl.yml, {recipe['n_envs']} batched worlds, {env_id}) under cProfile: "
-             f"{result['il_episodes']} ORCA demonstrations, then {args.validations} validation intervals of "
-             f"{val_freq} env steps (the full run's 120,000 / 16), each ending with a validation on 500 val cases "
-             f"and a checkpoint. One process, torch single-threaded. {total:.0f} s in all." +
-             (f" {args.note}" if args.note else ""), "",
-             "| part | share of wall-clock | share after imitation (what repeats every interval) | seconds |",
-             "|---|---|---|---|"]
+    cmd = (
+        "python benchmarks/profile_dvl.py"
+        + (f" --validations {args.validations}" if args.validations != 2 else "")
+        + (f" --il-episodes {args.il_episodes}" if args.il_episodes is not None else "")
+    )
+    lines = [
+        "# Where a default SARL training run spends its time",
+        "",
+        f"Command: `{cmd}`",
+        "",
+        f"The default recipe (zoo_configs/dvl.yml, {recipe['n_envs']} batched worlds, {env_id}) under cProfile: "
+        f"{result['il_episodes']} ORCA demonstrations, then {args.validations} validation intervals of "
+        f"{val_freq} env steps (the full run's 120,000 / 16), each ending with a validation on 500 val cases "
+        f"and a checkpoint. One process, torch single-threaded. {total:.0f} s in all."
+        + (f" {args.note}" if args.note else ""),
+        "",
+        "| part | share of wall-clock | share after imitation (what repeats every interval) | seconds |",
+        "|---|---|---|---|",
+    ]
     rl = total - seconds["imitation"]
     for k, v in sorted(seconds.items(), key=lambda kv: -kv[1]):
         after = "–" if k == "imitation" else f"{v / rl:.0%}"
         lines.append(f"| {k} | {v / total:.0%} | {after} | {v:.1f} |")
     fw = forward["parts_s"]
-    lines += ["", f"One forward pass of the SARL value network on a lookahead batch ({forward['batch']}): "
-              f"{forward['whole_s'] * 1e3:.1f} ms in all; by module (timed alone):", "",
-              "| module | ms | share of the sum |", "|---|---|---|"]
+    lines += [
+        "",
+        f"One forward pass of the SARL value network on a lookahead batch ({forward['batch']}): "
+        f"{forward['whole_s'] * 1e3:.1f} ms in all; by module (timed alone):",
+        "",
+        "| module | ms | share of the sum |",
+        "|---|---|---|",
+    ]
     for k, v in fw.items():
         lines.append(f"| {k} | {v * 1e3:.1f} | {v / sum(fw.values()):.0%} |")
     lines.append("")

@@ -27,10 +27,13 @@ import time
 ENV_IDS = {"invisible": "CrowdNav/CircleCrossing-v0", "visible": "CrowdNav/CircleCrossingVisible-v0"}
 #: Issue targets on the 500 test cases (the paper's SARL rows).
 TARGETS = {
-    "invisible": dict(success_rate=(">=", 0.99), collision_rate=("<=", 0.01), nav_time=("<=", 10.55), reward=(">=", 0.338)),
-    "visible": dict(success_rate=(">=", 0.98), nav_time=("<=", 10.8), discomfort_freq=("<=", 0.04), reward=(">=", 0.325)),
+    "invisible": dict(
+        success_rate=(">=", 0.99), collision_rate=("<=", 0.01), nav_time=("<=", 10.55), reward=(">=", 0.338)
+    ),
+    "visible": dict(
+        success_rate=(">=", 0.98), nav_time=("<=", 10.8), discomfort_freq=("<=", 0.04), reward=(">=", 0.325)
+    ),
 }
-METRICS = ("success_rate", "collision_rate", "timeout_rate", "nav_time", "discomfort_freq", "reward")
 
 
 def meets(metrics: dict, setting: str) -> bool:
@@ -42,14 +45,14 @@ def meets(metrics: dict, setting: str) -> bool:
 
 
 def cached_eval(cache: dict, cache_path: str, model_path: str, env_id: str, **overrides) -> dict:
-    from sb3_crowd.evaluation import evaluate
+    from sb3_crowd.evaluation import RESULT_KEYS, evaluate
     from sb3_crowd.models import load_model
 
     key = json.dumps([model_path, overrides], sort_keys=True)
     if key not in cache:
         start = time.perf_counter()
         m = evaluate(load_model(model_path), env_id, 500, progress=False, **overrides)
-        cache[key] = {k: m[k] for k in METRICS} | {"eval_seconds": time.perf_counter() - start}
+        cache[key] = {k: m[k] for k in RESULT_KEYS} | {"eval_seconds": time.perf_counter() - start}
         with open(cache_path, "w") as f:
             json.dump(cache, f, indent=1)
     return cache[key]
@@ -62,8 +65,18 @@ def study_seed(setting: str, seed: int, root: str, overrides: dict, threads: int
     out = os.path.join(root, f"{setting}_s{seed}")
     summary_path = os.path.join(out, "summary.json")
     if not os.path.exists(summary_path):  # written when a run ends; a killed run resumes
-        train("dvl", "sarl", env_id, out, seed=seed, threads=threads, progress_bar=False, snapshots=True,
-              overrides=overrides, verbose=1)
+        train(
+            "dvl",
+            "sarl",
+            env_id,
+            out,
+            seed=seed,
+            threads=threads,
+            progress_bar=False,
+            snapshots=True,
+            overrides=overrides,
+            verbose=1,
+        )
     summary = json.load(open(summary_path))
     history = summary["history"]
     cache_path = os.path.join(out, "test_evals.json")
@@ -78,65 +91,109 @@ def study_seed(setting: str, seed: int, root: str, overrides: dict, threads: int
         if selected is None or selection_score(point) > selection_score(selected):
             selected = point
         metrics = cached_eval(cache, cache_path, selected["snapshot"], env_id)
-        checked.append(dict(wall_clock=point["wall_clock"], timesteps=point["timesteps"],
-                            model_step=selected["timesteps"], **metrics))
+        checked.append(
+            dict(
+                wall_clock=point["wall_clock"],
+                timesteps=point["timesteps"],
+                model_step=selected["timesteps"],
+                **metrics,
+            )
+        )
         if meets(metrics, setting):
             time_to_quality, cpu_to_quality = point["wall_clock"], point.get("cpu_time")
             break
     best = max(history, key=selection_score)["snapshot"]  # model.zip, for runs made with this rule
     final = cached_eval(cache, cache_path, best, env_id)
     final_linear = cached_eval(cache, cache_path, best, env_id, lookahead="linear")
-    return dict(seed=seed, il_only=il_only, il_seconds=summary["pretrain_s"], il_wall_clock=history[0]["wall_clock"],
-                final=final, final_linear=final_linear, wall_clock=summary["wall_clock_s"],
-                timesteps=summary["timesteps"], episodes=summary["episodes"], time_to_quality=time_to_quality,
-                cpu_to_quality=cpu_to_quality, cpu_time=history[-1].get("cpu_time"), checked=checked, history=history, final_meets=meets(final, setting), final_model=best)
+    return dict(
+        seed=seed,
+        il_only=il_only,
+        il_seconds=summary["pretrain_s"],
+        il_wall_clock=history[0]["wall_clock"],
+        final=final,
+        final_linear=final_linear,
+        wall_clock=summary["wall_clock_s"],
+        timesteps=summary["timesteps"],
+        episodes=summary["episodes"],
+        time_to_quality=time_to_quality,
+        cpu_to_quality=cpu_to_quality,
+        cpu_time=history[-1].get("cpu_time"),
+        checked=checked,
+        history=history,
+        final_meets=meets(final, setting),
+        final_model=best,
+    )
 
 
 def fmt(m: dict) -> str:
     t = f"{m['nav_time']:.2f}" if m["nav_time"] is not None else "n/a"
-    return (f"{m['success_rate']:.3f} | {m['collision_rate']:.3f} | {t} | {m['discomfort_freq']:.3f} | "
-            f"{m['reward']:.4f}")
+    return f"{m['success_rate']:.3f} | {m['collision_rate']:.3f} | {t} | {m['discomfort_freq']:.3f} | {m['reward']:.4f}"
 
 
 def machine_sentence(threads: int) -> str:
     if threads == 1:
-        return ("Machine: 2 shared CPU cores, torch single-threaded (one training process per core). "
-                "CPU time is the training process's CPU seconds over the same span: the process is single-threaded, "
-                "so it is the wall-clock the run takes on a core of its own, whatever else shares the machine.")
-    return (f"Machine: 2 CPU cores, torch with {threads} threads, one training run at a time (the seeds one after "
-            "another, each with the machine to itself; its test evaluations run after its timed run). "
-            "CPU time is the training process's CPU seconds over the same span (summed over threads).")
+        return (
+            "Machine: 2 shared CPU cores, torch single-threaded (one training process per core). "
+            "CPU time is the training process's CPU seconds over the same span: the process is single-threaded, "
+            "so it is the wall-clock the run takes on a core of its own, whatever else shares the machine."
+        )
+    return (
+        f"Machine: 2 CPU cores, torch with {threads} threads, one training run at a time (the seeds one after "
+        "another, each with the machine to itself; its test evaluations run after its timed run). "
+        "CPU time is the training process's CPU seconds over the same span (summed over threads)."
+    )
 
 
-def write_report(setting: str, rows: list, command: str, results_dir: str, note: str = "", threads: int = 1,
-                 tag: str = "") -> None:
+def write_report(
+    setting: str, rows: list, command: str, results_dir: str, note: str = "", threads: int = 1, tag: str = ""
+) -> None:
     name = f"sarl_{setting}{tag}"
     path = os.path.join(results_dir, name)
     with open(path + ".json", "w") as f:
-        json.dump(dict(setting=setting, env=ENV_IDS[setting], targets=TARGETS[setting], command=command,
-                       seeds=rows), f, indent=1)
+        json.dump(
+            dict(setting=setting, env=ENV_IDS[setting], targets=TARGETS[setting], command=command, seeds=rows),
+            f,
+            indent=1,
+        )
     head = "| seed | model | success | collision | time (s) | discomfort | reward | wall-clock (s) |\n|---|---|---|---|---|---|---|---|"
-    lines = [f"# SARL, {setting} setting ({ENV_IDS[setting]}), 500 reference test cases", "",
-             f"Command: `{command}`", "",
-             machine_sentence(threads) + " Wall-clock counts from the start of `learn()`: imitation pretraining "
-             "and validation included." +
-             (f" {note}" if note else ""), "",
-             "Target (issue): " + ", ".join(f"{k} {op} {v}" for k, (op, v) in TARGETS[setting].items()), "",
-             "## Imitation only vs imitation + RL (same seeds)", "", head]
+    lines = [
+        f"# SARL, {setting} setting ({ENV_IDS[setting]}), 500 reference test cases",
+        "",
+        f"Command: `{command}`",
+        "",
+        machine_sentence(threads) + " Wall-clock counts from the start of `learn()`: imitation pretraining "
+        "and validation included." + (f" {note}" if note else ""),
+        "",
+        "Target (the paper's line): " + ", ".join(f"{k} {op} {v}" for k, (op, v) in TARGETS[setting].items()),
+        "",
+        "## Imitation only vs imitation + RL (same seeds)",
+        "",
+        head,
+    ]
     for r in rows:
         lines.append(f"| {r['seed']} | imitation only | {fmt(r['il_only'])} | {r['il_wall_clock']:.0f} |")
         lines.append(f"| {r['seed']} | imitation + RL (selected on val) | {fmt(r['final'])} | {r['wall_clock']:.0f} |")
-        lines.append(f"| {r['seed']} | same, `lookahead=\"linear\"` | {fmt(r['final_linear'])} | – |")
-    lines += ["", "## Time to quality", "",
-              "| seed | first selected model meeting the target: wall-clock (s) | same, CPU time (s) | env steps then | final meets target | run wall-clock (s) | run CPU time (s) | episodes |",
-              "|---|---|---|---|---|---|---|---|"]
+        lines.append(f'| {r["seed"]} | same, `lookahead="linear"` | {fmt(r["final_linear"])} | – |')
+    lines += [
+        "",
+        "## Time to quality",
+        "",
+        "| seed | first selected model meeting the target: wall-clock (s) | same, CPU time (s) | env steps then | final meets target | run wall-clock (s) | run CPU time (s) | episodes |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         ttq = f"{r['time_to_quality']:.0f}" if r["time_to_quality"] is not None else "not reached"
         steps = r["checked"][-1]["timesteps"] if r["time_to_quality"] is not None else "–"
         cpu = f"{r['cpu_to_quality']:.0f}" if r.get("cpu_to_quality") is not None else "–"
         run_cpu = f"{r['cpu_time']:.0f}" if r.get("cpu_time") is not None else "–"
-        lines.append(f"| {r['seed']} | {ttq} | {cpu} | {steps} | {r['final_meets']} | {r['wall_clock']:.0f} | {run_cpu} | {r['episodes']} |")
-    lines += ["", f"Learning curves (validation success and reward on the 500 val cases used for selection): `{name}_curve.png`.", ""]
+        lines.append(
+            f"| {r['seed']} | {ttq} | {cpu} | {steps} | {r['final_meets']} | {r['wall_clock']:.0f} | {run_cpu} | {r['episodes']} |"
+        )
+    lines += [
+        "",
+        f"Learning curves (validation success and reward on the 500 val cases used for selection): `{name}_curve.png`.",
+        "",
+    ]
     with open(path + ".md", "w") as f:
         f.write("\n".join(lines))
     plot_curves(rows, setting, path + "_curve.png")
@@ -174,9 +231,13 @@ def main(argv=None) -> int:
     parser.add_argument("--root", default="runs/study")
     parser.add_argument("--results", default="results")
     parser.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY=VALUE")
-    parser.add_argument("--threads", type=int, default=1,
-                        help="torch threads per training run (1: run seeds side by side, one per core; 2: one run "
-                             "with the whole 2-core machine)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads per training run (1: run seeds side by side, one per core; 2: one run "
+        "with the whole 2-core machine)",
+    )
     parser.add_argument("--tag", default="", help="suffix of the report's file names (sarl_<setting><tag>.md)")
     parser.add_argument("--note", default="", help="a sentence on the machine's load, for the report")
     args = parser.parse_args(argv)

@@ -23,11 +23,10 @@ import json
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+# sarl_study.py sits next to this script, so it is importable when the script runs
+from sarl_study import ENV_IDS, cached_eval, meets
 
-from sarl_study import ENV_IDS, cached_eval, meets  # noqa: E402
-
-from sb3_crowd.callbacks import selection_score  # noqa: E402
+from sb3_crowd.callbacks import selection_score
 
 SUCCESS_LINE = 0.99
 
@@ -87,38 +86,55 @@ def main(argv=None) -> int:
             held = replay(history, rule)
             ttq = next((p["wall_clock"] for p, h in held if meets(h["test"], args.setting)), None)
             final = held[-1][1]
-            per_run[run] = dict(time_to_quality=ttq, final_step=final["timesteps"],
-                                final_meets=meets(final["test"], args.setting),
-                                final_test={k: final["test"][k] for k in ("success_rate", "nav_time", "reward")})
+            per_run[run] = dict(
+                time_to_quality=ttq,
+                final_step=final["timesteps"],
+                final_meets=meets(final["test"], args.setting),
+                final_test={k: final["test"][k] for k in ("success_rate", "nav_time", "reward")},
+            )
         table[name] = per_run
-    oracle = {run: next((p["wall_clock"] for p in h if meets(p["test"], args.setting)), None) for run, h in runs.items()}
+    oracle = {
+        run: next((p["wall_clock"] for p in h if meets(p["test"], args.setting)), None) for run, h in runs.items()
+    }
 
     command = "python benchmarks/selection_rules.py --runs " + " ".join(args.runs)
     from sb3_crowd.callbacks import write_json_atomic
 
     os.makedirs(args.results, exist_ok=True)
-    write_json_atomic(os.path.join(args.results, "selection_rules.json"),
-                      dict(command=command, setting=args.setting, rules=table, first_snapshot_meeting=oracle))
-    lines = [f"# Model selection rules on {len(runs)} SARL runs ({args.setting}), judged on the 500 test cases", "",
-             f"Command: `{command}`", "",
-             "Each rule reads validation metrics only (500 val cases per snapshot) and is replayed causally over "
-             "each run's curve. `time to quality`: wall-clock when the held model first meets the target on the test "
-             "cases. `final`: the model held at the end (what `model.zip` is). Picking a rule from this table uses test "
-             f"outcomes of these {len(runs)} runs.", "",
-             "| rule | " + " | ".join(os.path.relpath(r) for r in runs) + " | runs whose final model meets the target |",
-             "|---|" + "---|" * len(runs) + "---|"]
+    write_json_atomic(
+        os.path.join(args.results, "selection_rules.json"),
+        dict(command=command, setting=args.setting, rules=table, first_snapshot_meeting=oracle),
+    )
+    lines = [
+        f"# Model selection rules on {len(runs)} SARL runs ({args.setting}), judged on the 500 test cases",
+        "",
+        f"Command: `{command}`",
+        "",
+        "Each rule reads validation metrics only (500 val cases per snapshot) and is replayed causally over "
+        "each run's curve. `time to quality`: wall-clock when the held model first meets the target on the test "
+        "cases. `final`: the model held at the end (what `model.zip` is). Picking a rule from this table uses test "
+        f"outcomes of these {len(runs)} runs.",
+        "",
+        "| rule | " + " | ".join(os.path.relpath(r) for r in runs) + " | runs whose final model meets the target |",
+        "|---|" + "---|" * len(runs) + "---|",
+    ]
     for name, per_run in table.items():
         cells = []
         for run in runs:
             r = per_run[run]
             ttq = f"{r['time_to_quality']:.0f} s" if r["time_to_quality"] is not None else "never"
             t = r["final_test"]
-            cells.append(f"{ttq}; final {t['success_rate']:.3f}/{t['nav_time']:.2f}/{t['reward']:.3f}"
-                         f" {'meets' if r['final_meets'] else 'misses'}")
+            cells.append(
+                f"{ttq}; final {t['success_rate']:.3f}/{t['nav_time']:.2f}/{t['reward']:.3f}"
+                f" {'meets' if r['final_meets'] else 'misses'}"
+            )
         n_ok = sum(r["final_meets"] for r in per_run.values())
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {n_ok}/{len(runs)} |")
-    lines.append("| (first snapshot meeting the target, any rule) | " + " | ".join(
-        f"{oracle[r]:.0f} s" if oracle[r] is not None else "never" for r in runs) + " | – |")
+    lines.append(
+        "| (first snapshot meeting the target, any rule) | "
+        + " | ".join(f"{oracle[r]:.0f} s" if oracle[r] is not None else "never" for r in runs)
+        + " | – |"
+    )
     lines += ["", "Cells: time to quality; final model's test success / time (s) / reward.", ""]
     with open(os.path.join(args.results, "selection_rules.md"), "w") as f:
         f.write("\n".join(lines))

@@ -38,28 +38,52 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     th.set_num_threads(1)
 
-    env_kwargs = dict(n_robots=args.n_robots, human_num=args.human_num, all_learning=args.all_learning,
-                      robot_visible=not args.invisible, discomfort_penalty_factor=0.0 if args.invisible else 0.5)
+    env_kwargs = dict(
+        n_robots=args.n_robots,
+        human_num=args.human_num,
+        all_learning=args.all_learning,
+        robot_visible=not args.invisible,
+        discomfort_penalty_factor=0.0 if args.invisible else 0.5,
+    )
     venv = make_multi_robot_vec_env(n_envs=args.n_envs, seed=args.seed, **env_kwargs)
     n_agents = venv.num_envs // args.n_envs
-    print(f"{args.n_envs} env copies x {n_agents} agents = {venv.num_envs} SB3 envs; "
-          f"each agent sees {venv.config.max_humans} slots (humans + other robots)")
+    print(
+        f"{args.n_envs} env copies x {n_agents} agents = {venv.num_envs} SB3 envs; "
+        f"each agent sees {venv.config.max_humans} slots (humans + other robots)"
+    )
 
     models = {
-        "DVL (SARLPolicy)": lambda: DVL("SARLPolicy", venv, il_episodes=args.il_episodes, learning_starts=2 * venv.num_envs,
-                                        batch_size=32, seed=args.seed),
-        "PPO (SARLExtractor)": lambda: PPO("MultiInputPolicy", venv, n_steps=32, batch_size=32, n_epochs=2, seed=args.seed,
-                                           policy_kwargs=dict(features_extractor_class=SARLExtractor)),
+        "DVL (SARLPolicy)": lambda: DVL(
+            "SARLPolicy",
+            venv,
+            il_episodes=args.il_episodes,
+            learning_starts=2 * venv.num_envs,
+            batch_size=32,
+            seed=args.seed,
+        ),
+        "PPO (SARLExtractor)": lambda: PPO(
+            "MultiInputPolicy",
+            venv,
+            n_steps=32,
+            batch_size=32,
+            n_epochs=2,
+            seed=args.seed,
+            policy_kwargs=dict(features_extractor_class=SARLExtractor),
+        ),
     }
     eval_env = parallel_env(**env_kwargs)
-    print(f"{'model':22s} {'train s':>8s} {'steps':>6s} {'success':>8s} {'collision':>9s} {'timeout':>8s} {'return':>7s}")
+    print(
+        f"{'model':22s} {'train s':>8s} {'steps':>6s} {'success':>8s} {'collision':>9s} {'timeout':>8s} {'return':>7s}"
+    )
     for name, make in models.items():
         start = time.perf_counter()
         model = make().learn(args.steps)
         seconds = time.perf_counter() - start
         stats = evaluate_shared_policy(model, eval_env, n_episodes=args.eval_episodes, seed=10_000 + args.seed)
-        print(f"{name:22s} {seconds:8.1f} {model.num_timesteps:6d} {stats['success_rate']:8.2f} "
-              f"{stats['collision_rate']:9.2f} {stats['timeout_rate']:8.2f} {stats['return']:7.3f}")
+        print(
+            f"{name:22s} {seconds:8.1f} {model.num_timesteps:6d} {stats['success_rate']:8.2f} "
+            f"{stats['collision_rate']:9.2f} {stats['timeout_rate']:8.2f} {stats['return']:7.3f}"
+        )
     venv.close()
 
 

@@ -7,16 +7,18 @@ from typing import Any, Dict, Optional, Tuple
 import numpy as np
 
 from crowd_sim.config import CrowdNavConfig
-from crowd_sim.orca import orca_velocities
-from crowd_sim.world import preferred_velocities
+from crowd_sim.fields import HUMAN, ROBOT
+from crowd_sim.humans.orca import orca_velocities, preferred_velocities
 
 
 class ORCAPolicy:
-    """The robot runs ORCA itself (SPEC.md, "The ORCA robot baseline").
+    """The robot runs ORCA itself (docs/settings.md, the ORCA robot baseline).
 
     It sees every present human (position, velocity, radius from the observation), assumes they
     are reciprocal ORCA agents, and moves toward its goal with a preferred velocity of length at
-    most 1 and max speed v_pref. Every radius, its own and each human's, is enlarged by
+    most 1 and max speed v_pref: the ORCA human model's functions
+    (:func:`crowd_sim.humans.orca.orca_velocities`, :func:`~crowd_sim.humans.orca.preferred_velocities`)
+    with the robot as the agent. Every radius, its own and each human's, is enlarged by
     ``orca_radius_margin + safety_space`` (the paper's visible-setting row uses
     ``safety_space=0.1``; imitation demonstrations use 0.15 invisible and 0 visible).
 
@@ -32,28 +34,43 @@ class ORCAPolicy:
         if self.config.kinematics != "holonomic":
             raise ValueError("ORCAPolicy drives a holonomic robot (kinematics='holonomic')")
 
-    def predict(self, observation: Dict[str, np.ndarray], state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> Tuple[np.ndarray, None]:
+    def predict(
+        self,
+        observation: Dict[str, np.ndarray],
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> Tuple[np.ndarray, None]:
         robot = np.asarray(observation["robot"], dtype=np.float64)
         single = robot.ndim == 1
         robot = robot.reshape(-1, robot.shape[-1])
-        humans = np.asarray(observation["humans"], dtype=np.float64).reshape(len(robot), -1, 5)
+        humans = np.asarray(observation["humans"], dtype=np.float64).reshape(len(robot), -1, len(HUMAN))
         mask = np.asarray(observation["humans_mask"]).reshape(len(robot), -1) > 0.5
         c = self.config
         n, H = humans.shape[:2]
-        pos = np.concatenate([robot[:, None, 0:2], humans[..., 0:2]], axis=1)
-        vel = np.concatenate([robot[:, None, 2:4], humans[..., 2:4]], axis=1)
+        # ORCA agent 0 is the robot, agents 1.. the human slots (masked ones are not seen).
+        pos = np.concatenate([robot[:, None, ROBOT.pos], humans[..., HUMAN.pos]], axis=1)
+        vel = np.concatenate([robot[:, None, ROBOT.vel], humans[..., HUMAN.vel]], axis=1)
         pref = np.zeros_like(pos)
-        pref[:, 0] = preferred_velocities(robot[:, 0:2], robot[:, 5:7])
+        pref[:, 0] = preferred_velocities(robot[:, ROBOT.pos], robot[:, ROBOT.goal])
         margin = c.orca_radius_margin + self.safety_space
-        radii = np.concatenate([robot[:, 4:5], humans[..., 4]], axis=1) + margin
+        radii = np.concatenate([robot[:, ROBOT.radius, None], humans[..., HUMAN.radius]], axis=1) + margin
         speeds = np.zeros((n, H + 1))
-        speeds[:, 0] = robot[:, 7]
+        speeds[:, 0] = robot[:, ROBOT.v_pref]
         speeds[:, 1:] = c.human_v_pref
         sees = np.zeros((n, H + 1, H + 1), dtype=bool)
         sees[:, 0, 1:] = mask
-        new = orca_velocities(pos, vel, pref, radii, speeds, time_horizon=c.orca_time_horizon,
-                              dt=c.time_step, neighbor_dist=c.orca_neighbor_dist,
-                              max_neighbors=c.orca_max_neighbors, sees=sees)
+        new = orca_velocities(
+            pos,
+            vel,
+            pref,
+            radii,
+            speeds,
+            time_horizon=c.orca_time_horizon,
+            dt=c.time_step,
+            neighbor_dist=c.orca_neighbor_dist,
+            max_neighbors=c.orca_max_neighbors,
+            sees=sees,
+        )
         action = new[:, 0].astype(np.float32)
         return (action[0] if single else action), None

@@ -10,7 +10,7 @@ from typing import Any, Dict, List, Optional
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_crowd.evaluation import evaluate
+from sb3_crowd.evaluation import HEADLINE_KEYS, METRICS, VALIDATION_KEYS, evaluate
 
 
 def write_json_atomic(path: str, obj: Any, **dump_kwargs: Any) -> None:
@@ -53,17 +53,28 @@ class ValidationCallback(BaseCallback):
     """Evaluate on the reference validation cases every ``eval_freq`` env steps; keep the best.
 
     With ``snapshots``, every validated model is also kept in ``<save_dir>/snapshots/``.
-    Logs ``val/success_rate``, ``val/collision_rate``, ``val/nav_time``, ``val/reward`` and
-    ``val/wall_clock`` (s since training started; ``cpu_time`` is the process's CPU seconds, the
-    wall-clock a dedicated core would have taken for a single-threaded run; ``validation_s`` is the
-    validation's own wall-clock, included in ``wall_clock``), appends each point to
-    ``<save_dir>/validation.jsonl`` (the learning curve), and saves the best model so far (by
-    :func:`selection_score`: success rate + reward) to ``<save_dir>/model.zip``. Validation uses the val split only, never the test cases.
+    Each point holds the :data:`~sb3_crowd.evaluation.VALIDATION_KEYS` metrics. Logs
+    ``val/<key>`` of the :data:`~sb3_crowd.evaluation.HEADLINE_KEYS` metrics (success, collision,
+    time when defined, reward) and ``val/wall_clock`` (s since training started; ``cpu_time`` is
+    the process's CPU seconds, the wall-clock a dedicated core would have taken for a
+    single-threaded run; ``validation_s`` is the validation's own wall-clock, included in
+    ``wall_clock``), appends each point to ``<save_dir>/validation.jsonl`` (the learning curve),
+    and saves the best model so far (by
+    :func:`selection_score`: success rate + reward) to ``<save_dir>/model.zip``; ``best`` is that
+    point (``None`` before the first validation). Validation uses the val split only, never the
+    test cases.
     """
 
-    def __init__(self, env_id: Any, eval_freq: int = 20_000, n_cases: int = 300,
-                 save_dir: Optional[str] = None, snapshots: bool = False, verbose: int = 0,
-                 **env_overrides: Any):
+    def __init__(
+        self,
+        env_id: Any,
+        eval_freq: int = 20_000,
+        n_cases: int = 300,
+        save_dir: Optional[str] = None,
+        snapshots: bool = False,
+        verbose: int = 0,
+        **env_overrides: Any,
+    ):
         super().__init__(verbose)
         self.snapshots = snapshots
         self.env_id = env_id
@@ -71,7 +82,7 @@ class ValidationCallback(BaseCallback):
         self.n_cases = int(n_cases)
         self.save_dir = save_dir
         self.env_overrides = env_overrides
-        self.best_reward = -float("inf")
+        self.best: Optional[Dict[str, Any]] = None
         self.best_score = (-float("inf"), -float("inf"))
         self.history: List[Dict[str, Any]] = []
         self._last_eval = 0
@@ -85,8 +96,8 @@ class ValidationCallback(BaseCallback):
             if os.path.exists(path):  # resuming: keep the curve and the best so far
                 self.history = _read_jsonl(path)
                 if self.history:
-                    best = max(self.history, key=selection_score)
-                    self.best_score, self.best_reward = selection_score(best), best["reward"]
+                    self.best = max(self.history, key=selection_score)
+                    self.best_score = selection_score(self.best)
         self._start = time.perf_counter() - (self.history[-1]["wall_clock"] if self.history else 0.0)
         self._cpu_start = time.process_time() - (self.history[-1].get("cpu_time", 0.0) if self.history else 0.0)
         self._last_eval = self.num_timesteps
@@ -115,21 +126,23 @@ class ValidationCallback(BaseCallback):
 
     def _validate(self, began: float) -> None:
         metrics = evaluate(self.model, self.env_id, self.n_cases, split="val", progress=False, **self.env_overrides)
-        point = {k: metrics[k] for k in ("success_rate", "collision_rate", "timeout_rate", "nav_time", "reward")}
-        point.update(timesteps=int(self.num_timesteps), wall_clock=time.perf_counter() - self._start,
-                     validation_s=time.perf_counter() - began,
-                     cpu_time=time.process_time() - self._cpu_start,
-                     episodes=int(getattr(self.model, "_episode_num", 0)))
+        point = {k: metrics[k] for k in VALIDATION_KEYS}
+        point.update(
+            timesteps=int(self.num_timesteps),
+            wall_clock=time.perf_counter() - self._start,
+            validation_s=time.perf_counter() - began,
+            cpu_time=time.process_time() - self._cpu_start,
+            episodes=int(getattr(self.model, "_episode_num", 0)),
+        )
         self.history.append(point)
-        for k in ("success_rate", "collision_rate", "reward", "wall_clock"):
-            self.logger.record(f"val/{k}", point[k])
-        if point["nav_time"] is not None:
-            self.logger.record("val/nav_time", point["nav_time"])
+        for k in (*HEADLINE_KEYS, "wall_clock"):
+            if point[k] is not None:  # nav_time without a success
+                self.logger.record(f"val/{k}", point[k])
         score = selection_score(point)
         improved = score > self.best_score
         if improved:
             self.best_score = score
-            self.best_reward = point["reward"]
+            self.best = point
         if self.save_dir:
             if improved:
                 atomic_save(self.model, os.path.join(self.save_dir, "model.zip"))
@@ -141,10 +154,12 @@ class ValidationCallback(BaseCallback):
             with open(os.path.join(self.save_dir, "validation.jsonl"), "a") as f:
                 f.write(json.dumps(point) + "\n")
         if self.verbose:
-            nav = f"{point['nav_time']:.2f}" if point["nav_time"] is not None else "n/a"
-            print(f"[val {self.num_timesteps:>8d} steps, {point['wall_clock']:6.0f} s] success "
-                  f"{point['success_rate']:.3f} collision {point['collision_rate']:.3f} time {nav} "
-                  f"reward {point['reward']:.4f}{'  *best*' if improved else ''}", flush=True)
+            brief = " ".join(f"{METRICS[k].label} {METRICS[k].format(point[k])}" for k in HEADLINE_KEYS)
+            print(
+                f"[val {self.num_timesteps:>8d} steps, {point['wall_clock']:6.0f} s] {brief}"
+                f"{'  *best*' if improved else ''}",
+                flush=True,
+            )
 
 
 def _read_jsonl(path: str) -> List[Dict[str, Any]]:
@@ -166,8 +181,12 @@ def _read_jsonl(path: str) -> List[Dict[str, Any]]:
     return records
 
 
-class CheckpointCallback(BaseCallback):
+class AtomicCheckpointCallback(BaseCallback):
     """Every ``save_freq`` env steps, atomically save the model and its replay buffer (for resuming).
+
+    Unlike SB3's ``CheckpointCallback`` (numbered files, ``save_path``/``name_prefix``), it keeps
+    one ``checkpoint.zip`` + ``replay_buffer.pkl`` pair that a kill never leaves half-written
+    (:func:`save_checkpoint`).
 
     The save happens when the next rollout starts, not in ``on_step``: SB3 calls ``on_step``
     after counting a step but before storing its transition, updating the schedules and
@@ -197,6 +216,22 @@ class CheckpointCallback(BaseCallback):
     def save(self) -> None:
         self._last = self.model.num_timesteps
         save_checkpoint(self.model, self.save_dir, self.save_replay_buffer)
+
+
+class CheckpointCallback(AtomicCheckpointCallback):
+    """Deprecated name of :class:`AtomicCheckpointCallback` (it shadowed SB3's ``CheckpointCallback``,
+    which has another signature)."""
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        import warnings
+
+        warnings.warn(
+            "sb3_crowd.callbacks.CheckpointCallback is deprecated: use AtomicCheckpointCallback "
+            "(SB3's own CheckpointCallback is a different class)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        super().__init__(*args, **kwargs)
 
 
 CHECKPOINT, REPLAY_BUFFER = "checkpoint.zip", "replay_buffer.pkl"
@@ -246,8 +281,12 @@ def recover_checkpoint(save_dir: str) -> Optional[str]:
     tmp_buffer = os.path.join(save_dir, _TMP_REPLAY_BUFFER)
     if not os.path.exists(tmp_model) and not os.path.exists(tmp_buffer):
         return None
-    if (os.path.exists(tmp_model) and not os.path.exists(tmp_buffer)
-            and os.path.exists(os.path.join(save_dir, REPLAY_BUFFER)) and _complete_zip(tmp_model)):
+    if (
+        os.path.exists(tmp_model)
+        and not os.path.exists(tmp_buffer)
+        and os.path.exists(os.path.join(save_dir, REPLAY_BUFFER))
+        and _complete_zip(tmp_model)
+    ):
         os.replace(tmp_model, os.path.join(save_dir, CHECKPOINT))
         return "rolled forward"
     for tmp in (tmp_model, tmp_buffer):

@@ -24,7 +24,14 @@ import torch as th
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from sb3_crowd.state import JOINT_STATE_DIM, LOCAL_MAP_DIM, SELF_STATE_DIM, observation_joint_state, self_state
+from sb3_crowd.state import (
+    JOINT_STATE,
+    JOINT_STATE_DIM,
+    LOCAL_MAP_DIM,
+    SELF_STATE_DIM,
+    observation_joint_state,
+    self_state,
+)
 
 
 def mlp(input_dim: int, dims: Sequence[int], last_relu: bool = False) -> nn.Sequential:
@@ -39,7 +46,9 @@ def mlp(input_dim: int, dims: Sequence[int], last_relu: bool = False) -> nn.Sequ
 
 
 def _check_crowd_space(observation_space: gym.Space) -> None:
-    if not isinstance(observation_space, gym.spaces.Dict) or not {"robot", "humans", "humans_mask"} <= set(observation_space.spaces):
+    if not isinstance(observation_space, gym.spaces.Dict) or not {"robot", "humans", "humans_mask"} <= set(
+        observation_space.spaces
+    ):
         raise ValueError(
             "crowd extractors need a crowd_sim Dict observation space with 'robot', 'humans' and "
             f"'humans_mask'; got {observation_space}"
@@ -138,8 +147,13 @@ class LSTMRLExtractor(BaseFeaturesExtractor):
     :param holonomic: the robot's kinematics (θ of the self state is 0 for holonomic).
     """
 
-    def __init__(self, observation_space: gym.spaces.Dict, hidden_size: int = 50, holonomic: bool = True,
-                 humans_key: str = "humans"):
+    def __init__(
+        self,
+        observation_space: gym.spaces.Dict,
+        hidden_size: int = 50,
+        holonomic: bool = True,
+        humans_key: str = "humans",
+    ):
         _check_crowd_space(observation_space)
         super().__init__(observation_space, features_dim=SELF_STATE_DIM + hidden_size)
         self.holonomic = bool(holonomic)
@@ -154,7 +168,7 @@ class LSTMRLExtractor(BaseFeaturesExtractor):
 
     def encode(self, state: th.Tensor, mask: th.Tensor) -> th.Tensor:
         """Final hidden state ``[batch, hidden]`` of joint states ``[batch, humans, 13]``."""
-        distance = state[..., 11]  # d_i, the robot-human distance
+        distance = state[..., JOINT_STATE.d_i]  # the robot-human distance
         key = th.where(mask, distance, th.full_like(distance, -float("inf")))
         order = th.argsort(key, dim=1, descending=True, stable=True)  # farthest first, padding last
         ordered = th.gather(state, 1, order[..., None].expand_as(state))
@@ -192,6 +206,7 @@ class CADRLExtractor(JointStateExtractor):
     def forward(self, observations: Dict[str, th.Tensor]) -> th.Tensor:
         state = super().forward(observations)
         mask = observations["humans_mask"] > 0.5
-        distance = th.where(mask, state[..., 11], th.full_like(state[..., 11], float("inf")))
+        d_i = state[..., JOINT_STATE.d_i]
+        distance = th.where(mask, d_i, th.full_like(d_i, float("inf")))
         nearest = distance.argmin(dim=1)
         return state[th.arange(state.shape[0], device=state.device), nearest]

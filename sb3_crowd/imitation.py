@@ -1,7 +1,7 @@
 """ORCA demonstrations and value-regression pretraining (the paper's imitation learning).
 
 :func:`collect_demonstrations` runs the ORCA robot (:class:`~sb3_crowd.baselines.ORCAPolicy`,
-with the safety space SPEC.md gives: 0.15 m when the robot is invisible, 0 when visible) on
+with the safety space of docs/settings.md: 0.15 m when the robot is invisible, 0 when visible) on
 reference training cases, all worlds batched, and keeps the episodes that end in success or
 collision, as the authors' code does. Each state's value target is its discounted return
 ``Σ_{t≥i} γ^{(t-i)·dt·v_pref} r_t``.
@@ -16,11 +16,12 @@ import numpy as np
 
 from crowd_sim.config import CrowdNavConfig
 from crowd_sim.env import CrowdNavVectorEnv
+from crowd_sim.fields import ROBOT
 from crowd_sim.world import action_table, action_velocities
 from sb3_crowd.baselines import ORCAPolicy
 from sb3_crowd.paper import GAMMA
 
-#: ORCA robot safety space for demonstrations (SPEC.md): invisible 0.15 m, visible 0.
+#: ORCA robot safety space for demonstrations (docs/settings.md): invisible 0.15 m, visible 0.
 DEMO_SAFETY_SPACE = {False: 0.15, True: 0.0}
 
 
@@ -88,9 +89,10 @@ def collect_demonstrations(
     obs = {k: np.concatenate([p["obs"][k] for p in parts]) for k in parts[0]["obs"]}
     next_obs = {k: np.concatenate([p["next_obs"][k] for p in parts]) for k in parts[0]["obs"]}
     velocities = cat("vel")
-    actions = nearest_actions(config, velocities, obs["robot"][:, 8].astype(np.float64))
-    return Demonstrations(obs, next_obs, actions, velocities, cat("reward"), cat("ret"), cat("done"),
-                          len(parts), events)
+    actions = nearest_actions(config, velocities, obs["robot"][:, ROBOT.theta].astype(np.float64))
+    return Demonstrations(
+        obs, next_obs, actions, velocities, cat("reward"), cat("ret"), cat("done"), len(parts), events
+    )
 
 
 def _run(policy, config, split, cases, gamma, events, keep_timeouts):
@@ -134,10 +136,14 @@ def _run(policy, config, split, cases, gamma, events, keep_timeouts):
             ret[k] = acc
         done = np.zeros(len(r), dtype=bool)
         done[-1] = outcome[i] != "timeout"
-        parts.append(dict(
-            obs={k: np.stack([o[k] for o in traj[i]["obs"]]) for k in obs},
-            next_obs={k: np.stack([o[k] for o in traj[i]["next_obs"]]) for k in obs},
-            vel=np.asarray(traj[i]["vel"], dtype=np.float32), reward=r.astype(np.float32),
-            ret=ret.astype(np.float32), done=done,
-        ))
+        parts.append(
+            dict(
+                obs={k: np.stack([o[k] for o in traj[i]["obs"]]) for k in obs},
+                next_obs={k: np.stack([o[k] for o in traj[i]["next_obs"]]) for k in obs},
+                vel=np.asarray(traj[i]["vel"], dtype=np.float32),
+                reward=r.astype(np.float32),
+                ret=ret.astype(np.float32),
+                done=done,
+            )
+        )
     return parts

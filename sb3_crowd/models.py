@@ -8,7 +8,8 @@ unpickling can run any code the file's author chose: load only files from source
 (docs/robustness.md). The shipped models, and any file with ``trusted=False``, are loaded without
 handing those objects to pickle/cloudpickle: every pickled entry is passed to SB3 as a
 ``custom_objects`` value, rebuilt by a restricted unpickler that can only reference the classes of
-:data:`SAFE_GLOBALS` (spaces, schedules, policies, optimisers: no functions that run code), or
+:func:`safe_globals` (spaces, schedules, the registered methods' policies and extractors,
+optimisers: no functions that run code), or
 dropped when it is run-time state of the training env. SB3 reads the weights with
 ``torch.load(weights_only=True)``.
 """
@@ -40,47 +41,72 @@ def resolve_model_path(name_or_path: str | Path) -> Path:
     shipped = PRETRAINED_DIR / f"{p.stem}.zip"
     if p.parent == Path(".") and shipped.is_file():
         return shipped
-    raise FileNotFoundError(f"no model file {str(name_or_path)!r} and no shipped model of that name "
-                            f"(shipped: {shipped_models()})")
+    raise FileNotFoundError(
+        f"no model file {str(name_or_path)!r} and no shipped model of that name (shipped: {shipped_models()})"
+    )
 
 
-#: What a safely loaded model file may reference from its pickled entries: the classes (and numpy's
-#: array / generator reconstructors) that this project's DVL models contain. Anything else stops the
-#: load with an error instead of being imported or called.
-SAFE_GLOBALS = frozenset({
-    ("sb3_crowd.dvl.policies", name) for name in
-    ("SARLPolicy", "LMSARLPolicy", "LSTMRLPolicy", "CADRLPolicy", "MultiInputPolicy", "ValuePolicy")
-} | {
-    ("sb3_crowd.extractors", name) for name in
-    ("SARLExtractor", "LMSARLExtractor", "LSTMRLExtractor", "JointStateExtractor", "CADRLExtractor")
-} | {
-    ("torch.optim.adam", "Adam"), ("torch.optim.sgd", "SGD"),
-    ("torch.nn.modules.activation", "ReLU"), ("torch.nn.modules.activation", "Tanh"),
-    ("stable_baselines3.common.utils", "LinearSchedule"), ("stable_baselines3.common.utils", "FloatSchedule"),
-    ("stable_baselines3.common.utils", "ConstantSchedule"),
-    ("stable_baselines3.common.type_aliases", "TrainFreq"),
-    ("stable_baselines3.common.type_aliases", "TrainFrequencyUnit"),
-    ("stable_baselines3.common.buffers", "ReplayBuffer"), ("stable_baselines3.common.buffers", "DictReplayBuffer"),
-    ("gymnasium.spaces.box", "Box"), ("gymnasium.spaces.dict", "Dict"), ("gymnasium.spaces.discrete", "Discrete"),
-    ("collections", "OrderedDict"), ("collections", "deque"),
-    ("numpy", "dtype"), ("numpy", "ndarray"),
-    ("numpy._core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "scalar"),
-    ("numpy._core.numeric", "_frombuffer"),
-    ("numpy.core.multiarray", "_reconstruct"), ("numpy.core.multiarray", "scalar"),
-    ("numpy.core.numeric", "_frombuffer"),
-    ("numpy.random._pickle", "__generator_ctor"), ("numpy.random._pickle", "__bit_generator_ctor"),
-    ("numpy.random._pcg64", "PCG64"), ("numpy.random.bit_generator", "SeedSequence"),
-    ("numpy.random.bit_generator", "__pyx_unpickle_SeedSequence"),
-})
+#: What a safely loaded model file may reference from its pickled entries besides the classes of
+#: the registered methods (:func:`safe_globals`): optimisers, schedules, spaces and numpy's array /
+#: generator reconstructors. Anything else stops the load with an error instead of being imported
+#: or called.
+SAFE_GLOBALS = frozenset(
+    {
+        ("sb3_crowd.dvl.policies", "MultiInputPolicy"),
+        ("sb3_crowd.dvl.policies", "ValuePolicy"),
+        ("torch.optim.adam", "Adam"),
+        ("torch.optim.sgd", "SGD"),
+        ("torch.nn.modules.activation", "ReLU"),
+        ("torch.nn.modules.activation", "Tanh"),
+        ("stable_baselines3.common.utils", "LinearSchedule"),
+        ("stable_baselines3.common.utils", "FloatSchedule"),
+        ("stable_baselines3.common.utils", "ConstantSchedule"),
+        ("stable_baselines3.common.type_aliases", "TrainFreq"),
+        ("stable_baselines3.common.type_aliases", "TrainFrequencyUnit"),
+        ("stable_baselines3.common.buffers", "ReplayBuffer"),
+        ("stable_baselines3.common.buffers", "DictReplayBuffer"),
+        ("gymnasium.spaces.box", "Box"),
+        ("gymnasium.spaces.dict", "Dict"),
+        ("gymnasium.spaces.discrete", "Discrete"),
+        ("collections", "OrderedDict"),
+        ("collections", "deque"),
+        ("numpy", "dtype"),
+        ("numpy", "ndarray"),
+        ("numpy._core.multiarray", "_reconstruct"),
+        ("numpy._core.multiarray", "scalar"),
+        ("numpy._core.numeric", "_frombuffer"),
+        ("numpy.core.multiarray", "_reconstruct"),
+        ("numpy.core.multiarray", "scalar"),
+        ("numpy.core.numeric", "_frombuffer"),
+        ("numpy.random._pickle", "__generator_ctor"),
+        ("numpy.random._pickle", "__bit_generator_ctor"),
+        ("numpy.random._pcg64", "PCG64"),
+        ("numpy.random.bit_generator", "SeedSequence"),
+        ("numpy.random.bit_generator", "__pyx_unpickle_SeedSequence"),
+    }
+)
+
+
+def safe_globals() -> frozenset:
+    """:data:`SAFE_GLOBALS` plus the policy, extractor and extra classes of every registered method
+    (:mod:`sb3_crowd.methods`): a registered method is code the user installed, not code a file brings."""
+    from sb3_crowd.methods import registered_classes
+
+    return SAFE_GLOBALS | {(cls.__module__, cls.__qualname__) for cls in registered_classes()}
+
+
 #: Pickled entries that only hold the training env's run-time state (last observations, episode
 #: statistics): a safe load drops them; SB3 rebuilds them if training continues.
-RUNTIME_STATE_KEYS = ("_last_obs", "_last_original_obs", "_last_episode_starts", "ep_info_buffer",
-                      "ep_success_buffer")
+RUNTIME_STATE_KEYS = ("_last_obs", "_last_original_obs", "_last_episode_starts", "ep_info_buffer", "ep_success_buffer")
 
 
 class _RestrictedUnpickler(pickle.Unpickler):
+    def __init__(self, file, allowed: frozenset):
+        super().__init__(file)
+        self.allowed = allowed
+
     def find_class(self, module: str, name: str):
-        if (module, name) not in SAFE_GLOBALS:
+        if (module, name) not in self.allowed:
             raise pickle.UnpicklingError(f"refers to {module}.{name}, which is not on the safe list")
         return super().find_class(module, name)
 
@@ -99,9 +125,10 @@ def _read_data(path: str | Path) -> Dict[str, Any]:
 
 def safe_custom_objects(path: str | Path) -> Dict[str, Any]:
     """SB3 ``custom_objects`` for every pickled entry of a model file's ``data``, built without
-    unrestricted unpickling (see :data:`SAFE_GLOBALS`); a ``ValueError`` names the file and the
+    unrestricted unpickling (see :func:`safe_globals`); a ``ValueError`` names the file and the
     entry that cannot be rebuilt that way."""
     data = _read_data(path)
+    allowed = safe_globals()
     objects: Dict[str, Any] = {}
     for key, item in data.items():
         if not (isinstance(item, dict) and ":serialized:" in item):
@@ -111,10 +138,12 @@ def safe_custom_objects(path: str | Path) -> Dict[str, Any]:
             continue
         try:
             raw = base64.b64decode(str(item[":serialized:"]).encode())
-            objects[key] = _RestrictedUnpickler(io.BytesIO(raw)).load()
+            objects[key] = _RestrictedUnpickler(io.BytesIO(raw), allowed).load()
         except Exception as exc:  # UnpicklingError, a corrupted payload, ...
-            raise ValueError(f"{path}: pickled entry {key!r} cannot be loaded safely ({exc}); "
-                             f"load_model(..., trusted=True) unpickles it, do that only for a file you trust") from None
+            raise ValueError(
+                f"{path}: pickled entry {key!r} cannot be loaded safely ({exc}); "
+                f"load_model(..., trusted=True) unpickles it, do that only for a file you trust"
+            ) from None
     return objects
 
 
@@ -160,7 +189,11 @@ def load_model(name_or_path: str | Path, env: Any = None, *, trusted: Optional[b
     data = _read_data(path)
     if "il_episodes" not in data:  # DVL's own settings: absent from other algorithms' files
         policy = data.get("policy_class", {})
-        origin = f" (its policy comes from {policy['__module__']})" if isinstance(policy, dict) and "__module__" in policy else ""
+        origin = (
+            f" (its policy comes from {policy['__module__']})"
+            if isinstance(policy, dict) and "__module__" in policy
+            else ""
+        )
         raise ValueError(f"{path}: not a DVL model: saved by another algorithm{origin}")
     safe = (not trusted) if trusted is not None else is_shipped(path)
     if safe:
@@ -174,6 +207,7 @@ def load_model(name_or_path: str | Path, env: Any = None, *, trusted: Optional[b
         first = text.splitlines()[0][:300] if text else ""
         if "Weights only load failed" in text or "PytorchStreamReader" in text:  # torch.load of a .pth
             why = "torch.load(weights_only=True) cannot read them" if "Weights only" in text else first
-            raise ValueError(f"{path}: corrupted model archive: its weights are not a readable torch file "
-                             f"({why})") from exc
+            raise ValueError(
+                f"{path}: corrupted model archive: its weights are not a readable torch file ({why})"
+            ) from exc
         raise ValueError(f"{path}: cannot load as a DVL model ({type(exc).__name__}: {first})") from exc

@@ -55,16 +55,23 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from crowd_sim.config import CrowdNavConfig
 
-__all__ = ["CrowdBlackDeath", "SB3MultiAgentVecEnv", "black_death", "evaluate_shared_policy",
-           "make_multi_robot_vec_env", "padding_observation"]
+__all__ = [
+    "CrowdBlackDeath",
+    "SB3MultiAgentVecEnv",
+    "black_death",
+    "evaluate_shared_policy",
+    "make_multi_robot_vec_env",
+    "padding_observation",
+]
 
 
 def _supersuit():
     try:
         import supersuit
     except ImportError as exc:  # pragma: no cover - depends on the install
-        raise ImportError("sb3_crowd.multi_agent needs SuperSuit: pip install 'sb3-crowd[marl]' "
-                          "(or pip install supersuit)") from exc
+        raise ImportError(
+            "sb3_crowd.multi_agent needs SuperSuit: pip install 'sb3-crowd[marl]' (or pip install supersuit)"
+        ) from exc
     return supersuit
 
 
@@ -98,8 +105,10 @@ class CrowdBlackDeath(BaseParallelWrapper):
     def reset(self, seed: Optional[int] = None, options: Optional[dict] = None):
         obs, infos = self.env.reset(seed=seed, options=options)
         self.agents = self.env.agents[:]
-        return ({a: obs[a] if a in obs else self._pad(a) for a in self.agents},
-                {a: infos.get(a, {}) for a in self.agents})
+        return (
+            {a: obs[a] if a in obs else self._pad(a) for a in self.agents},
+            {a: infos.get(a, {}) for a in self.agents},
+        )
 
     def _pad(self, agent) -> Any:
         pad = self._padding[agent]
@@ -150,8 +159,10 @@ class SB3MultiAgentVecEnv(VecEnv):
         if isinstance(venv, SB3VecEnvWrapper):
             venv = venv.venv  # its dones merge truncations into terminations: read what is under it
         if isinstance(venv, VecEnv) or not isinstance(venv, gymnasium.vector.VectorEnv):
-            raise TypeError("SB3MultiAgentVecEnv needs SuperSuit's gymnasium-style vector env "
-                            "(concat_vec_envs_v1(..., base_class='gymnasium')), got " + type(venv).__name__)
+            raise TypeError(
+                "SB3MultiAgentVecEnv needs SuperSuit's gymnasium-style vector env "
+                "(concat_vec_envs_v1(..., base_class='gymnasium')), got " + type(venv).__name__
+            )
         self.venv = venv
         self.config = config if config is not None else _find_config(venv)
         self.render_mode = getattr(venv, "render_mode", None)
@@ -199,8 +210,11 @@ class SB3MultiAgentVecEnv(VecEnv):
                     _set_row(obs, i, self._padding)
                 info["TimeLimit.truncated"] = bool(truncs[i] and not terms[i] and not padding)
                 if not padding:
-                    info["episode"] = {"r": float(self._returns[i]), "l": int(self._lengths[i]),
-                                       "t": round(time.time() - self._start, 6)}
+                    info["episode"] = {
+                        "r": float(self._returns[i]),
+                        "l": int(self._lengths[i]),
+                        "t": round(time.time() - self._start, 6),
+                    }
                     info["is_success"] = info.get("event") == "success"
                     self._returns[i] = 0.0
                     self._lengths[i] = 0
@@ -221,12 +235,15 @@ class SB3MultiAgentVecEnv(VecEnv):
         return [value for _ in self._get_indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        raise NotImplementedError("the agents of a SuperSuit vector env share their env: set attributes "
-                                  "on the PettingZoo env before building the vector env")
+        raise NotImplementedError(
+            "the agents of a SuperSuit vector env share their env: set attributes "
+            "on the PettingZoo env before building the vector env"
+        )
 
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> List[Any]:
-        raise NotImplementedError("env_method is not available through SuperSuit's vector env; call the "
-                                  "method on the PettingZoo env")
+        raise NotImplementedError(
+            "env_method is not available through SuperSuit's vector env; call the method on the PettingZoo env"
+        )
 
     def env_is_wrapped(self, wrapper_class, indices: VecEnvIndices = None) -> List[bool]:
         return [False for _ in self._get_indices(indices)]
@@ -253,8 +270,10 @@ def _find_config(venv: Any) -> CrowdNavConfig:
         config = getattr(getattr(par_env, "unwrapped", None), "config", None)
         if isinstance(config, CrowdNavConfig):
             return config
-    raise ValueError("could not find the crowd env's config on this vector env (e.g. SuperSuit with "
-                     "num_cpus > 0): pass config=<the ParallelEnv's .config>")
+    raise ValueError(
+        "could not find the crowd env's config on this vector env (e.g. SuperSuit with "
+        "num_cpus > 0): pass config=<the ParallelEnv's .config>"
+    )
 
 
 def make_multi_robot_vec_env(n_envs: int = 1, seed: Optional[int] = None, **env_kwargs: Any) -> SB3MultiAgentVecEnv:
@@ -271,16 +290,18 @@ def make_multi_robot_vec_env(n_envs: int = 1, seed: Optional[int] = None, **env_
         raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
     ss = _supersuit()
     par_env = black_death(parallel_env(**env_kwargs))
-    venv = ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(par_env), int(n_envs), num_cpus=0,
-                                 base_class="gymnasium")
+    venv = ss.concat_vec_envs_v1(
+        ss.pettingzoo_env_to_vec_env_v1(par_env), int(n_envs), num_cpus=0, base_class="gymnasium"
+    )
     sb3_env = SB3MultiAgentVecEnv(venv, config=par_env.unwrapped.config)
     if seed is not None:
         sb3_env.seed(seed)
     return sb3_env
 
 
-def evaluate_shared_policy(model: Any, env: ParallelEnv, n_episodes: int = 5, seed: Optional[int] = None,
-                           deterministic: bool = True) -> Dict[str, Any]:
+def evaluate_shared_policy(
+    model: Any, env: ParallelEnv, n_episodes: int = 5, seed: Optional[int] = None, deterministic: bool = True
+) -> Dict[str, Any]:
     """Run one policy (anything with SB3's ``predict``) for every agent of a crowd ``ParallelEnv``.
 
     All live agents' observations go through ``model.predict`` as one batch each step. Episode
@@ -312,6 +333,11 @@ def evaluate_shared_policy(model: Any, env: ParallelEnv, n_episodes: int = 5, se
                     if infos[a]["event"] == "success":
                         times.append(infos[a]["time"])
     n = sum(events.values())
-    return {"agent_episodes": n, "success_rate": events["success"] / n, "collision_rate": events["collision"] / n,
-            "timeout_rate": events["timeout"] / n, "success_time": float(np.mean(times)) if times else float("nan"),
-            "return": float(np.mean(returns))}
+    return {
+        "agent_episodes": n,
+        "success_rate": events["success"] / n,
+        "collision_rate": events["collision"] / n,
+        "timeout_rate": events["timeout"] / n,
+        "success_time": float(np.mean(times)) if times else float("nan"),
+        "return": float(np.mean(returns)),
+    }

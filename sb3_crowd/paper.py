@@ -1,13 +1,13 @@
 """The paper's numbers (Chen et al., ICRA 2019) and the evaluation constants, in one place.
 
-Tables I and II as printed in the paper (SPEC.md), keyed like ``results.json``:
+Tables I and II as printed in the paper (docs/settings.md), keyed like ``results.json``:
 ``{method: {metric: value}}`` with metrics ``success_rate``, ``collision_rate``, ``nav_time``,
 ``discomfort_freq`` (Table II only) and ``reward``.
 """
 
 from __future__ import annotations
 
-#: Discount factor of the value and of the reported discounted reward (SPEC.md).
+#: Discount factor of the value and of the reported discounted reward (docs/settings.md).
 GAMMA = 0.9
 
 TABLE_INVISIBLE = {
@@ -25,10 +25,6 @@ TABLE_VISIBLE = {
     "sarl": dict(success_rate=0.99, collision_rate=0.01, nav_time=10.58, discomfort_freq=0.02, reward=0.332),
     "lm_sarl": dict(success_rate=1.00, collision_rate=0.00, nav_time=10.59, discomfort_freq=0.03, reward=0.334),
 }
-
-#: The reference code's own numbers where they differ from the paper (SPEC.md): its ORCA robot
-#: with a 0.1 m safety space on the visible setting.
-REFERENCE_CODE_VISIBLE_ORCA = dict(success_rate=1.00, nav_time=11.98, reward=0.291)
 
 #: Number of reference test cases the paper evaluates on.
 TEST_EPISODES = 500

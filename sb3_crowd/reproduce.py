@@ -11,7 +11,7 @@ on the validation cases), then evaluated with :func:`sb3_crowd.evaluation.evalua
 ``out``:
 
 - ``table_invisible.md``, ``table_visible.md``: the paper's layout, ours beside the paper's number
-  and the difference, whether each row is within the issue's tolerance, and the training
+  and the difference, whether each row is within the tolerance (:data:`TOLERANCE`), and the training
   wall-clock;
 - ``results.json``: ``{setting: {method: {success_rate, collision_rate, timeout_rate, nav_time,
   discomfort_freq, reward}}}`` (the mean over seeds when several were trained);
@@ -32,26 +32,77 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
+from sb3_crowd import evaluation
+from sb3_crowd.evaluation import HEADLINE_KEYS, RESULT_KEYS, TABLE_KEYS
 from sb3_crowd.paper import TABLE_INVISIBLE, TABLE_VISIBLE, TEST_EPISODES
 
 SETTINGS = {"invisible": "CrowdNav/CircleCrossing-v0", "visible": "CrowdNav/CircleCrossingVisible-v0"}
-PAPER_TABLES = {"invisible": TABLE_INVISIBLE, "visible": TABLE_VISIBLE}
-#: Methods in the paper's row order; all but ORCA are trained with DVL.
-METHODS = ("orca", "cadrl", "lstm_rl", "sarl", "lm_sarl")
-LEARNED = METHODS[1:]
-NAMES = {"orca": "ORCA", "cadrl": "CADRL", "lstm_rl": "LSTM-RL", "sarl": "SARL", "lm_sarl": "LM-SARL"}
+#: The paper's ORCA rows (ORCA is the baseline, not a registered method).
+PAPER_ORCA = {"invisible": TABLE_INVISIBLE["orca"], "visible": TABLE_VISIBLE["orca"]}
+
+
+def learned_methods() -> tuple:
+    """The learned methods of the tables: every registered method (:mod:`sb3_crowd.methods`), in
+    registry order (the paper's row order for its four)."""
+    from sb3_crowd.methods import methods
+
+    return tuple(methods())
+
+
+def table_methods() -> tuple:
+    """The rows of the tables: ORCA, then :func:`learned_methods`."""
+    return ("orca", *learned_methods())
+
+
+def label(method: str) -> str:
+    """A row's name in tables and plots (``"LM-SARL"``)."""
+    if method == "orca":
+        return "ORCA"
+    from sb3_crowd.methods import get_method
+
+    return get_method(method).label
+
+
+def paper_row(setting: str, method: str) -> Dict[str, float]:
+    """The paper's numbers of a row (``{}`` for a method the paper does not have)."""
+    if method == "orca":
+        return dict(PAPER_ORCA[setting])
+    from sb3_crowd.methods import get_method
+
+    return dict(get_method(method).paper_rows.get(setting, {}))
+
+
+def __getattr__(name: str):
+    # The row lists follow the registry, so they are computed when read.
+    if name == "METHODS":
+        return table_methods()
+    if name == "LEARNED":
+        return learned_methods()
+    if name == "NAMES":
+        return {m: label(m) for m in table_methods()}
+    if name == "PAPER_TABLES":
+        return {s: {m: paper_row(s, m) for m in table_methods()} for s in SETTINGS}
+    raise AttributeError(f"module 'sb3_crowd.reproduce' has no attribute {name!r}")
+
+
 #: ORCA robot's safety space per setting (m): the paper's visible ORCA row uses 0.1 m.
 ORCA_SAFETY_SPACE = {"invisible": 0.0, "visible": 0.1}
-METRICS = ("success_rate", "collision_rate", "timeout_rate", "nav_time", "discomfort_freq", "reward")
-#: The issue's tolerance against the paper: (direction, amount); "+" means ours may be at most
-#: paper + amount, "-" at least paper - amount.
-TOLERANCE = {"success_rate": ("-", 0.03), "collision_rate": ("+", 0.03), "nav_time": ("+", 0.5),
-             "reward": ("-", 0.02)}
+#: The metrics of each result row: the registry's (:data:`sb3_crowd.evaluation.RESULT_KEYS`).
+METRICS = RESULT_KEYS
+#: How far ours may fall short of the paper's number and still reproduce it, per metric.
+TOLERANCE_AMOUNTS = {"success_rate": 0.03, "collision_rate": 0.03, "nav_time": 0.5, "reward": 0.02}
+#: The tolerance against the paper: (direction, amount); "-" (a metric whose higher is better)
+#: means ours must be at least paper - amount, "+" (lower is better) at most paper + amount.
+TOLERANCE = {
+    k: ("-" if evaluation.METRICS[k].better == "higher" else "+", amount) for k, amount in TOLERANCE_AMOUNTS.items()
+}
 #: Evaluation variants beyond the paper's tables: env overrides on the same models.
 VARIANTS = {"linear": dict(lookahead="linear"), "humans10": dict(human_num=10), "humans20": dict(human_num=20)}
-VARIANT_TITLES = {"linear": "constant-velocity lookahead (`lookahead=\"linear\"`, deployable)",
-                  "humans10": "10 humans (models trained on 5; CADRL on 1)",
-                  "humans20": "20 humans (models trained on 5; CADRL on 1)"}
+VARIANT_TITLES = {
+    "linear": 'constant-velocity lookahead (`lookahead="linear"`, deployable)',
+    "humans10": "10 humans (models trained on 5; CADRL on 1)",
+    "humans20": "20 humans (models trained on 5; CADRL on 1)",
+}
 
 
 def settings_of(setting: str) -> List[str]:
@@ -63,9 +114,12 @@ def settings_of(setting: str) -> List[str]:
 
 
 def within_tolerance(metrics: Dict[str, Any], paper: Dict[str, float]) -> Dict[str, bool]:
-    """Per metric of :data:`TOLERANCE`: is ours at least as good as the paper within the tolerance."""
+    """Per metric of :data:`TOLERANCE` that the paper reports: is ours at least as good as the paper
+    within the tolerance (``{}`` for a method the paper does not have)."""
     ok = {}
     for key, (direction, amount) in TOLERANCE.items():
+        if key not in paper:
+            continue
         ours = metrics.get(key)
         if ours is None:
             ok[key] = False
@@ -80,9 +134,16 @@ def run_dir(runs_dir: str, setting: str, method: str, seed: int) -> str:
     return os.path.join(runs_dir, f"{setting}_{method}_s{seed}")
 
 
-def learned_models(setting: str, method: str, source: str, runs_dir: str, seeds: Sequence[int],
-                   overrides: Optional[Dict[str, Any]], progress: bool,
-                   train_kwargs: Optional[Dict[str, Any]] = None) -> List[Dict[str, Any]]:
+def learned_models(
+    setting: str,
+    method: str,
+    source: str,
+    runs_dir: str,
+    seeds: Sequence[int],
+    overrides: Optional[Dict[str, Any]],
+    progress: bool,
+    train_kwargs: Optional[Dict[str, Any]] = None,
+) -> List[Dict[str, Any]]:
     """One entry per seed: ``{"seed", "path", "train_seconds"}`` (trained now if ``source="train"``)."""
     from sb3_crowd.models import PRETRAINED_DIR
 
@@ -100,8 +161,18 @@ def learned_models(setting: str, method: str, source: str, runs_dir: str, seeds:
         d = run_dir(runs_dir, setting, method, seed)
         summary_path = os.path.join(d, "summary.json")
         if not os.path.exists(summary_path):  # resumable: a killed run continues from its checkpoint
-            train("dvl", method, SETTINGS[setting], d, seed=seed, threads=1, progress_bar=progress,
-                  overrides=overrides, verbose=int(progress), **(train_kwargs or {}))
+            train(
+                "dvl",
+                method,
+                SETTINGS[setting],
+                d,
+                seed=seed,
+                threads=1,
+                progress_bar=progress,
+                overrides=overrides,
+                verbose=int(progress),
+                **(train_kwargs or {}),
+            )
         summary = json.load(open(summary_path))
         out.append(dict(seed=seed, path=os.path.join(d, "model.zip"), train_seconds=summary["wall_clock_s"]))
     return out
@@ -117,24 +188,34 @@ def ship(run: str, method: str, setting: str, dest: Optional[str] = None) -> str
 
     from sb3_crowd.models import PRETRAINED_DIR
 
-    if method not in LEARNED or setting not in SETTINGS:
-        raise ValueError(f"cannot ship {method!r}/{setting!r} (methods {list(LEARNED)}, settings {list(SETTINGS)})")
+    if method not in learned_methods() or setting not in SETTINGS:
+        raise ValueError(
+            f"cannot ship {method!r}/{setting!r} (methods {list(learned_methods())}, settings {list(SETTINGS)})"
+        )
     summary = json.load(open(os.path.join(run, "summary.json")))
     dest = str(dest or PRETRAINED_DIR)
     target = os.path.join(dest, f"{method}-{setting}.zip")
     shutil.copyfile(os.path.join(run, "model.zip"), target)
     history = summary.get("history") or [{}]
-    meta = dict(method=method, setting=setting, env=SETTINGS[setting], seed=summary.get("seed"),
-                wall_clock_s=summary.get("wall_clock_s"), cpu_time_s=history[-1].get("cpu_time"),
-                timesteps=summary.get("timesteps"), run=os.path.normpath(run))
+    meta = dict(
+        method=method,
+        setting=setting,
+        env=SETTINGS[setting],
+        seed=summary.get("seed"),
+        wall_clock_s=summary.get("wall_clock_s"),
+        cpu_time_s=history[-1].get("cpu_time"),
+        timesteps=summary.get("timesteps"),
+        run=os.path.normpath(run),
+    )
     with open(os.path.join(dest, f"{method}-{setting}.json"), "w") as f:
         json.dump(meta, f, indent=2)
         f.write("\n")
     return target
 
 
-def evaluate_method(setting: str, method: str, model_path: Optional[str], episodes: int, progress: bool,
-                    **overrides: Any) -> Dict[str, Any]:
+def evaluate_method(
+    setting: str, method: str, model_path: Optional[str], episodes: int, progress: bool, **overrides: Any
+) -> Dict[str, Any]:
     """The paper's metrics of one method (a model path, or ORCA when ``method == "orca"``)."""
     from sb3_crowd.evaluation import evaluate
 
@@ -167,11 +248,19 @@ def spread(rows: List[Dict[str, Any]], key: str) -> Optional[float]:
     return float(np.std(values)) if len(values) > 1 else None
 
 
-def reproduce(setting: str = "both", episodes: int = TEST_EPISODES, source: str = "shipped",
-              out: str = "results", runs_dir: str = "runs/reproduce", seeds: Sequence[int] = (0,),
-              methods: Sequence[str] = METHODS, variants: Sequence[str] = (),
-              overrides: Optional[Dict[str, Any]] = None, train_kwargs: Optional[Dict[str, Any]] = None,
-              progress: bool = True) -> Dict[str, Any]:
+def reproduce(
+    setting: str = "both",
+    episodes: int = TEST_EPISODES,
+    source: str = "shipped",
+    out: str = "results",
+    runs_dir: str = "runs/reproduce",
+    seeds: Sequence[int] = (0,),
+    methods: Optional[Sequence[str]] = None,
+    variants: Sequence[str] = (),
+    overrides: Optional[Dict[str, Any]] = None,
+    train_kwargs: Optional[Dict[str, Any]] = None,
+    progress: bool = True,
+) -> Dict[str, Any]:
     """Evaluate (and with ``source="train"`` first train) every method; write the tables.
 
     ``overrides``: hyperparameters replacing the YAML recipe's; ``train_kwargs``: passed to
@@ -179,15 +268,17 @@ def reproduce(setting: str = "both", episodes: int = TEST_EPISODES, source: str 
     ``{setting: {method: {"mean": row, "seeds": [row, ...]}}}`` (``row``: metrics, seed, paths, times)."""
     if source not in ("shipped", "train"):
         raise ValueError(f"source must be 'shipped' or 'train', got {source!r}")
-    unknown = sorted(set(methods) - set(METHODS))
+    every = table_methods()
+    methods = every if methods is None else methods
+    unknown = sorted(set(methods) - set(every))
     if unknown:
-        raise ValueError(f"unknown method(s) {unknown} (choose from {list(METHODS)})")
+        raise ValueError(f"unknown method(s) {unknown} (choose from {list(every)})")
     bad = sorted(set(variants) - set(VARIANTS))
     if bad:
         raise ValueError(f"unknown variant(s) {bad} (choose from {sorted(VARIANTS)})")
     if int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    methods = [m for m in METHODS if m in methods]
+    methods = [m for m in every if m in methods]
     os.makedirs(out, exist_ok=True)
     results: Dict[str, Any] = {}
     extra: Dict[str, Any] = {}
@@ -195,8 +286,11 @@ def reproduce(setting: str = "both", episodes: int = TEST_EPISODES, source: str 
     for s in settings_of(setting):
         results[s] = {}
         for method in methods:
-            models = ([dict(seed=None, path=None, train_seconds=None)] if method == "orca" else
-                      learned_models(s, method, source, runs_dir, seeds, overrides, progress, train_kwargs))
+            models = (
+                [dict(seed=None, path=None, train_seconds=None)]
+                if method == "orca"
+                else learned_models(s, method, source, runs_dir, seeds, overrides, progress, train_kwargs)
+            )
             rows = []
             for model in models:
                 row = evaluate_method(s, method, model["path"], episodes, progress)
@@ -206,7 +300,7 @@ def reproduce(setting: str = "both", episodes: int = TEST_EPISODES, source: str 
                     extra.setdefault(s, {}).setdefault(v, {}).setdefault(method, []).append(metrics | model)
             results[s][method] = dict(mean=mean_row(rows), seeds=rows)
             if progress:
-                print(f"{s} {NAMES[method]}: {_brief(results[s][method]['mean'])}", flush=True)
+                print(f"{s} {label(method)}: {_brief(results[s][method]['mean'])}", flush=True)
     command = _command(setting, episodes, source, seeds, methods, variants)
     write_outputs(results, out, command, episodes, time.perf_counter() - started)
     if extra:
@@ -215,14 +309,18 @@ def reproduce(setting: str = "both", episodes: int = TEST_EPISODES, source: str 
 
 
 def _brief(m: Dict[str, Any]) -> str:
-    t = f"{m['nav_time']:.2f}" if m["nav_time"] is not None else "n/a"
-    return f"success {m['success_rate']:.3f}, collision {m['collision_rate']:.3f}, time {t}, reward {m['reward']:.3f}"
+    """The headline metrics on one line: "success 0.990, collision 0.010, time 10.55, reward 0.338"."""
+    return ", ".join(f"{metric.label} {metric.format(m[k])}" for k, metric in _metrics(HEADLINE_KEYS))
+
+
+def _metrics(keys) -> List[tuple]:
+    return [(k, evaluation.METRICS[k]) for k in keys]
 
 
 def _command(setting, episodes, source, seeds, methods, variants) -> str:
     cmd = f"sb3-crowd reproduce --setting {setting} --episodes {episodes} "
     cmd += "--use-shipped" if source == "shipped" else "--train --seeds " + " ".join(map(str, seeds))
-    if list(methods) != list(METHODS):
+    if list(methods) != list(table_methods()):
         cmd += " --methods " + " ".join(methods)
     if variants:
         cmd += " --variants " + " ".join(variants)
@@ -238,22 +336,52 @@ def _cell(ours: Optional[float], paper: Optional[float], digits: int, sd: Option
     return f"{text} ({paper:.{digits}f}, {ours - paper:+.{digits}f})"
 
 
+def _reported(setting: str) -> set:
+    """The metrics the paper's table of ``setting`` reports."""
+    return {k for m in table_methods() for k in paper_row(setting, m)}
+
+
+def _column_keys(setting: str) -> List[str]:
+    """The registry's table columns, less those the paper reports for another setting only (its
+    Table I has no discomfort column: the invisible robot pays no discomfort penalty)."""
+    here, anywhere = _reported(setting), set().union(*(_reported(s) for s in SETTINGS))
+    return [k for k in TABLE_KEYS if k in here or k not in anywhere]
+
+
 def _columns(setting: str) -> List[tuple]:
-    cols = [("success_rate", "success", 3), ("collision_rate", "collision", 3), ("nav_time", "time (s)", 2)]
-    if setting == "visible":
-        cols.append(("discomfort_freq", "discomfort", 3))
-    return cols + [("reward", "reward", 3)]
+    """``(key, header, decimals)`` of the table columns of ``setting``."""
+    return [(k, m.header, m.digits) for k, m in _metrics(_column_keys(setting))]
+
+
+def _tolerance_text() -> str:
+    """:data:`TOLERANCE` in words: "success ≥ paper − 0.03, ..., time ≤ paper + 0.5 s"."""
+    parts = []
+    for key, (direction, amount) in TOLERANCE.items():
+        m = evaluation.METRICS[key]
+        bound = "≥ paper −" if direction == "-" else "≤ paper +"
+        parts.append(f"{m.label} {bound} {amount:g}" + (f" {m.unit}" if m.unit else ""))
+    return ", ".join(parts)
 
 
 def _ordering(results_s: Dict[str, Any]) -> str:
-    """Does the paper's reward ordering hold: SARL and LM-SARL ahead of LSTM-RL ahead of CADRL."""
-    have = {m: results_s[m]["mean"]["reward"] for m in ("cadrl", "lstm_rl", "sarl", "lm_sarl") if m in results_s}
-    if len(have) < 4:
-        return "Ordering: not all four learned methods were evaluated."
-    holds = min(have["sarl"], have["lm_sarl"]) > have["lstm_rl"] > have["cadrl"]
-    order = " > ".join(f"{NAMES[m]} {r:.3f}" for m, r in sorted(have.items(), key=lambda kv: -kv[1]))
-    return (f"Paper's reward ordering (SARL, LM-SARL > LSTM-RL > CADRL): **{'holds' if holds else 'does not hold'}** "
-            f"(ours, by mean reward: {order}).")
+    """Does the paper's reward ordering hold among the evaluated methods it ranks
+    (:attr:`sb3_crowd.methods.Method.paper_rank`; SARL and LM-SARL ahead of LSTM-RL ahead of CADRL):
+    every method of a better rank ahead of every method of a worse one."""
+    from sb3_crowd.methods import methods
+
+    ranked = {name: m.paper_rank for name, m in methods().items() if m.paper_rank is not None}
+    if not set(ranked) <= set(results_s):
+        return f"Ordering: not all {len(ranked)} ranked learned methods were evaluated."
+    have = {m: results_s[m]["mean"]["reward"] for m in ranked}
+    ranks = sorted(set(ranked.values()))
+    groups = [[m for m in ranked if ranked[m] == r] for r in ranks]
+    holds = all(min(have[m] for m in better) > max(have[m] for m in worse) for better, worse in zip(groups, groups[1:]))
+    claim = " > ".join(", ".join(label(m) for m in g) for g in groups)
+    order = " > ".join(f"{label(m)} {r:.3f}" for m, r in sorted(have.items(), key=lambda kv: -kv[1]))
+    return (
+        f"Paper's reward ordering ({claim}): **{'holds' if holds else 'does not hold'}** "
+        f"(ours, by mean reward: {order})."
+    )
 
 
 def _model_label(path: Optional[str]) -> Optional[str]:
@@ -274,33 +402,58 @@ def write_outputs(results: Dict[str, Any], out: str, command: str, episodes: int
         w = csv.writer(f)
         w.writerow(["setting", "method", "seed", *METRICS, *(f"paper_{k}" for k in METRICS), "train_seconds", "model"])
         for s, by_method in results.items():
-            paper = PAPER_TABLES[s]
+            paper = {m: paper_row(s, m) for m in by_method}
             for m, entry in by_method.items():
                 for r in entry["seeds"]:
-                    w.writerow([s, m, r.get("seed"), *(r[k] for k in METRICS), *(paper[m].get(k) for k in METRICS),
-                                r.get("train_seconds"), _model_label(r.get("path"))])
+                    w.writerow(
+                        [
+                            s,
+                            m,
+                            r.get("seed"),
+                            *(r[k] for k in METRICS),
+                            *(paper[m].get(k) for k in METRICS),
+                            r.get("train_seconds"),
+                            _model_label(r.get("path")),
+                        ]
+                    )
     for s, by_method in results.items():
-        paper = PAPER_TABLES[s]
+        paper = {m: paper_row(s, m) for m in by_method}
         cols = _columns(s)
         n_seeds = max(len(e["seeds"]) for e in by_method.values())
-        lines = [f"# {'Table I' if s == 'invisible' else 'Table II'}: {s} robot ({SETTINGS[s]}), {episodes} reference test cases", "",
-                 f"Command: `{command}` ({seconds:.0f} s for this call, 2 shared CPU cores).", "",
-                 "Each cell: ours (paper, ours − paper)" + (f"; ours is the mean ± std over {n_seeds} training seeds" if n_seeds > 1 else "") + ". "
-                 "Tolerance (issue): success ≥ paper − 0.03, collision ≤ paper + 0.03, time ≤ paper + 0.5 s, reward ≥ paper − 0.02.", "",
-                 "| method | " + " | ".join(c[1] for c in cols) + " | within tolerance | training wall-clock (s) |",
-                 "|---|" + "---|" * (len(cols) + 2)]
+        lines = [
+            f"# {'Table I' if s == 'invisible' else 'Table II'}: {s} robot ({SETTINGS[s]}), {episodes} reference test cases",
+            "",
+            f"Command: `{command}` ({seconds:.0f} s for this call, 2 shared CPU cores).",
+            "",
+            "Each cell: ours (paper, ours − paper)"
+            + (f"; ours is the mean ± std over {n_seeds} training seeds" if n_seeds > 1 else "")
+            + ". "
+            f"Tolerance: {_tolerance_text()}.",
+            "",
+            "| method | " + " | ".join(c[1] for c in cols) + " | within tolerance | training wall-clock (s) |",
+            "|---|" + "---|" * (len(cols) + 2),
+        ]
         for m, entry in by_method.items():
             mean, rows = entry["mean"], entry["seeds"]
             cells = [_cell(mean[k], paper[m].get(k), d, spread(rows, k)) for k, _, d in cols]
             ok = within_tolerance(mean, paper[m])
-            verdict = "yes" if all(ok.values()) else "no: " + ", ".join(k for k, v in ok.items() if not v)
+            verdict = (
+                "– (not in the paper)"
+                if not ok
+                else "yes"
+                if all(ok.values())
+                else "no: " + ", ".join(k for k, v in ok.items() if not v)
+            )
             secs = [r["train_seconds"] for r in rows if r.get("train_seconds") is not None]
             train_s = " / ".join(f"{x:.0f}" for x in secs) if secs else ("–" if m == "orca" else "n/a")
-            lines.append(f"| {NAMES[m]} | " + " | ".join(cells) + f" | {verdict} | {train_s} |")
+            lines.append(f"| {label(m)} | " + " | ".join(cells) + f" | {verdict} | {train_s} |")
         lines += ["", _ordering(by_method), ""]
         if s == "visible" and "orca" in by_method:
-            lines += [f"ORCA's robot uses a {ORCA_SAFETY_SPACE[s]} m safety space here (the paper's row); "
-                      "see README \"Differences from the paper\".", ""]
+            lines += [
+                f"ORCA's robot uses a {ORCA_SAFETY_SPACE[s]} m safety space here (the paper's row); "
+                "see docs/differences.md.",
+                "",
+            ]
         with open(os.path.join(out, f"table_{s}.md"), "w") as f:
             f.write("\n".join(lines))
     plot_bars(results, os.path.join(out, "figures"))
@@ -308,21 +461,29 @@ def write_outputs(results: Dict[str, Any], out: str, command: str, episodes: int
 
 def write_variants(results: Dict[str, Any], extra: Dict[str, Any], out: str, command: str) -> None:
     """``table_<setting>_<variant>.md`` (each beside the five-human, true-lookahead row) and JSON."""
-    summary = {s: {v: {m: mean_row(rows) for m, rows in by_m.items()} for v, by_m in by_v.items()}
-               for s, by_v in extra.items()}
+    summary = {
+        s: {v: {m: mean_row(rows) for m, rows in by_m.items()} for v, by_m in by_v.items()} for s, by_v in extra.items()
+    }
     with open(os.path.join(out, "results_variants.json"), "w") as f:
         json.dump(summary, f, indent=2)
         f.write("\n")
     for s, by_v in summary.items():
         cols = _columns(s)
         for v, by_m in by_v.items():
-            lines = [f"# {s} robot, {VARIANT_TITLES[v]}", "", f"Command: `{command}`.", "",
-                     "Each cell: this variant (the paper's setting with the same model, difference). "
-                     "No target: none of the paper's tables covers this.", "",
-                     "| method | " + " | ".join(c[1] for c in cols) + " |", "|---|" + "---|" * len(cols)]
+            lines = [
+                f"# {s} robot, {VARIANT_TITLES[v]}",
+                "",
+                f"Command: `{command}`.",
+                "",
+                "Each cell: this variant (the paper's setting with the same model, difference). "
+                "No target: none of the paper's tables covers this.",
+                "",
+                "| method | " + " | ".join(c[1] for c in cols) + " |",
+                "|---|" + "---|" * len(cols),
+            ]
             for m, row in by_m.items():
                 base = results[s][m]["mean"]
-                lines.append(f"| {NAMES[m]} | " + " | ".join(_cell(row[k], base[k], d) for k, _, d in cols) + " |")
+                lines.append(f"| {label(m)} | " + " | ".join(_cell(row[k], base[k], d) for k, _, d in cols) + " |")
             with open(os.path.join(out, f"table_{s}_{v}.md"), "w") as f:
                 f.write("\n".join(lines) + "\n")
 
@@ -333,8 +494,8 @@ def plot_bars(results: Dict[str, Any], fig_dir: str) -> List[str]:
 
     os.makedirs(fig_dir, exist_ok=True)
     paths = []
-    for key in ("success_rate", "collision_rate", "nav_time", "discomfort_freq", "reward"):
-        settings = [s for s in results if key != "discomfort_freq" or s == "visible"]
+    for key in TABLE_KEYS:
+        settings = [s for s in results if key in _column_keys(s)]
         if not settings:
             continue
         fig = Figure(figsize=(4.5 * len(settings), 3.4))
@@ -344,10 +505,10 @@ def plot_bars(results: Dict[str, Any], fig_dir: str) -> List[str]:
             x = np.arange(len(methods))
             ours = [results[s][m]["mean"][key] or 0.0 for m in methods]
             err = [spread(results[s][m]["seeds"], key) or 0.0 for m in methods]
-            paper = [PAPER_TABLES[s][m].get(key, np.nan) for m in methods]
+            paper = [paper_row(s, m).get(key, np.nan) for m in methods]
             ax.bar(x - 0.2, ours, 0.4, yerr=err, label="ours", color="#3b75af")
             ax.bar(x + 0.2, paper, 0.4, label="paper", color="#c8c8c8", edgecolor="#555555")
-            ax.set_xticks(x, [NAMES[m] for m in methods], fontsize=8)
+            ax.set_xticks(x, [label(m) for m in methods], fontsize=8)
             ax.set_title(f"{s}: {key.replace('_', ' ')}", fontsize=9)
             ax.grid(axis="y", alpha=0.3)
         axes[0].legend(fontsize=8)

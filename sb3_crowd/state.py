@@ -2,10 +2,10 @@
 
 The observation (``crowd_sim`` Dict, world frame) becomes what the paper's value networks read:
 
-- the robot's self state ``s`` ``[batch, 6]`` = (d_g, v_pref, θ, r, v_x, v_y) in the robot-centric
-  frame (origin at the robot, x axis toward the goal; θ is the heading relative to that axis for
-  a unicycle robot and 0 for a holonomic one, as in the authors' code);
-- each human's joint state ``[batch, humans, 13]`` = (s, w_i) with
+- the robot's self state ``s`` ``[batch, 6]`` = (d_g, v_pref, θ, r, v_x, v_y) (:data:`SELF_STATE`)
+  in the robot-centric frame (origin at the robot, x axis toward the goal; θ is the heading
+  relative to that axis for a unicycle robot and 0 for a holonomic one, as in the authors' code);
+- each human's joint state ``[batch, humans, 13]`` = (s, w_i) (:data:`JOINT_STATE`) with
   w_i = (p_x, p_y, v_x, v_y, r_i, d_i, r_i + r) in that frame (the authors' ``rotate``);
 - each human's local map ``[batch, humans, 48]``: a 4 × 4 grid of 1 m cells centred on the human
   in its velocity-aligned frame, 3 channels per cell (occupancy, mean v_x, mean v_y of the other
@@ -16,14 +16,28 @@ Padded human slots (``humans_mask`` 0) give zero rows and never enter another hu
 
 from __future__ import annotations
 
-from typing import Dict
+from typing import Dict, Sequence
 
 import torch as th
 
+from crowd_sim.fields import HUMAN, ROBOT, Layout
+
+#: The robot's self state s ``[..., 6]``: distance to the goal (m), preferred speed (m/s), heading
+#: relative to the goal direction (rad), radius (m), velocity (m/s), robot-centric.
+SELF_STATE = Layout(("d_g", "v_pref", "theta", "radius", "vx", "vy"), groups={"vel": ("vx", "vy")})
+#: Human i's part w_i of the joint state: its position, velocity (m/s) and radius in the
+#: robot-centric frame, its distance to the robot (centre to centre, m), the sum of the two radii.
+_HUMAN_PART = ("px_i", "py_i", "vx_i", "vy_i", "radius_i", "d_i", "radius_sum")
+#: One human's joint state (s, w_i) ``[..., 13]``; the groups ``self`` and ``human`` are s and w_i.
+JOINT_STATE = Layout(
+    SELF_STATE.fields + _HUMAN_PART,
+    groups={"self": SELF_STATE.fields, "human": _HUMAN_PART, "pos_i": ("px_i", "py_i"), "vel_i": ("vx_i", "vy_i")},
+)
+
 #: Length of the robot's self state s.
-SELF_STATE_DIM = 6
+SELF_STATE_DIM = len(SELF_STATE)
 #: Length of one human's joint state (s, w_i).
-JOINT_STATE_DIM = 13
+JOINT_STATE_DIM = len(JOINT_STATE)
 #: Local map grid: cells per side, cell size (m), channels per cell.
 LOCAL_MAP_CELLS = 4
 LOCAL_MAP_CELL_SIZE = 1.0
@@ -31,42 +45,64 @@ LOCAL_MAP_CHANNELS = 3
 LOCAL_MAP_DIM = LOCAL_MAP_CELLS * LOCAL_MAP_CELLS * LOCAL_MAP_CHANNELS
 
 
+def _in_order(names: Sequence[str], columns: Dict[str, th.Tensor], dim: int) -> th.Tensor:
+    """Concatenate the named ``[..., 1]`` columns along ``dim`` in the order of ``names``."""
+    return th.cat([columns[name] for name in names], dim=dim)
+
+
 def _robot_frame(robot: th.Tensor):
     """Per-sample rotation (cos, sin) of the robot-centric frame and d_g: each ``[batch, 1]``."""
-    dx = robot[:, 5:6] - robot[:, 0:1]
-    dy = robot[:, 6:7] - robot[:, 1:2]
+    dx = robot[:, ROBOT.gx, None] - robot[:, ROBOT.px, None]
+    dy = robot[:, ROBOT.gy, None] - robot[:, ROBOT.py, None]
     rot = th.atan2(dy, dx)
     return th.cos(rot), th.sin(rot), rot, th.sqrt(dx * dx + dy * dy)
 
 
 def self_state(robot: th.Tensor, holonomic: bool = True) -> th.Tensor:
-    """The robot's self state s ``[batch, 6]`` from ``obs["robot"]`` ``[batch, 9]``."""
+    """The robot's self state s ``[batch, 6]`` (:data:`SELF_STATE`) from ``obs["robot"]`` ``[batch, 9]``."""
     cos, sin, rot, d_g = _robot_frame(robot)
-    vx = robot[:, 2:3] * cos + robot[:, 3:4] * sin
-    vy = robot[:, 3:4] * cos - robot[:, 2:3] * sin
-    theta = th.zeros_like(d_g) if holonomic else robot[:, 8:9] - rot
-    return th.cat([d_g, robot[:, 7:8], theta, robot[:, 4:5], vx, vy], dim=1)
+    vx, vy = robot[:, ROBOT.vx, None], robot[:, ROBOT.vy, None]
+    theta = th.zeros_like(d_g) if holonomic else robot[:, ROBOT.theta, None] - rot
+    return _in_order(
+        SELF_STATE.fields,
+        dict(
+            d_g=d_g,
+            v_pref=robot[:, ROBOT.v_pref, None],
+            theta=theta,
+            radius=robot[:, ROBOT.radius, None],
+            vx=vx * cos + vy * sin,
+            vy=vy * cos - vx * sin,
+        ),
+        dim=1,
+    )
 
 
 def joint_state(robot: th.Tensor, humans: th.Tensor, mask: th.Tensor, holonomic: bool = True) -> th.Tensor:
-    """Joint states ``[batch, humans, 13]`` (s, w_i) in the robot-centric frame.
+    """Joint states ``[batch, humans, 13]`` (s, w_i) (:data:`JOINT_STATE`) in the robot-centric frame.
 
-    ``robot``: ``[batch, 9]`` (px, py, vx, vy, radius, gx, gy, v_pref, theta);
-    ``humans``: ``[batch, humans, 5]`` (px, py, vx, vy, radius); ``mask``: ``[batch, humans]``.
+    ``robot``: ``[batch, 9]`` (:data:`crowd_sim.fields.ROBOT`); ``humans``: ``[batch, humans, 5]``
+    (:data:`crowd_sim.fields.HUMAN`); ``mask``: ``[batch, humans]``.
     """
     cos, sin, _, _ = _robot_frame(robot)
     s = self_state(robot, holonomic)
     cos, sin = cos[:, :, None], sin[:, :, None]  # [batch, 1, 1]
-    rel_x = humans[..., 0:1] - robot[:, None, 0:1]
-    rel_y = humans[..., 1:2] - robot[:, None, 1:2]
-    px = rel_x * cos + rel_y * sin
-    py = rel_y * cos - rel_x * sin
-    vx = humans[..., 2:3] * cos + humans[..., 3:4] * sin
-    vy = humans[..., 3:4] * cos - humans[..., 2:3] * sin
-    radius = humans[..., 4:5]
-    dist = th.sqrt(rel_x * rel_x + rel_y * rel_y)
-    radius_sum = radius + robot[:, None, 4:5]
-    w = th.cat([px, py, vx, vy, radius, dist, radius_sum], dim=2)
+    rel_x = humans[..., HUMAN.px, None] - robot[:, None, ROBOT.px, None]
+    rel_y = humans[..., HUMAN.py, None] - robot[:, None, ROBOT.py, None]
+    vx, vy = humans[..., HUMAN.vx, None], humans[..., HUMAN.vy, None]
+    radius = humans[..., HUMAN.radius, None]
+    w = _in_order(
+        _HUMAN_PART,
+        dict(
+            px_i=rel_x * cos + rel_y * sin,
+            py_i=rel_y * cos - rel_x * sin,
+            vx_i=vx * cos + vy * sin,
+            vy_i=vy * cos - vx * sin,
+            radius_i=radius,
+            d_i=th.sqrt(rel_x * rel_x + rel_y * rel_y),
+            radius_sum=radius + robot[:, None, ROBOT.radius, None],
+        ),
+        dim=2,
+    )
     state = th.cat([s[:, None, :].expand(-1, humans.shape[1], -1), w], dim=2)
     return state * mask[..., None].to(state.dtype)
 
@@ -80,14 +116,16 @@ def local_maps(humans: th.Tensor, mask: th.Tensor) -> th.Tensor:
     mean v_x, mean v_y) of its humans' velocities rotated into i's frame.
     """
     b, h = humans.shape[:2]
-    pos, vel = humans[..., 0:2], humans[..., 2:4]
-    heading = th.atan2(vel[..., 1], vel[..., 0])  # [b, h]
+    px, py = humans[..., HUMAN.px], humans[..., HUMAN.py]  # [b, h]
+    hvx, hvy = humans[..., HUMAN.vx], humans[..., HUMAN.vy]
+    heading = th.atan2(hvy, hvx)  # [b, h]
     cos, sin = th.cos(heading)[:, :, None], th.sin(heading)[:, :, None]  # frame of i: [b, h, 1]
-    rel = pos[:, None, :, :] - pos[:, :, None, :]  # [b, i, j, 2]: j relative to i
-    x = rel[..., 0] * cos + rel[..., 1] * sin
-    y = rel[..., 1] * cos - rel[..., 0] * sin
-    vx = vel[:, None, :, 0] * cos + vel[:, None, :, 1] * sin
-    vy = vel[:, None, :, 1] * cos - vel[:, None, :, 0] * sin
+    rel_x = px[:, None, :] - px[:, :, None]  # [b, i, j]: j relative to i
+    rel_y = py[:, None, :] - py[:, :, None]
+    x = rel_x * cos + rel_y * sin
+    y = rel_y * cos - rel_x * sin
+    vx = hvx[:, None, :] * cos + hvy[:, None, :] * sin
+    vy = hvy[:, None, :] * cos - hvx[:, None, :] * sin
     n = LOCAL_MAP_CELLS
     ix = th.floor(x / LOCAL_MAP_CELL_SIZE + n / 2)
     iy = th.floor(y / LOCAL_MAP_CELL_SIZE + n / 2)
@@ -105,8 +143,9 @@ def local_maps(humans: th.Tensor, mask: th.Tensor) -> th.Tensor:
     return maps * mask[..., None].to(maps.dtype)
 
 
-def observation_joint_state(obs: Dict[str, th.Tensor], humans_key: str = "humans", holonomic: bool = True,
-                            with_local_map: bool = False) -> th.Tensor:
+def observation_joint_state(
+    obs: Dict[str, th.Tensor], humans_key: str = "humans", holonomic: bool = True, with_local_map: bool = False
+) -> th.Tensor:
     """Joint states (and local maps) of an observation dict: ``[batch, humans, 13 (+48)]``."""
     humans, mask = obs[humans_key], obs["humans_mask"]
     state = joint_state(obs["robot"], humans, mask, holonomic)

@@ -75,10 +75,14 @@ class CrowdNavSB3VecEnv(VecEnv):
         return [False for _ in self._get_indices(indices)]
 
 
-def make_crowd_vec_env(env: str | CrowdNavConfig = "CrowdNav/CircleCrossing-v0", n_envs: int = 1,
-                       seed: Optional[int] = None, **overrides: Any) -> CrowdNavSB3VecEnv:
+def make_crowd_vec_env(
+    env: str | CrowdNavConfig = "CrowdNav/CircleCrossing-v0",
+    n_envs: int = 1,
+    seed: Optional[int] = None,
+    **overrides: Any,
+) -> CrowdNavSB3VecEnv:
     """A batched SB3 VecEnv of ``n_envs`` worlds of a registered id (or a config)."""
-    from sb3_crowd.evaluation import env_config
+    from crowd_sim.env import env_config
 
     venv = CrowdNavSB3VecEnv(CrowdNavVectorEnv(num_envs=n_envs, config=env_config(env, **overrides)))
     if seed is not None:

@@ -34,8 +34,17 @@ from typing import Any, Dict, List, Optional, Sequence, Union
 import numpy as np
 
 from crowd_sim.config import SPLIT_SIZE, SPLITS, CrowdNavConfig
-from crowd_sim.render import (FRAME_SIZE, EpisodeTrace, FrameRenderer, TraceRecorder, plot_limits, plot_scene,
-                              plot_trajectory)
+from crowd_sim.fields import ROBOT
+from crowd_sim.render import (
+    FRAME_SIZE,
+    EpisodeTrace,
+    FrameRenderer,
+    TraceRecorder,
+    plot_limits,
+    plot_scene,
+    plot_trajectory,
+)
+from sb3_crowd.evaluation import HEADLINE_KEYS, METRICS
 
 #: File types of ``sb3-crowd render --out``.
 IMAGE_EXTS = (".png",)
@@ -110,8 +119,9 @@ def attention_extractor(policy: Any):
     return None
 
 
-def policy_attention(policy: Any, obs: Dict[str, np.ndarray], mode: str = "current",
-                     action: Optional[int] = None) -> Optional[np.ndarray]:
+def policy_attention(
+    policy: Any, obs: Dict[str, np.ndarray], mode: str = "current", action: Optional[int] = None
+) -> Optional[np.ndarray]:
     """Attention weights ``[H]`` of one observation (see the module docstring), or ``None``.
 
     ``mode="current"``: run the attention extractor on ``obs`` itself. ``mode="chosen"``: the
@@ -147,9 +157,16 @@ def check_case(case: int, split: str = "test") -> None:
         raise ValueError(f"unknown case {case}: split {split!r} has cases 0..{SPLIT_SIZE[split] - 1}")
 
 
-def run_episode(policy: Any, env: Union[str, CrowdNavConfig] = "CrowdNav/CircleCrossing-v0", case: int = 0,
-                split: str = "test", label: str = "", attention: str = "current", deterministic: bool = True,
-                **overrides: Any) -> EpisodeTrace:
+def run_episode(
+    policy: Any,
+    env: Union[str, CrowdNavConfig] = "CrowdNav/CircleCrossing-v0",
+    case: int = 0,
+    split: str = "test",
+    label: str = "",
+    attention: str = "current",
+    deterministic: bool = True,
+    **overrides: Any,
+) -> EpisodeTrace:
     """Run ``policy`` on reference case ``case`` of ``split`` to the episode's end; record it.
 
     ``policy``: anything with an SB3-style ``predict`` (a model, :class:`ORCAPolicy`) or a
@@ -157,8 +174,7 @@ def run_episode(policy: Any, env: Union[str, CrowdNavConfig] = "CrowdNav/CircleC
     Returns an :class:`~crowd_sim.render.EpisodeTrace` with the observations, actions and the
     attention of every state (``attention``: ``"current"``, ``"chosen"`` or ``"none"``).
     """
-    from crowd_sim.env import CrowdNavEnv
-    from sb3_crowd.evaluation import env_config
+    from crowd_sim.env import CrowdNavEnv, env_config
 
     if isinstance(policy, PolicySpec):
         overrides = {**policy.overrides, **overrides}
@@ -215,8 +231,9 @@ def _save(fig, path: Union[str, Path], dpi: Optional[int] = None) -> None:
     fig.savefig(path, dpi=dpi, bbox_inches="tight")
 
 
-def save_trajectory(trace: EpisodeTrace, path: Union[str, Path], every: float = 1.0,
-                    label_every: Optional[float] = 1.0, dpi: int = 110) -> None:
+def save_trajectory(
+    trace: EpisodeTrace, path: Union[str, Path], every: float = 1.0, label_every: Optional[float] = 1.0, dpi: int = 110
+) -> None:
     """The paper's trajectory figure for one episode (PNG/PDF/SVG)."""
     _check_ext(path, FIGURE_EXTS, "trajectory figure")
     fig = new_figure(5.0, 5.0, dpi)
@@ -224,8 +241,13 @@ def save_trajectory(trace: EpisodeTrace, path: Union[str, Path], every: float = 
     _save(fig, path)
 
 
-def save_comparison(traces: Sequence[EpisodeTrace], path: Union[str, Path], every: float = 1.0,
-                    label_every: Optional[float] = 2.0, dpi: int = 110) -> None:
+def save_comparison(
+    traces: Sequence[EpisodeTrace],
+    path: Union[str, Path],
+    every: float = 1.0,
+    label_every: Optional[float] = 2.0,
+    dpi: int = 110,
+) -> None:
     """The paper's Fig. 5: one test case, one panel per policy, side by side."""
     _check_ext(path, FIGURE_EXTS, "comparison figure")
     if not traces:
@@ -245,8 +267,9 @@ def save_comparison(traces: Sequence[EpisodeTrace], path: Union[str, Path], ever
     _save(fig, path)
 
 
-def animation_frames(trace: EpisodeTrace, size: int = FRAME_SIZE, attention: bool = True,
-                     note: Optional[str] = None) -> List[np.ndarray]:
+def animation_frames(
+    trace: EpisodeTrace, size: int = FRAME_SIZE, attention: bool = True, note: Optional[str] = None
+) -> List[np.ndarray]:
     """One ``uint8 [size, size, 3]`` frame per step: time, paths so far, attention shade + numbers."""
     renderer = FrameRenderer(trace.config, size=size)
     show = attention and trace.has_attention
@@ -261,13 +284,14 @@ def write_gif(frames: Sequence[np.ndarray], path: Union[str, Path], fps: float, 
     """An animated GIF with Pillow (a matplotlib dependency: no extra needed); loops forever."""
     from PIL import Image
 
-    images = [Image.fromarray(f).quantize(colors=64, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
-              for f in frames]
+    images = [
+        Image.fromarray(f).quantize(colors=64, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+        for f in frames
+    ]
     durations = [int(round(1000.0 / fps))] * len(images)
     durations[-1] += int(round(1000.0 * hold))  # pause on the last frame
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    images[0].save(path, save_all=True, append_images=images[1:], duration=durations, loop=0, optimize=True,
-                   disposal=1)
+    images[0].save(path, save_all=True, append_images=images[1:], duration=durations, loop=0, optimize=True, disposal=1)
 
 
 def _imageio_for_video():
@@ -278,8 +302,7 @@ def _imageio_for_video():
     try:
         import imageio_ffmpeg  # noqa: F401  (ships the ffmpeg binary that imageio's plugin runs)
     except ImportError as exc:
-        raise VideoDependencyError(
-            f"writing .mp4 needs imageio-ffmpeg (the video extra): {VIDEO_EXTRA_HINT}") from exc
+        raise VideoDependencyError(f"writing .mp4 needs imageio-ffmpeg (the video extra): {VIDEO_EXTRA_HINT}") from exc
     return imageio
 
 
@@ -288,14 +311,28 @@ def write_mp4(frames: Sequence[np.ndarray], path: Union[str, Path], fps: float, 
     imageio = _imageio_for_video()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     frames = list(frames) + [frames[-1]] * int(round(hold * fps))
-    with imageio.get_writer(str(path), format="FFMPEG", mode="I", fps=fps, codec="libx264", quality=7,
-                            pixelformat="yuv420p", macro_block_size=16, ffmpeg_log_level="error") as writer:
+    with imageio.get_writer(
+        str(path),
+        format="FFMPEG",
+        mode="I",
+        fps=fps,
+        codec="libx264",
+        quality=7,
+        pixelformat="yuv420p",
+        macro_block_size=16,
+        ffmpeg_log_level="error",
+    ) as writer:
         for f in frames:
             writer.append_data(f)
 
 
-def save_animation(trace: EpisodeTrace, path: Union[str, Path], fps: Optional[float] = None,
-                   size: Optional[int] = None, attention: bool = True) -> None:
+def save_animation(
+    trace: EpisodeTrace,
+    path: Union[str, Path],
+    fps: Optional[float] = None,
+    size: Optional[int] = None,
+    attention: bool = True,
+) -> None:
     """The episode as ``.gif`` (default 400 px) or ``.mp4`` (default 480 px), real time by default."""
     ext = _check_ext(path, ANIMATION_EXTS, "animation file")
     if ext == ".mp4":
@@ -315,15 +352,21 @@ def q_values(model: Any, obs: Dict[str, np.ndarray]) -> np.ndarray:
 
     inner = _sb3_policy(model)
     if inner is None or not hasattr(inner, "q_values"):
-        raise ValueError("a value map needs a DVL value policy (model.policy.q_values); "
-                         f"got {type(model).__name__}")
+        raise ValueError(f"a value map needs a DVL value policy (model.policy.q_values); got {type(model).__name__}")
     obs_t, _ = inner.obs_to_tensor(obs)
     with th.no_grad():
         return inner.q_values(obs_t)[0].cpu().numpy().astype(np.float64)
 
 
-def plot_value_map(ax, q: np.ndarray, config: CrowdNavConfig, theta: float = 0.0, chosen: Optional[int] = None,
-                   goal_direction: Optional[float] = None, colorbar_fig=None) -> Any:
+def plot_value_map(
+    ax,
+    q: np.ndarray,
+    config: CrowdNavConfig,
+    theta: float = 0.0,
+    chosen: Optional[int] = None,
+    goal_direction: Optional[float] = None,
+    colorbar_fig=None,
+) -> Any:
     """Q of every move as a polar heat map over (heading, speed) on a polar ``ax``.
 
     Action ``1 + n_speeds * h + k`` is heading h at speed k (0 is stop): cell (h, k) spans
@@ -338,7 +381,7 @@ def plot_value_map(ax, q: np.ndarray, config: CrowdNavConfig, theta: float = 0.0
     q = np.asarray(q, dtype=np.float64)
     if q.shape != (1 + n_s * n_r,):
         raise ValueError(f"expected {1 + n_s * n_r} Q values, got shape {q.shape}")
-    speeds = table[1:1 + n_s, 0]
+    speeds = table[1 : 1 + n_s, 0]
     angles = table[1::n_s, 1] + (theta if config.kinematics == "unicycle" else 0.0)
     if config.kinematics == "holonomic":
         width = 2 * np.pi / n_r
@@ -368,8 +411,9 @@ def plot_value_map(ax, q: np.ndarray, config: CrowdNavConfig, theta: float = 0.0
     return mesh
 
 
-def save_value_map(model: Any, trace: EpisodeTrace, step: int, path: Union[str, Path],
-                   dpi: int = 110) -> Dict[str, Any]:
+def save_value_map(
+    model: Any, trace: EpisodeTrace, step: int, path: Union[str, Path], dpi: int = 110
+) -> Dict[str, Any]:
     """Fig. 7 (and Fig. 6): the scene at ``step`` with humans shaded by attention, and Q of every move.
 
     Returns ``{"q": [n_actions], "chosen": int, "attention": [H] or None}``.
@@ -379,8 +423,10 @@ def save_value_map(model: Any, trace: EpisodeTrace, step: int, path: Union[str, 
     if isinstance(step, bool) or not isinstance(step, (int, np.integer)):
         raise TypeError(f"step must be an int, got {step!r}")
     if not 0 <= step < n - 1:
-        raise ValueError(f"step {step} is outside the episode: it has steps 0..{n - 2} "
-                         f"(the robot acted {n - 1} times, {trace.event} at {trace.duration:.2f} s)")
+        raise ValueError(
+            f"step {step} is outside the episode: it has steps 0..{n - 2} "
+            f"(the robot acted {n - 1} times, {trace.event} at {trace.duration:.2f} s)"
+        )
     if not trace.obs:
         raise ValueError("the episode was recorded without observations")
     config = trace.config
@@ -393,28 +439,38 @@ def save_value_map(model: Any, trace: EpisodeTrace, step: int, path: Union[str, 
     ax_scene = fig.add_axes((0.06, 0.09, 0.40, 0.76))
     plot_scene(ax_scene, trace, step)
     ax_q = fig.add_axes((0.52, 0.09, 0.36, 0.72), projection="polar")
-    theta = float(trace.obs[step]["robot"][8])
+    theta = float(trace.obs[step]["robot"][ROBOT.theta])
     mesh = plot_value_map(ax_q, q, config, theta=theta, chosen=taken, goal_direction=goal_dir)
     cax = fig.add_axes((0.92, 0.12, 0.015, 0.66))
     cb = fig.colorbar(mesh, cax=cax)
     cb.set_label("Q(s, a) = R(s, a) + γ̄ V(s'_a)", fontsize=8)
     cb.ax.tick_params(labelsize=7)
-    ax_q.set_title(f"Q of each move: heading (°) × speed (m/s)\n★ chosen, dashed: goal direction, "
-                   f"stop: {q[0]:.3f}", fontsize=9, pad=12)
+    ax_q.set_title(
+        f"Q of each move: heading (°) × speed (m/s)\n★ chosen, dashed: goal direction, stop: {q[0]:.3f}",
+        fontsize=9,
+        pad=12,
+    )
     what = "attention of the current state" if trace.has_attention else "no attention"
     ax_scene.set_title(f"humans shaded by {what}", fontsize=9)
     label = f"{trace.label}, " if trace.label else ""
-    fig.suptitle(f"{label}{trace.split} case {trace.case}, step {step} (t = {trace.time[step]:.2f} s)",
-                 fontsize=10, y=0.985)
+    fig.suptitle(
+        f"{label}{trace.split} case {trace.case}, step {step} (t = {trace.time[step]:.2f} s)", fontsize=10, y=0.985
+    )
     _save(fig, path)
     att = trace.attention[step] if trace.attention is not None else None
     return {"q": q, "chosen": taken, "attention": att}
 
 
 # -- training curves -----------------------------------------------------------------------------
-CURVE_KEYS = ("success_rate", "collision_rate", "nav_time", "reward")
-CURVE_TITLES = {"success_rate": "validation success", "collision_rate": "validation collision",
-                "nav_time": "navigation time (s)", "reward": "discounted reward"}
+#: The curves: the metric registry's headline metrics (:data:`sb3_crowd.evaluation.HEADLINE_KEYS`).
+CURVE_KEYS = HEADLINE_KEYS
+#: Columns of a loaded curve besides the metrics.
+_AXES = ("timesteps", "wall_clock")
+
+
+def curve_title(key: str) -> str:
+    """The panel title of a curve: "validation " and the metric's table header ("validation time (s)")."""
+    return "validation " + METRICS[key].header
 
 
 def _float(x) -> float:
@@ -431,7 +487,7 @@ def load_training_log(logdir: Union[str, Path]) -> Dict[str, Any]:
     Reads ``LOGDIR/validation.jsonl`` (written by :class:`~sb3_crowd.callbacks.ValidationCallback`),
     else the SB3 CSV log ``LOGDIR/logs/progress.csv`` (or ``LOGDIR/progress.csv``; rows with
     ``val/success_rate``), else tensorboard event files (``val/*`` scalars). Returns
-    ``{"timesteps", "wall_clock", "success_rate", "collision_rate", "nav_time", "reward"}``
+    ``{"timesteps", "wall_clock", *CURVE_KEYS}`` (success rate, collision rate, navigation time, reward)
     (float arrays, NaN where missing) and ``"source"`` (the file read).
     """
     logdir = Path(logdir)
@@ -448,20 +504,25 @@ def load_training_log(logdir: Union[str, Path]) -> Dict[str, Any]:
             out = _from_csv(csv_path)
             if len(out["timesteps"]):
                 return out
-    events = sorted(glob.glob(str(logdir / "logs" / "**" / "events.out.tfevents.*"), recursive=True)
-                    + glob.glob(str(logdir / "events.out.tfevents.*")))
+    events = sorted(
+        glob.glob(str(logdir / "logs" / "**" / "events.out.tfevents.*"), recursive=True)
+        + glob.glob(str(logdir / "events.out.tfevents.*"))
+    )
     if events:
         out = _from_tensorboard(events)
         if len(out["timesteps"]):
             return out
-    raise FileNotFoundError(f"{logdir}: no validation curve (no validation.jsonl, no logs/progress.csv with "
-                            "val/ columns, no tensorboard events with val/ scalars)")
+    raise FileNotFoundError(
+        f"{logdir}: no validation curve (no validation.jsonl, no logs/progress.csv with "
+        "val/ columns, no tensorboard events with val/ scalars)"
+    )
 
 
 def _columns(rows: List[Dict[str, float]], source: str) -> Dict[str, Any]:
     rows = sorted(rows, key=lambda r: r["timesteps"])
-    out: Dict[str, Any] = {k: np.array([r.get(k, float("nan")) for r in rows], dtype=np.float64)
-                           for k in ("timesteps", "wall_clock") + CURVE_KEYS}
+    out: Dict[str, Any] = {
+        k: np.array([r.get(k, float("nan")) for r in rows], dtype=np.float64) for k in (*_AXES, *CURVE_KEYS)
+    }
     out["source"] = source
     return out
 
@@ -476,7 +537,7 @@ def _from_jsonl(path: Path) -> Dict[str, Any]:
                 d = json.loads(line)
             except json.JSONDecodeError as exc:
                 raise ValueError(f"{path}:{n}: not JSON ({exc})") from exc
-            rows.append({k: _float(d.get(k)) for k in ("timesteps", "wall_clock") + CURVE_KEYS})
+            rows.append({k: _float(d.get(k)) for k in (*_AXES, *CURVE_KEYS)})
     return _columns(rows, str(path))
 
 
@@ -486,7 +547,7 @@ def _from_csv(path: Path) -> Dict[str, Any]:
         for d in csv.DictReader(f):
             if not d.get("val/success_rate"):
                 continue
-            row = {k: _float(d.get(f"val/{k}")) for k in CURVE_KEYS + ("wall_clock",)}
+            row = {k: _float(d.get(f"val/{k}")) for k in (*CURVE_KEYS, "wall_clock")}
             row["timesteps"] = _float(d.get("time/total_timesteps"))
             if math.isnan(row["wall_clock"]):
                 row["wall_clock"] = _float(d.get("time/time_elapsed"))
@@ -502,7 +563,7 @@ def _from_tensorboard(paths: Sequence[str]) -> Dict[str, Any]:
         acc = EventAccumulator(p, size_guidance={"scalars": 0})
         acc.Reload()
         tags = acc.Tags().get("scalars", [])
-        for key in CURVE_KEYS + ("wall_clock",):
+        for key in (*CURVE_KEYS, "wall_clock"):
             tag = f"val/{key}"
             if tag in tags:
                 for ev in acc.Scalars(tag):
@@ -511,9 +572,14 @@ def _from_tensorboard(paths: Sequence[str]) -> Dict[str, Any]:
     return _columns(rows, paths[0] if len(paths) == 1 else os.path.dirname(paths[0]))
 
 
-def plot_training(logdirs: Union[str, Path, Sequence[Union[str, Path]]], path: Union[str, Path],
-                  labels: Optional[Sequence[str]] = None, dpi: int = 110) -> List[Dict[str, Any]]:
-    """Validation success, collision, time and reward against env steps (top) and wall-clock (bottom).
+def plot_training(
+    logdirs: Union[str, Path, Sequence[Union[str, Path]]],
+    path: Union[str, Path],
+    labels: Optional[Sequence[str]] = None,
+    dpi: int = 110,
+) -> List[Dict[str, Any]]:
+    """Each :data:`CURVE_KEYS` metric (validation success, collision, time, reward) against env steps
+    (top) and wall-clock (bottom).
 
     Several run directories are overlaid (one colour each). Returns the loaded curves.
     """
@@ -525,23 +591,24 @@ def plot_training(logdirs: Union[str, Path, Sequence[Union[str, Path]]], path: U
         raise ValueError(f"got {len(labels)} labels for {len(logdirs)} run directories")
     curves = [load_training_log(d) for d in logdirs]
     names = list(labels) if labels else [Path(d).name or str(d) for d in logdirs]
-    fig = new_figure(13.0, 5.6, dpi)
-    axes = fig.subplots(2, 4)
+    keys = tuple(CURVE_KEYS)
+    fig = new_figure(3.25 * len(keys), 5.6, dpi)
+    axes = fig.subplots(2, len(keys), squeeze=False)
     for c, name in zip(curves, names):
-        for j, key in enumerate(CURVE_KEYS):
+        for j, key in enumerate(keys):
             for row, (xkey, scale) in enumerate((("timesteps", 1e3), ("wall_clock", 60.0))):
                 x, y = c[xkey] / scale, c[key]
                 ok = np.isfinite(x) & np.isfinite(y)
                 axes[row, j].plot(x[ok], y[ok], marker="o", markersize=3, linewidth=1.3, label=name)
-    for j, key in enumerate(CURVE_KEYS):
-        axes[0, j].set_title(CURVE_TITLES[key], fontsize=10)
+    for j, key in enumerate(keys):
+        axes[0, j].set_title(curve_title(key), fontsize=10)
         axes[0, j].set_xlabel("env steps (thousands)", fontsize=8)
         axes[1, j].set_xlabel("wall-clock (min)", fontsize=8)
         for row in range(2):
             ax = axes[row, j]
             ax.grid(True, alpha=0.3)
             ax.tick_params(labelsize=8)
-            if key in ("success_rate", "collision_rate"):
+            if METRICS[key].rate:
                 ax.set_ylim(-0.02, 1.02)
     axes[0, 0].legend(fontsize=8)
     fig.suptitle("validation curve: " + ", ".join(names), fontsize=10)
@@ -551,8 +618,13 @@ def plot_training(logdirs: Union[str, Path, Sequence[Union[str, Path]]], path: U
 
 
 # -- frame timing --------------------------------------------------------------------------------
-def frame_time(env_id: str = "CrowdNav/CircleCrossing-v0", frames: int = 100, size: int = FRAME_SIZE,
-               blit: bool = True, attention: bool = False) -> float:
+def frame_time(
+    env_id: str = "CrowdNav/CircleCrossing-v0",
+    frames: int = 100,
+    size: int = FRAME_SIZE,
+    blit: bool = True,
+    attention: bool = False,
+) -> float:
     """Mean milliseconds to render one ``rgb_array`` frame (steps not counted)."""
     import time
 
@@ -572,17 +644,30 @@ def frame_time(env_id: str = "CrowdNav/CircleCrossing-v0", frames: int = 100, si
 
 
 def _config(env: Union[str, CrowdNavConfig], **overrides: Any) -> CrowdNavConfig:
-    from sb3_crowd.evaluation import env_config
+    from crowd_sim.env import env_config
 
     return env_config(env, **overrides)
 
 
 # -- the command line's work -----------------------------------------------------------------------
-def render_to_file(out: Union[str, Path], *, model: Optional[str] = None, policy: Optional[str] = None,
-                   compare: Optional[Sequence[str]] = None, env: str = "CrowdNav/CircleCrossing-v0",
-                   case: int = 0, split: str = "test", value_map: Optional[int] = None, attention: str = "current",
-                   safety_space: float = 0.0, every: float = 1.0, label_every: Optional[float] = None,
-                   fps: Optional[float] = None, size: Optional[int] = None, **overrides: Any) -> Dict[str, Any]:
+def render_to_file(
+    out: Union[str, Path],
+    *,
+    model: Optional[str] = None,
+    policy: Optional[str] = None,
+    compare: Optional[Sequence[str]] = None,
+    env: str = "CrowdNav/CircleCrossing-v0",
+    case: int = 0,
+    split: str = "test",
+    value_map: Optional[int] = None,
+    attention: str = "current",
+    safety_space: float = 0.0,
+    every: float = 1.0,
+    label_every: Optional[float] = None,
+    fps: Optional[float] = None,
+    size: Optional[int] = None,
+    **overrides: Any,
+) -> Dict[str, Any]:
     """What ``sb3-crowd render`` does; checks every argument before loading any model."""
     chosen = [x is not None for x in (model, policy, compare)]
     if sum(chosen) != 1:

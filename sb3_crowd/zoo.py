@@ -22,7 +22,7 @@ arguments are rl-zoo3's own (``python -m sb3_crowd.zoo train -h``). Its own addi
 
 - ``--method sarl|lm_sarl|lstm_rl|cadrl`` (DVL): the method's entries, ``zoo_configs/dvl.yml``
   for SARL and ``zoo_configs/dvl_<method>.yml`` otherwise (the same fast recipe, generated from
-  dvl.yml with :data:`sb3_crowd.training.METHODS`; ``sb3-crowd train --policy`` reads the same
+  dvl.yml with the method registry, :mod:`sb3_crowd.methods`; ``sb3-crowd train --policy`` reads the same
   files). With an explicit ``-conf`` (e.g. ``zoo_configs/dvl_paper.yml``) the method's changes
   (``policy``, CADRL's ``env_kwargs``) are added to ``--hyperparams`` instead; your own
   ``--hyperparams`` keys win. PPO and DQN ship the SARL extractor only (``--method sarl``).
@@ -87,22 +87,19 @@ import time
 from collections import OrderedDict
 from typing import Any, Dict, List, Optional, Sequence
 
-#: Names made available to rl-zoo3's ``eval`` of YAML strings.
-EXTRA_NAMES = ("SARLExtractor", "LMSARLExtractor", "LSTMRLExtractor", "CADRLExtractor",
-               "SARLPolicy", "LMSARLPolicy", "LSTMRLPolicy", "CADRLPolicy", "DVL")
 _CONF_FLAGS = ("-conf", "--conf-file", "-c")  # rl-zoo3 train's config option (argparse prefixes aside)
 _HYPER_FLAGS = ("--hyperparams", "-params")
 _LOG_FLAGS = ("-f", "--log-folder")
-#: One-line descriptions of the DVL methods, for the headers of the generated files.
-METHOD_NOTES = {
-    "lm_sarl": "LM-SARL (LMSARLPolicy): SARL with a local map of the crowd around each human.",
-    "lstm_rl": "LSTM-RL (LSTMRLPolicy): the humans, farthest first, through an LSTM (hidden 50).",
-    "cadrl": "CADRL (CADRLPolicy): a pairwise value network, the crowd's value the minimum over humans.\n"
-             "Trained with ONE human (human_num 1) in five observation slots (max_humans 5), so the model\n"
-             "runs in the 5-human test envs (CrowdNav/Mixed-v0 draws its own 0-5 humans regardless).\n"
-             "rl-zoo3's enjoy replays the training env_kwargs: add --env-kwargs human_num:5 for five.",
-}
 _registered = False
+
+
+def extra_names() -> Dict[str, Any]:
+    """The names rl-zoo3's ``eval`` of YAML strings may use: ``DVL`` and every registered
+    method's policy and extractor classes (:mod:`sb3_crowd.methods`)."""
+    from sb3_crowd.dvl import DVL
+    from sb3_crowd.methods import registered_classes
+
+    return {"DVL": DVL, **{cls.__name__: cls for cls in registered_classes()}}
 
 
 def sample_dvl_params(trial, n_actions: int, n_envs: int, additional_args: dict) -> Dict[str, Any]:
@@ -176,12 +173,11 @@ def register() -> None:
     global _registered
     if _registered:
         return
-    import crowd_sim  # noqa: F401  (registers the CrowdNav/ ids)
     import rl_zoo3.exp_manager as exp_manager
     import rl_zoo3.hyperparams_opt as hyperparams_opt
     import rl_zoo3.utils as zoo_utils
 
-    import sb3_crowd
+    import crowd_sim  # noqa: F401  (registers the CrowdNav/ ids)
     from sb3_crowd.dvl import DVL
 
     zoo_utils.ALGOS["dvl"] = DVL  # the same dict object rl_zoo3.train/enjoy/exp_manager imported
@@ -192,8 +188,8 @@ def register() -> None:
         if sampler is not None and not hasattr(sampler, "__wrapped__"):
             hyperparams_opt.HYPERPARAMS_SAMPLER[algo] = _keep_extractor(sampler)
     for module in (exp_manager, zoo_utils):
-        for name in EXTRA_NAMES:
-            setattr(module, name, getattr(sb3_crowd, name))
+        for name, value in extra_names().items():
+            setattr(module, name, value)
 
     # Remember the running ExperimentManager so the PPO/DQN sampler wrappers see the YAML's
     # policy_kwargs (rl-zoo3 passes the sampler no hyperparameters).
@@ -212,6 +208,7 @@ def register() -> None:
 
 # ------------------------------------------------------------------ configs (zoo_configs/)
 
+
 def _configs_dir():
     return importlib.resources.files("sb3_crowd.zoo_configs")
 
@@ -228,21 +225,25 @@ def default_config(algo: str, method: Optional[str] = None) -> Optional[str]:
 
 def method_config_text(method: str) -> str:
     """The text of ``zoo_configs/dvl_<method>.yml``: dvl.yml's entries with the method's changes."""
+    import textwrap
+
     import yaml
 
-    from sb3_crowd.training import METHODS, apply_method
+    from sb3_crowd.hyperparams import apply_method, read_table
+    from sb3_crowd.methods import BASE_METHOD, methods
 
-    if method not in METHODS or method == "sarl":
-        raise ValueError(f"no generated file for method {method!r} (generated: {sorted(set(METHODS) - {'sarl'})})")
-    with open(default_config("dvl")) as f:
-        table = yaml.safe_load(f)
-    changes = ", ".join(f"{k}: {v}" for k, v in METHODS[method].items())
+    generated = [m for m in methods() if m != BASE_METHOD]
+    if method not in generated:
+        raise ValueError(f"no generated file for method {method!r} (generated: {generated})")
+    spec = methods()[method]
+    table = read_table(default_config("dvl"))
+    changes = ", ".join(f"{k}: {v}" for k, v in spec.changes.items())
     lines = [
         "# GENERATED by `python -m sb3_crowd.zoo configs`: zoo_configs/dvl.yml (the fast recipe: edit it",
-        f"# there) with the changes of sb3_crowd.training.METHODS[{method!r}]:",
+        f"# there) with the changes of the method {method!r} (sb3_crowd.methods):",
         f"#   {changes}",
         "# Do not edit this file: regenerate it (tests/test_zoo.py fails while it is stale).",
-        *("# " + line for line in METHOD_NOTES.get(method, method).splitlines()),
+        *("# " + line for line in textwrap.wrap(spec.description or method, 96)),
         "# rl-zoo3 format, keyed by env id. Used by `python -m sb3_crowd.zoo train --algo dvl --method",
         f"# {method} --env ID` (= `-conf` this file) and `sb3-crowd train --policy {method} --env ID`.",
     ]
@@ -262,17 +263,18 @@ def method_config_text(method: str) -> str:
 
 
 def write_method_configs(check: bool = False) -> List[str]:
-    """Write ``zoo_configs/dvl_<method>.yml`` for every non-SARL method of ``METHODS``.
+    """Write ``zoo_configs/dvl_<method>.yml`` for every built-in method but the base one (SARL).
 
-    Returns the files that were (``check=True``: that would be) changed.
+    Returns the files that were (``check=True``: that would be) changed. Methods registered at run
+    time have no file in the package: train them with ``-conf`` a file of your own.
     """
-    from sb3_crowd.training import METHODS
+    from sb3_crowd.methods import BASE_METHOD, BUILTIN, get_method
 
     changed = []
-    for method in METHODS:
-        if method == "sarl":
+    for method in BUILTIN:
+        if method == BASE_METHOD:
             continue
-        path = str(_configs_dir().joinpath(f"dvl_{method}.yml"))
+        path = str(_configs_dir().joinpath(get_method(method).config_file))
         text = method_config_text(method)
         old = None
         if os.path.isfile(path):
@@ -289,6 +291,7 @@ def write_method_configs(check: bool = False) -> List[str]:
 
 
 # ------------------------------------------------------------------ command line
+
 
 def _has_flag(argv: Sequence[str], flags: Sequence[str]) -> bool:
     return any(a in flags or any(a.startswith(f + "=") for f in flags) for a in argv)
@@ -362,7 +365,7 @@ def _merge_hyperparams(argv: List[str], extra: Dict[str, Any]) -> List[str]:
         end = idx + 1
         while end < len(argv) and not argv[end].startswith("-"):
             end += 1
-        values = argv[idx + 1:end]
+        values = argv[idx + 1 : end]
     given = {v.split(":", 1)[0] for v in values}
     items = [item for item in items if item.split(":", 1)[0] not in given]
     return argv[:idx] + ["--hyperparams", *items, *values] + argv[end:]
@@ -372,32 +375,38 @@ def _conf_entry(conf: str, env_id: Optional[str]) -> Dict[str, Any]:
     """The entry of ``env_id`` in a YAML ``conf`` file ({} if it is not YAML or has none)."""
     if not env_id or not conf.endswith((".yml", ".yaml")) or not os.path.isfile(conf):
         return {}
-    import yaml
+    from sb3_crowd.hyperparams import read_table
 
-    with open(conf) as f:
-        table = yaml.safe_load(f) or {}
-    entry = table.get(env_id)
+    entry = read_table(conf).get(env_id)
     return dict(entry) if isinstance(entry, dict) else {}
 
 
 def _method_argv(argv: List[str], algo: str, method: str) -> List[str]:
     """``--method``: the method's config file, or its changes as ``--hyperparams`` on ``-conf``."""
-    from sb3_crowd.training import METHODS, apply_method
+    from sb3_crowd.hyperparams import apply_method
+    from sb3_crowd.methods import BASE_METHOD, get_method, methods
 
     conf = _option(argv, _CONF_FLAGS)
     if algo != "dvl":
-        if method != "sarl":
-            raise ValueError(f"--method {method}: zoo_configs/{algo}.yml ships the SARL extractor only; set "
-                             "another with --hyperparams policy_kwargs:\"dict(features_extractor_class=...)\"")
+        if method != BASE_METHOD:
+            raise ValueError(
+                f"--method {method}: zoo_configs/{algo}.yml ships the SARL extractor only; set "
+                'another with --hyperparams policy_kwargs:"dict(features_extractor_class=...)"'
+            )
         default = default_config(algo)
         return argv + ["-conf", default] if conf is None and default is not None else argv
-    if method not in METHODS:
-        raise ValueError(f"--method {method!r}: unknown DVL method (available: {', '.join(METHODS)})")
+    if method not in methods():
+        raise ValueError(f"--method {method!r}: unknown DVL method (available: {', '.join(methods())})")
     if conf is None:
-        return argv + ["-conf", default_config(algo, method)]
+        default = default_config(algo, method)
+        if default is None:
+            raise ValueError(
+                f"--method {method}: no zoo_configs/dvl_{method}.yml in the package; give the recipe with -conf FILE"
+            )
+        return argv + ["-conf", default]
     entry = _conf_entry(conf, _option(argv, ("--env",)))
     changed = apply_method(entry, method)
-    return _merge_hyperparams(argv, {k: changed[k] for k in METHODS[method]})
+    return _merge_hyperparams(argv, {k: changed[k] for k in get_method(method).changes})
 
 
 def default_study_name(argv: Sequence[str], method: Optional[str] = None) -> str:
@@ -447,6 +456,21 @@ def build_argv(command: str, argv: Sequence[str]) -> List[str]:
     return argv
 
 
+def check_conf(argv: Sequence[str]) -> None:
+    """Validate the ``-conf`` YAML entry of ``--env`` the way ``sb3-crowd train`` does
+    (:func:`sb3_crowd.hyperparams.validate_entry`), so both paths reject the same mistakes with the
+    same message before rl-zoo3 starts. ``--hyperparams`` values are rl-zoo3's Python expressions and
+    are left to it."""
+    from sb3_crowd.hyperparams import ALGORITHMS, read_entry, validate_entry
+
+    conf, env_id, algo = _option(argv, _CONF_FLAGS), _option(argv, ("--env",)), _algo(argv)
+    if conf is None or env_id is None or algo not in ALGORITHMS or not conf.endswith((".yml", ".yaml")):
+        return
+    if not os.path.isfile(conf):
+        raise FileNotFoundError(f"no hyperparameter file {conf!r}")
+    validate_entry(read_entry(conf, env_id), conf, env_id, algo=algo)
+
+
 def ensure_study(storage: str, study_name: str, attempts: int = 6) -> None:
     """Create the Optuna study rl-zoo3 will load (``direction="maximize"``) if it is missing.
 
@@ -457,7 +481,7 @@ def ensure_study(storage: str, study_name: str, attempts: int = 6) -> None:
     import optuna
 
     if storage.startswith("sqlite:///"):
-        path = storage[len("sqlite:///"):]
+        path = storage[len("sqlite:///") :]
         if path and path != ":memory:":
             os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     if storage.endswith(".log"):  # rl-zoo3's journal-file storage
@@ -484,6 +508,12 @@ def run(command: str, argv: Sequence[str]) -> int:
     except ValueError as exc:
         print(f"sb3_crowd.zoo: error: {exc}", file=sys.stderr)
         return 2
+    if command == "train" and "-h" not in full and "--help" not in full:
+        try:
+            check_conf(full)
+        except (ValueError, FileNotFoundError) as exc:
+            print(f"sb3_crowd.zoo: error: {exc}", file=sys.stderr)
+            return 2
     register()
     if command == "train" and any(_is_optimize(a) for a in full):
         storage, study_name = _option(full, ("--storage",)), _option(full, ("--study-name",))
@@ -520,9 +550,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if argv and argv[0] == "configs":
         return _configs_command(argv[1:])
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in ("train", "enjoy"):
-        print(__doc__.split("\n\n")[0] + "\n\nusage: python -m sb3_crowd.zoo {train,enjoy} [rl-zoo3 arguments]"
-              "\n       python -m sb3_crowd.zoo configs [--check]",
-              file=sys.stderr if argv and argv[0] not in ("-h", "--help") else sys.stdout)
+        print(
+            __doc__.split("\n\n")[0] + "\n\nusage: python -m sb3_crowd.zoo {train,enjoy} [rl-zoo3 arguments]"
+            "\n       python -m sb3_crowd.zoo configs [--check]",
+            file=sys.stderr if argv and argv[0] not in ("-h", "--help") else sys.stdout,
+        )
         return 0 if argv and argv[0] in ("-h", "--help") else 2
     return run(argv[0], argv[1:])
 

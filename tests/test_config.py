@@ -1,4 +1,4 @@
-"""CrowdNavConfig: SPEC.md defaults and validation of every field (errors name the field)."""
+"""CrowdNavConfig: the defaults of docs/settings.md and validation of every field (errors name the field)."""
 
 from __future__ import annotations
 
@@ -96,26 +96,50 @@ def test_numpy_scalars_are_accepted_and_normalised():
 
 
 # -- validation -----------------------------------------------------------------------------
-@pytest.mark.parametrize("field", ["human_radius", "robot_radius", "human_v_pref", "robot_v_pref",
-                                   "time_step", "time_limit", "circle_radius", "square_width",
-                                   "orca_neighbor_dist", "orca_time_horizon"])
+@pytest.mark.parametrize(
+    "field",
+    [
+        "human_radius",
+        "robot_radius",
+        "human_v_pref",
+        "robot_v_pref",
+        "time_step",
+        "time_limit",
+        "circle_radius",
+        "square_width",
+        "orca_neighbor_dist",
+        "orca_time_horizon",
+    ],
+)
 @pytest.mark.parametrize("value", [-0.3, 0.0])
 def test_non_positive_sizes_raise_naming_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         CrowdNavConfig(**{field: value})
 
 
-@pytest.mark.parametrize("field", ["discomfort_dist", "discomfort_penalty_factor", "orca_radius_margin",
-                                   "human_safety_space"])
+@pytest.mark.parametrize(
+    "field", ["discomfort_dist", "discomfort_penalty_factor", "orca_radius_margin", "human_safety_space"]
+)
 def test_negative_margins_raise_naming_the_field(field):
     with pytest.raises(ValueError, match=field):
         CrowdNavConfig(**{field: -0.01})
     CrowdNavConfig(**{field: 0.0})  # zero is allowed
 
 
-@pytest.mark.parametrize("field", ["time_step", "time_limit", "human_radius", "robot_radius",
-                                   "success_reward", "collision_penalty", "discomfort_dist",
-                                   "discomfort_penalty_factor", "orca_time_horizon"])
+@pytest.mark.parametrize(
+    "field",
+    [
+        "time_step",
+        "time_limit",
+        "human_radius",
+        "robot_radius",
+        "success_reward",
+        "collision_penalty",
+        "discomfort_dist",
+        "discomfort_penalty_factor",
+        "orca_time_horizon",
+    ],
+)
 @pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
 def test_non_finite_floats_raise_naming_the_field(field, value):
     with pytest.raises(ValueError, match=field):
@@ -134,22 +158,42 @@ def test_mixed_needs_five_slots():
         CrowdNavConfig(scenario="mixed", max_humans=4)
 
 
-@pytest.mark.parametrize("field, value", [
-    ("scenario", "corridor"), ("kinematics", "diff_drive"), ("action_type", "continuous"),
-    ("lookahead", "perfect"), ("collision_check", "approx"), ("case_split", "validation"),
-])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("scenario", "corridor"),
+        ("kinematics", "diff_drive"),
+        ("action_type", "continuous"),
+        ("lookahead", "perfect"),
+        ("collision_check", "approx"),
+        ("case_split", "validation"),
+    ],
+)
 def test_unknown_choices_raise_naming_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         CrowdNavConfig(**{field: value})
 
 
-@pytest.mark.parametrize("field, value", [
-    ("human_num", 5.0), ("human_num", "5"), ("human_num", True), ("max_humans", 6.5),
-    ("speed_samples", 5.0), ("orca_max_neighbors", None),
-    ("time_step", "0.25"), ("human_radius", None), ("time_limit", True),
-    ("robot_visible", 1), ("robot_visible", "yes"), ("randomize_attributes", 0),
-    ("scenario", 3), ("kinematics", None), ("case_split", 1000),
-])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("human_num", 5.0),
+        ("human_num", "5"),
+        ("human_num", True),
+        ("max_humans", 6.5),
+        ("speed_samples", 5.0),
+        ("orca_max_neighbors", None),
+        ("time_step", "0.25"),
+        ("human_radius", None),
+        ("time_limit", True),
+        ("robot_visible", 1),
+        ("robot_visible", "yes"),
+        ("randomize_attributes", 0),
+        ("scenario", 3),
+        ("kinematics", None),
+        ("case_split", 1000),
+    ],
+)
 def test_wrong_types_raise_type_error_naming_the_field(field, value):
     with pytest.raises(TypeError, match=field):
         CrowdNavConfig(**{field: value})

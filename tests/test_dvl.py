@@ -1,13 +1,15 @@
 """Deep V-learning: the extractor, the value policy's lookahead, training, save/load."""
 
+import json
+
 import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.evaluation import evaluate_policy
 
 import crowd_sim  # noqa: F401
-from crowd_sim.config import CrowdNavConfig
 from crowd_sim.env import CrowdNavEnv
+from crowd_sim.fields import ROBOT
 from sb3_crowd import DVL, SARLExtractor
 from sb3_crowd.paper import GAMMA
 from sb3_crowd.vec_env import make_crowd_vec_env
@@ -70,7 +72,9 @@ def test_attention_scores_are_psi_alpha_of_the_concatenation():
     reference = ext.attention(th.cat([e, mean_e.expand_as(e)], dim=2)).squeeze(2)
     th.testing.assert_close(ext.attention_scores(e, mean_e), reference, rtol=1e-5, atol=1e-6)
     # ... with the same gradients for every parameter (the in-place ReLUs included)
-    obs = {k: th.as_tensor(np.stack([env.reset(seed=i)[0][k] for i in range(16)])) for k in env.observation_space.spaces}
+    obs = {
+        k: th.as_tensor(np.stack([env.reset(seed=i)[0][k] for i in range(16)])) for k in env.observation_space.spaces
+    }
     ext(obs).sum().backward()
     grads = {n: p.grad.clone() for n, p in ext.named_parameters()}
     ext.zero_grad()
@@ -91,8 +95,14 @@ def test_extractor_works_under_ppo_and_dqn(algo):
 
     cls = getattr(sb3, algo)
     kwargs = dict(n_steps=32, batch_size=32) if algo == "PPO" else dict(learning_starts=0, batch_size=16)
-    model = cls("MultiInputPolicy", ENV_ID, policy_kwargs=dict(features_extractor_class=SARLExtractor),
-                seed=0, device="cpu", **kwargs)
+    model = cls(
+        "MultiInputPolicy",
+        ENV_ID,
+        policy_kwargs=dict(features_extractor_class=SARLExtractor),
+        seed=0,
+        device="cpu",
+        **kwargs,
+    )
     model.learn(64)
     action, _ = model.predict(model.env.reset(), deterministic=True)
     assert 0 <= int(action[0]) < 81
@@ -126,7 +136,7 @@ def test_lookahead_picks_argmax_of_reward_plus_discounted_value():
     with th.no_grad():
         look = model.policy.lookahead(ot)
         v_next = model.policy.value_net(look["next_obs"]).reshape(8, 81)
-        discount = GAMMA ** (0.25 * obs["robot"][:, 7:8])
+        discount = GAMMA ** (0.25 * obs["robot"][:, ROBOT.v_pref, None])
         expected_q = look["reward"].numpy() + np.where(look["terminal"].numpy(), 0.0, discount * v_next.numpy())
         q = model.policy.q_values(ot).numpy()
     np.testing.assert_allclose(q, expected_q, rtol=1e-5, atol=1e-6)
@@ -139,12 +149,15 @@ def test_lookahead_next_states_are_the_actions_and_true_human_states():
     venv = make_crowd_vec_env(ENV_ID, n_envs=2, seed=3)
     obs = venv.reset()
     look = model.policy.lookahead(obs_tensor(model, obs))
-    robot_next = look["next_obs"]["robot"].reshape(2, 81, 9).numpy()
+    robot_next = look["next_obs"]["robot"].reshape(2, 81, len(ROBOT)).numpy()
     table = venv.venv.world.action_set
     a = 1 + 5 * 4 + 2  # heading 4 of 16 (π/2), speed 3 of 5
     speed = table[a, 0]
-    np.testing.assert_allclose(robot_next[:, a, 2:4], [[0.0, speed]] * 2, atol=1e-6)
-    np.testing.assert_allclose(robot_next[:, a, 0:2], obs["robot"][:, 0:2] + [0.0, speed * 0.25], atol=1e-6)
+    np.testing.assert_allclose(robot_next[:, a, ROBOT.vel], [[0.0, speed]] * 2, atol=1e-6)
+    np.testing.assert_allclose(robot_next[:, a, ROBOT.pos], obs["robot"][:, ROBOT.pos] + [0.0, speed * 0.25], atol=1e-6)
+    # radius, goal and v_pref carry over
+    for name in ("radius", "gx", "gy", "v_pref"):
+        np.testing.assert_array_equal(robot_next[:, a, ROBOT.index[name]], obs["robot"][:, ROBOT.index[name]])
     humans = look["next_obs"]["humans"].reshape(2, 81, 5, 5).numpy()
     np.testing.assert_allclose(humans[:, a], obs["humans_next"])
 
@@ -153,8 +166,10 @@ def test_hand_built_scene_goal_and_collision():
     """With V ≡ 0 the robot takes a goal-reaching action next to its goal and avoids a collision."""
     model = tiny_model()
     zero_value(model)
-    robot = np.array([[0.0, 3.8, 0.0, 0.0, 0.3, 0.0, 4.0, 1.0, np.pi / 2],
-                      [0.0, 0.0, 0.0, 0.0, 0.3, 0.0, 4.0, 1.0, np.pi / 2]], dtype=np.float32)
+    robot = np.array(
+        [[0.0, 3.8, 0.0, 0.0, 0.3, 0.0, 4.0, 1.0, np.pi / 2], [0.0, 0.0, 0.0, 0.0, 0.3, 0.0, 4.0, 1.0, np.pi / 2]],
+        dtype=np.float32,
+    )
     humans = np.zeros((2, 5, 5), dtype=np.float32)
     humans[:, :, 0] = 9.0
     humans[:, :, 4] = 0.3
@@ -216,8 +231,7 @@ def test_learn_save_load_predict(tmp_path):
     loaded = DVL.load(path, device="cpu")
     venv = make_crowd_vec_env(ENV_ID, n_envs=8, seed=6)
     obs = venv.reset()
-    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0],
-                                  loaded.predict(obs, deterministic=True)[0])
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
     assert loaded.pretrained
     assert loaded.crowd_config == model.crowd_config
     mean, _ = evaluate_policy(loaded, venv, n_eval_episodes=4)
@@ -259,8 +273,24 @@ def test_train_cli_writes_run_and_resumes(tmp_path):
     from sb3_crowd.cli import main
 
     out = tmp_path / "run"
-    args = ["train", "--out", str(out), "--timesteps", "64", "--n-envs", "8", "--val-cases", "8",
-            "--hyperparams", "il_episodes=10", "il_epochs=1", "batch_size=16", "--no-progress", "--verbose", "0"]
+    args = [
+        "train",
+        "--out",
+        str(out),
+        "--timesteps",
+        "64",
+        "--n-envs",
+        "8",
+        "--val-cases",
+        "8",
+        "--hyperparams",
+        "il_episodes=10",
+        "il_epochs=1",
+        "batch_size=16",
+        "--no-progress",
+        "--verbose",
+        "0",
+    ]
     assert main(args) == 0
     for name in ("model.zip", "checkpoint.zip", "replay_buffer.pkl", "validation.jsonl", "summary.json"):
         assert (out / name).exists(), name
@@ -311,6 +341,28 @@ def test_model_selection_weighs_success_against_reward():
     assert ValidationCallback("CrowdNav/CircleCrossing-v0").best_score < selection_score(point(0.0, -1.0))
 
 
+def test_validation_keeps_the_selected_point_and_reads_it_back(tmp_path):
+    from stable_baselines3.common.logger import configure
+
+    from sb3_crowd.callbacks import ValidationCallback, selection_score
+
+    model = tiny_model()
+    model.set_logger(configure(None, []))
+    callback = ValidationCallback(ENV_ID, eval_freq=10**9, n_cases=2, save_dir=str(tmp_path))
+    assert callback.best is None
+    callback.init_callback(model)
+    point = callback.validate()
+    assert callback.best is point and point["best"] and callback.best_score == selection_score(point)
+    # a resumed run selects from the curve on disk (an older point without the newer keys too)
+    old = {k: point[k] for k in ("success_rate", "collision_rate", "nav_time", "reward", "timesteps", "wall_clock")}
+    (tmp_path / "validation.jsonl").write_text(
+        "\n".join(json.dumps(p) for p in (dict(old, reward=-1.0), old, dict(old, success_rate=0.0))) + "\n"
+    )
+    resumed = ValidationCallback(ENV_ID, eval_freq=10**9, n_cases=2, save_dir=str(tmp_path))
+    resumed.init_callback(model)
+    assert resumed.best == old and resumed.best_score == selection_score(old)
+
+
 # -- averaged value network ----------------------------------------------------------------------
 def _params(net):
     return [p.detach().clone() for p in net.parameters()]
@@ -357,9 +409,11 @@ def test_averaging_off_by_default_and_checked():
 
 def test_averaging_does_not_change_training():
     """The average is only read at validation: the online network learns exactly as without it."""
+
     def trained(tau):  # one after the other: the seed sets the global RNGs that learn() draws from
         return tiny_model(averaging_tau=tau, il_episodes=4, il_epochs=1, learning_starts=0, batch_size=16).learn(64)
 
     plain, averaged = trained(None), trained(0.1)
-    assert all(th.equal(a, b) for a, b in zip(plain.policy.value_net.parameters(),
-                                              averaged.policy.value_net.parameters()))
+    assert all(
+        th.equal(a, b) for a, b in zip(plain.policy.value_net.parameters(), averaged.policy.value_net.parameters())
+    )

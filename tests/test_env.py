@@ -14,6 +14,7 @@ from gymnasium import spaces
 
 import crowd_sim
 from crowd_sim.env import CrowdNavEnv, CrowdNavVectorEnv
+from crowd_sim.fields import ROBOT
 
 ENV_IDS = sorted(crowd_sim.ENV_IDS)
 GO = 25  # heading pi/2 (toward the goal) at full speed
@@ -39,9 +40,16 @@ def _assert_obs_equal(a, b):
 
 # -- API checkers ---------------------------------------------------------------------------
 @pytest.mark.parametrize("env_id", ENV_IDS)
-@pytest.mark.parametrize("kwargs", [{}, {"action_type": "velocity"}, {"kinematics": "unicycle"},
-                                    {"kinematics": "unicycle", "action_type": "velocity"}],
-                         ids=["discrete", "velocity", "unicycle", "unicycle-velocity"])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {},
+        {"action_type": "velocity"},
+        {"kinematics": "unicycle"},
+        {"kinematics": "unicycle", "action_type": "velocity"},
+    ],
+    ids=["discrete", "velocity", "unicycle", "unicycle-velocity"],
+)
 def test_gymnasium_env_checker(env_id, kwargs):
     from gymnasium.utils.env_checker import check_env
 
@@ -184,8 +192,9 @@ def test_vector_env_matches_single_envs_including_autoreset(env_id):
 
 
 def _first_autoreset_info(venv):
-    venv.reset(options={"split": "test", "cases": [0, 1]}) if isinstance(venv.unwrapped, CrowdNavVectorEnv) \
-        else venv.reset(seed=0)
+    venv.reset(options={"split": "test", "cases": [0, 1]}) if isinstance(
+        venv.unwrapped, CrowdNavVectorEnv
+    ) else venv.reset(seed=0)
     for _ in range(200):
         *_, info = venv.step(np.array([GO, STOP]))
         if "_final_obs" in info and np.any(info["_final_obs"]):
@@ -197,8 +206,9 @@ def test_vector_autoreset_info_keys_match_gymnasium():
     from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
     ours = _first_autoreset_info(_make_vec(n=2))
-    sync = SyncVectorEnv([lambda: gym.make("CrowdNav/CircleCrossing-v0") for _ in range(2)],
-                         autoreset_mode=AutoresetMode.SAME_STEP)
+    sync = SyncVectorEnv(
+        [lambda: gym.make("CrowdNav/CircleCrossing-v0") for _ in range(2)], autoreset_mode=AutoresetMode.SAME_STEP
+    )
     theirs = _first_autoreset_info(sync)
     assert set(ours) == set(theirs)
     np.testing.assert_array_equal(ours["_final_info"], ours["_final_obs"])
@@ -251,8 +261,9 @@ def test_same_seed_same_single_episode(env_id):
 
 
 # -- bad input ------------------------------------------------------------------------------
-@pytest.mark.parametrize("make", [lambda: CrowdNavEnv(), lambda: gym.make("CrowdNav/CircleCrossing-v0")],
-                         ids=["raw", "made"])
+@pytest.mark.parametrize(
+    "make", [lambda: CrowdNavEnv(), lambda: gym.make("CrowdNav/CircleCrossing-v0")], ids=["raw", "made"]
+)
 def test_bad_discrete_actions_raise(make):
     env = make()
     env.reset(seed=0)
@@ -266,7 +277,7 @@ def test_bad_discrete_actions_raise(make):
         env.step(2.5)
     # still usable after the rejected actions, and the robot has not moved
     obs, *_ = env.step(STOP)
-    np.testing.assert_allclose(obs["robot"][:2], [0, -4])
+    np.testing.assert_allclose(obs["robot"][ROBOT.pos], [0, -4])
 
 
 def test_integer_valued_actions_of_any_integer_type_are_accepted():
@@ -293,17 +304,17 @@ def test_bad_velocity_actions_raise(kinematics):
         with pytest.raises(ValueError):
             env.step(np.asarray(a, dtype=np.float64))
     obs, *_ = env.step(np.array([0.0, 0.0]))
-    np.testing.assert_allclose(obs["robot"][:2], [0, -4])  # nothing was applied (no silent clip)
+    np.testing.assert_allclose(obs["robot"][ROBOT.pos], [0, -4])  # nothing was applied (no silent clip)
     obs, *_ = env.step([0.5, 0.0] if kinematics == "unicycle" else [0.0, 0.5])
-    np.testing.assert_allclose(obs["robot"][:2], [0, -4 + 0.125], atol=1e-6)
+    np.testing.assert_allclose(obs["robot"][ROBOT.pos], [0, -4 + 0.125], atol=1e-6)
 
 
 def test_velocity_action_sets_robot_velocity_exactly():
     env = CrowdNavEnv(action_type="velocity")
     env.reset(options={"split": "test", "case": 0})
     obs, *_ = env.step(np.array([0.3, 0.8], dtype=np.float32))
-    np.testing.assert_allclose(obs["robot"][2:4], [0.3, 0.8], rtol=1e-6)
-    np.testing.assert_allclose(obs["robot"][:2], [0.075, -3.8], rtol=1e-6)
+    np.testing.assert_allclose(obs["robot"][ROBOT.vel], [0.3, 0.8], rtol=1e-6)
+    np.testing.assert_allclose(obs["robot"][ROBOT.pos], [0.075, -3.8], rtol=1e-6)
 
 
 def test_bad_vector_actions_raise():
@@ -328,7 +339,7 @@ def test_bad_vector_actions_raise():
 def test_step_before_reset_raises():
     with pytest.raises(RuntimeError):
         CrowdNavEnv().step(STOP)
-    with pytest.raises(Exception):
+    with pytest.raises((RuntimeError, gym.error.ResetNeeded)):
         gym.make("CrowdNav/CircleCrossing-v0").step(STOP)
     with pytest.raises(RuntimeError):
         CrowdNavVectorEnv(num_envs=2).step(np.zeros(2, dtype=np.int64))
@@ -390,7 +401,7 @@ def test_rgb_array_frames_change_when_the_robot_moves():
     # same humans (invisible robot), same time: only the robot differs
     assert not np.array_equal(a, b)
     renderer = FrameRenderer(moved.config)
-    color = np.array([int(ROBOT_COLOR[i:i + 2], 16) for i in (1, 3, 5)])
+    color = np.array([int(ROBOT_COLOR[i : i + 2], 16) for i in (1, 3, 5)])
     row, col = renderer.to_pixel(0.0, -3.0)  # the moved robot's centre
     np.testing.assert_array_equal(a[row, col], color)
     assert not np.array_equal(b[row, col], color)
@@ -438,8 +449,9 @@ print("OK", round(float(obs["humans"][0, 0]), 4))
 
 def test_module_prefixed_id_and_headless_rendering_in_a_fresh_process():
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MPLBACKEND")}
-    proc = subprocess.run([sys.executable, "-c", _HEADLESS_SCRIPT], capture_output=True, text=True,
-                          env=env, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", _HEADLESS_SCRIPT], capture_output=True, text=True, env=env, timeout=120
+    )
     assert proc.returncode == 0, proc.stderr
     line = proc.stdout.strip().splitlines()[-1].split()
     assert line[0] == "OK"
@@ -478,7 +490,7 @@ def test_stop_action_times_out_at_24_25(case):
     assert info["event"] == "timeout" and info["time"] == 24.25 and r == 0.0
     assert all(not (s[2] or s[3]) for s in steps[:-1])
     assert steps[-2][4]["time"] == 24.0
-    np.testing.assert_allclose(obs["robot"][:2], [0, -4])
+    np.testing.assert_allclose(obs["robot"][ROBOT.pos], [0, -4])
 
 
 def test_time_limit_is_configurable():
@@ -502,23 +514,25 @@ def test_episode_ends_with_success_or_collision():
         assert info["event"] == "success" and r == 1.0
         # 12 stops + 31 moves of 0.25 m: at (0, 3.75), within 0.3 m of the goal
         assert len(out) - 1 == 43 and info["time"] == 10.75
-        np.testing.assert_allclose(obs["robot"][:2], [0, 3.75], atol=1e-6)
+        np.testing.assert_allclose(obs["robot"][ROBOT.pos], [0, 3.75], atol=1e-6)
 
 
 def test_unicycle_straight_keeps_heading_and_rotations_turn():
     env = CrowdNavEnv(kinematics="unicycle", action_type="velocity")
     obs, _ = env.reset(options={"split": "test", "case": 0})
-    assert obs["robot"][8] == pytest.approx(np.pi / 2)
+    assert obs["robot"][ROBOT.theta] == pytest.approx(np.pi / 2)
     for i in range(3):
         obs, *_ = env.step(np.array([1.0, 0.0]))
-        assert obs["robot"][8] == pytest.approx(np.pi / 2)
+        assert obs["robot"][ROBOT.theta] == pytest.approx(np.pi / 2)
         np.testing.assert_allclose(obs["robot"][:4], [0, -4 + 0.25 * (i + 1), 0, 1], atol=1e-6)
     obs, *_ = env.step(np.array([0.5, np.pi / 4]))
-    assert obs["robot"][8] == pytest.approx(3 * np.pi / 4)
-    np.testing.assert_allclose(obs["robot"][2:4], [0.5 * np.cos(3 * np.pi / 4), 0.5 * np.sin(3 * np.pi / 4)], atol=1e-6)
+    assert obs["robot"][ROBOT.theta] == pytest.approx(3 * np.pi / 4)
+    np.testing.assert_allclose(
+        obs["robot"][ROBOT.vel], [0.5 * np.cos(3 * np.pi / 4), 0.5 * np.sin(3 * np.pi / 4)], atol=1e-6
+    )
     obs, *_ = env.step(np.array([0.0, -np.pi / 4]))  # turning in place
-    assert obs["robot"][8] == pytest.approx(np.pi / 2)
-    np.testing.assert_allclose(obs["robot"][2:4], [0, 0], atol=1e-7)
+    assert obs["robot"][ROBOT.theta] == pytest.approx(np.pi / 2)
+    np.testing.assert_allclose(obs["robot"][ROBOT.vel], [0, 0], atol=1e-7)
 
 
 def test_unicycle_discrete_rotations():
@@ -530,12 +544,12 @@ def test_unicycle_discrete_rotations():
         obs, *_ = env.step(1 + 5 * h + k)
         theta += rotations[h]
         speed = (np.exp((k + 1) / 5) - 1) / (np.e - 1)
-        assert obs["robot"][8] == pytest.approx(theta, abs=1e-6)
-        np.testing.assert_allclose(obs["robot"][2:4], [speed * np.cos(theta), speed * np.sin(theta)], atol=1e-6)
-    before = obs["robot"][8]
+        assert obs["robot"][ROBOT.theta] == pytest.approx(theta, abs=1e-6)
+        np.testing.assert_allclose(obs["robot"][ROBOT.vel], [speed * np.cos(theta), speed * np.sin(theta)], atol=1e-6)
+    before = obs["robot"][ROBOT.theta]
     obs, *_ = env.step(STOP)
-    assert obs["robot"][8] == pytest.approx(before)  # stop keeps the heading
-    np.testing.assert_array_equal(obs["robot"][2:4], [0, 0])
+    assert obs["robot"][ROBOT.theta] == pytest.approx(before)  # stop keeps the heading
+    np.testing.assert_array_equal(obs["robot"][ROBOT.vel], [0, 0])
 
 
 def test_holonomic_discrete_headings_are_world_frame():
@@ -544,8 +558,8 @@ def test_holonomic_discrete_headings_are_world_frame():
     for h in (0, 4, 8, 12, 3):
         obs, *_ = env.step(1 + 5 * h + 4)
         a = 2 * np.pi * h / 16
-        np.testing.assert_allclose(obs["robot"][2:4], [np.cos(a), np.sin(a)], atol=1e-6)
-        assert obs["robot"][8] == pytest.approx(np.pi / 2)
+        np.testing.assert_allclose(obs["robot"][ROBOT.vel], [np.cos(a), np.sin(a)], atol=1e-6)
+        assert obs["robot"][ROBOT.theta] == pytest.approx(np.pi / 2)
 
 
 def test_vector_env_without_autoreset_leaves_ended_worlds_alone():
@@ -565,4 +579,4 @@ def test_vector_env_without_autoreset_leaves_ended_worlds_alone():
         if ended.all():
             break
     assert ended.all()  # the timeout ends them; no world was given a new scene
-    assert (obs["robot"][:, 0:2] == venv.world.robot_pos).all()
+    assert (obs["robot"][:, ROBOT.pos] == venv.world.robot_pos).all()

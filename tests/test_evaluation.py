@@ -1,4 +1,4 @@
-"""The evaluation protocol: the paper's ORCA rows, SPEC.md check episodes, metrics, CLI."""
+"""The evaluation protocol: the paper's ORCA rows, check episodes (docs/settings.md "Check values"), metrics, CLI."""
 
 from __future__ import annotations
 
@@ -61,7 +61,7 @@ def test_records_cover_the_reference_cases_in_order(orca_invisible):
             assert r["time"] == 24.25
 
 
-# -- SPEC.md check episodes -----------------------------------------------------------------
+# -- check episodes (docs/settings.md "Check values") -----------------------------------------------------------------
 def test_check_episode_test_case_0_collides_at_6s(orca_invisible):
     r = orca_invisible["records"][0]
     assert (r["case"], r["event"]) == (0, "collision")
@@ -84,15 +84,18 @@ def test_check_episode_validation_case_0_succeeds_at_9_75s():
     assert r["time"] == pytest.approx(9.75)
     assert r["discounted_reward"] == pytest.approx(GAMMA ** (38 * 0.25))
     assert m["success_rate"] == 1.0 and m["nav_time"] == pytest.approx(9.75)
-    assert m["reward"] == pytest.approx(GAMMA ** 9.5)
+    assert m["reward"] == pytest.approx(GAMMA**9.5)
 
 
 def test_check_episodes_in_a_single_env():
     # the same three episodes, stepping CrowdNavEnv by hand
     policy = ORCAPolicy()
     env = CrowdNavEnv(action_type="velocity", discomfort_penalty_factor=0.0)
-    for (split, case), (event, t) in {("test", 0): ("collision", 6.0), ("test", 1): ("collision", 3.25),
-                                      ("val", 0): ("success", 9.75)}.items():
+    for (split, case), (event, t) in {
+        ("test", 0): ("collision", 6.0),
+        ("test", 1): ("collision", 3.25),
+        ("val", 0): ("success", 9.75),
+    }.items():
         obs, _ = env.reset(options={"split": split, "case": case})
         while True:
             action, _ = policy.predict(obs)
@@ -117,8 +120,16 @@ def _manual_episode(policy, config_kwargs, split, case):
         min_sep = min(min_sep, info["min_dist"])
         path += float(np.linalg.norm(env.world.robot_pos[0] - pos_before))
         if term or trunc:
-            return dict(case=case, event=info["event"], time=info["time"], steps=steps, discounted_reward=ret,
-                        discomfort_steps=discomfort, min_separation=min_sep, path_length=path)
+            return dict(
+                case=case,
+                event=info["event"],
+                time=info["time"],
+                steps=steps,
+                discounted_reward=ret,
+                discomfort_steps=discomfort,
+                min_separation=min_sep,
+                path_length=path,
+            )
 
 
 def test_discounted_return_and_record_fields_match_a_manual_rollout():
@@ -146,9 +157,9 @@ def _rec(case, event, time, steps, reward, discomfort=0, min_sep=0.5, path=1.0):
 
 def test_summarize_hand_made_records():
     recs = [
-        _rec(0, "success", 10.0, 40, 0.9 ** 9.75, discomfort=4, min_sep=0.1, path=8.0),
-        _rec(1, "success", 12.0, 48, 0.9 ** 11.75, discomfort=0, min_sep=0.3, path=9.0),
-        _rec(2, "collision", 3.0, 12, -0.25 * 0.9 ** 2.75, discomfort=2, min_sep=-0.1, path=3.0),
+        _rec(0, "success", 10.0, 40, 0.9**9.75, discomfort=4, min_sep=0.1, path=8.0),
+        _rec(1, "success", 12.0, 48, 0.9**11.75, discomfort=0, min_sep=0.3, path=9.0),
+        _rec(2, "collision", 3.0, 12, -0.25 * 0.9**2.75, discomfort=2, min_sep=-0.1, path=3.0),
         _rec(3, "timeout", 24.25, 97, 0.0, discomfort=0, min_sep=2.0, path=0.0),
     ]
     m = summarize(recs)
@@ -157,7 +168,7 @@ def test_summarize_hand_made_records():
     assert m["timeout_rate"] == 0.25
     assert m["nav_time"] == pytest.approx(11.0)  # successes only
     assert m["discomfort_freq"] == pytest.approx(6 / (40 + 48 + 12 + 97))  # over all steps
-    assert m["reward"] == pytest.approx((0.9 ** 9.75 + 0.9 ** 11.75 - 0.25 * 0.9 ** 2.75) / 4)
+    assert m["reward"] == pytest.approx((0.9**9.75 + 0.9**11.75 - 0.25 * 0.9**2.75) / 4)
     assert m["episodes"] == 4
     assert m["path_length"] == pytest.approx(5.0)
     assert m["min_separation"] == pytest.approx((0.1 + 0.3 - 0.1 + 2.0) / 4)
@@ -168,9 +179,9 @@ def test_summarize_hand_made_records():
 
 
 def test_summarize_without_successes_and_empty():
-    m = summarize([_rec(0, "collision", 2.0, 8, -0.25 * 0.9 ** 1.75)])
+    m = summarize([_rec(0, "collision", 2.0, 8, -0.25 * 0.9**1.75)])
     assert m["nav_time"] is None and m["success_rate"] == 0.0
-    assert m["reward"] == pytest.approx(-0.25 * 0.9 ** 1.75)
+    assert m["reward"] == pytest.approx(-0.25 * 0.9**1.75)
     with pytest.raises(ValueError):
         summarize([])
 
@@ -229,11 +240,18 @@ def test_cli_eval_orca_writes_the_json_row(tmp_path, capsys):
     from sb3_crowd.cli import main
 
     out = tmp_path / "row.json"
-    rc = main(["eval", "--policy", "orca", "--episodes", "20", "--json", str(out), "--no-progress"])
+    rc = main(["eval", "--model", "orca", "--episodes", "20", "--json", str(out), "--no-progress"])
     assert rc == 0
     data = json.loads(out.read_text())
-    assert set(data) == {"success_rate", "collision_rate", "timeout_rate", "nav_time", "discomfort_freq",
-                         "reward", "episodes"}
+    assert set(data) == {
+        "success_rate",
+        "collision_rate",
+        "timeout_rate",
+        "nav_time",
+        "discomfort_freq",
+        "reward",
+        "episodes",
+    }
     assert data["episodes"] == 20
     expected = evaluate(ORCAPolicy(), INVISIBLE, 20, action_type="velocity", progress=False)
     for k in data:
@@ -246,8 +264,24 @@ def test_cli_eval_visible_with_safety_space_and_records(tmp_path):
     from sb3_crowd.cli import main
 
     out, recs = tmp_path / "row.json", tmp_path / "records.json"
-    rc = main(["eval", "--policy", "orca", "--safety-space", "0.1", "--env", VISIBLE, "--episodes", "5",
-               "--json", str(out), "--records", str(recs), "--no-progress"])
+    rc = main(
+        [
+            "eval",
+            "--model",
+            "orca",
+            "--safety-space",
+            "0.1",
+            "--env",
+            VISIBLE,
+            "--episodes",
+            "5",
+            "--json",
+            str(out),
+            "--records",
+            str(recs),
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     full = json.loads(recs.read_text())
     expected = evaluate(ORCAPolicy(0.1), VISIBLE, 5, action_type="velocity", progress=False)
@@ -259,8 +293,9 @@ def test_cli_bad_env_id_exits_2_with_message(tmp_path, capsys):
     from sb3_crowd.cli import main
 
     out = tmp_path / "row.json"
-    rc = main(["eval", "--policy", "orca", "--env", "CrowdNav/Nope-v0", "--episodes", "2",
-               "--json", str(out), "--no-progress"])
+    rc = main(
+        ["eval", "--model", "orca", "--env", "CrowdNav/Nope-v0", "--episodes", "2", "--json", str(out), "--no-progress"]
+    )
     assert rc == 2
     err = capsys.readouterr().err
     assert "CrowdNav/Nope-v0" in err
@@ -270,7 +305,7 @@ def test_cli_bad_env_id_exits_2_with_message(tmp_path, capsys):
 def test_cli_non_crowdnav_env_id_exits_2(capsys):
     from sb3_crowd.cli import main
 
-    rc = main(["eval", "--policy", "orca", "--env", "CartPole-v1", "--episodes", "2", "--no-progress"])
+    rc = main(["eval", "--model", "orca", "--env", "CartPole-v1", "--episodes", "2", "--no-progress"])
     assert rc == 2
     assert "CartPole-v1" in capsys.readouterr().err
 
@@ -278,8 +313,124 @@ def test_cli_non_crowdnav_env_id_exits_2(capsys):
 def test_cli_bad_arguments_exit_nonzero(capsys):
     from sb3_crowd.cli import main
 
-    assert main(["eval", "--policy", "orca", "--episodes", "0", "--no-progress"]) == 2
+    assert main(["eval", "--model", "orca", "--episodes", "0", "--no-progress"]) == 2
     assert "episodes" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exc:
         main(["eval", "--policy", "nope"])
     assert exc.value.code == 2
+
+
+# -- the metric registry --------------------------------------------------------------------
+def test_registry_keeps_the_paper_row_and_its_order():
+    from sb3_crowd.evaluation import METRICS, RESULT_KEYS, TABLE_HEADER, VALIDATION_KEYS
+
+    assert ROW_KEYS == (
+        "success_rate",
+        "collision_rate",
+        "timeout_rate",
+        "nav_time",
+        "discomfort_freq",
+        "reward",
+        "episodes",
+    )
+    assert RESULT_KEYS == ROW_KEYS[:-1]
+    assert VALIDATION_KEYS == ("success_rate", "collision_rate", "timeout_rate", "nav_time", "reward")
+    m = summarize([_rec(0, "success", 10.0, 40, 0.5)])
+    assert list(m) == [*METRICS, "records"]
+    assert TABLE_HEADER.splitlines() == [
+        "| method | success | collision | time (s) | discomfort | reward |",
+        "|---|---|---|---|---|---|",
+    ]
+
+
+def test_format_row_shows_rates_with_three_decimals():
+    from sb3_crowd.evaluation import format_row
+
+    m = dict(success_rate=0.986, collision_rate=0.014, nav_time=10.554, discomfort_freq=0.0234, reward=0.3314)
+    assert format_row("SARL", m) == "| SARL | 0.986 | 0.014 | 10.55 | 0.023 | 0.331 |"  # 0.986 is not 0.99
+    assert format_row("SARL", dict(m, nav_time=None)) == "| SARL | 0.986 | 0.014 | n/a | 0.023 | 0.331 |"
+
+
+def test_metric_entries_are_checked():
+    from sb3_crowd.evaluation import Metric, register_metric, unregister_metric
+
+    with pytest.raises(ValueError, match="better"):
+        Metric("x", len, "x", better="bigger")
+    with pytest.raises(ValueError, match="identifier"):
+        Metric("records", len, "records")
+    with pytest.raises(ValueError, match="validation=True"):
+        Metric("x", len, "x", headline=True)
+    with pytest.raises(ValueError, match="already registered"):
+        register_metric(Metric("reward", len, "reward"))
+    with pytest.raises(KeyError, match="nope"):
+        unregister_metric("nope")
+
+
+def test_a_registered_metric_reaches_every_reader(tmp_path):
+    """A new metric is one entry: evaluate(), the eval row and table, validation points and their
+    logs, reproduce's results, columns and plots, and the training curves all pick it up."""
+    import time
+
+    from stable_baselines3.common.logger import configure
+
+    from sb3_crowd import evaluation, visualize
+    from sb3_crowd import reproduce as rp
+    from sb3_crowd.callbacks import ValidationCallback
+    from sb3_crowd.evaluation import METRICS, Metric, format_row, register_metric, row, unregister_metric
+
+    before = tuple(ROW_KEYS)
+    register_metric(
+        Metric(
+            "mean_steps",
+            lambda ep: float(np.mean(ep.steps)),
+            "steps",
+            "mean steps per episode",
+            better="lower",
+            digits=1,
+            row=True,
+            validation=True,
+            headline=True,
+            paper_column=True,
+        )
+    )
+    try:
+        m = evaluate(_StopPolicy(), INVISIBLE, 3, progress=False)
+        assert m["mean_steps"] == 97.0 and list(m)[-2:] == ["mean_steps", "records"]
+        assert list(row(m)) == [*before, "mean_steps"]
+        assert evaluation.TABLE_HEADER.splitlines()[0].endswith("| reward | steps |")  # read when used
+        assert format_row("stop", m).endswith("| 97.0 |")
+        # validation: the point and the val/ log
+        cb = ValidationCallback(INVISIBLE, n_cases=2)
+        cb.model = _StopPolicy()
+        cb.model.logger = configure(None, [])
+        cb._start, cb._cpu_start = time.perf_counter(), time.process_time()
+        point = cb.validate()
+        assert point["mean_steps"] == 97.0 and cb.logger.name_to_value["val/mean_steps"] == 97.0
+        # reproduce: the result row, both tables' columns, the CSV and a bar plot
+        assert "mean_steps" in rp.METRICS
+        for setting in ("invisible", "visible"):
+            assert ("mean_steps", "steps", 1) in rp._columns(setting)
+        assert "steps 97.0" in rp._brief(m)
+        results = {"invisible": {"orca": dict(mean=rp.mean_row([m]), seeds=[dict(m, seed=None, path=None)])}}
+        rp.write_outputs(results, str(tmp_path), "cmd", 3, 1.0)
+        assert "| steps |" in (tmp_path / "table_invisible.md").read_text()
+        assert json.loads((tmp_path / "results.json").read_text())["invisible"]["orca"]["mean_steps"] == 97.0
+        assert "paper_mean_steps" in (tmp_path / "results.csv").read_text()
+        assert (tmp_path / "figures" / "reproduce_mean_steps.png").exists()
+        # the training curves
+        (tmp_path / "validation.jsonl").write_text(json.dumps(dict(point, timesteps=10)) + "\n")
+        assert "mean_steps" in visualize.CURVE_KEYS
+        assert visualize.load_training_log(tmp_path)["mean_steps"].tolist() == [97.0]
+    finally:
+        unregister_metric("mean_steps")
+    assert "mean_steps" not in METRICS and tuple(ROW_KEYS) == before
+    assert "mean_steps" not in evaluate(_StopPolicy(), INVISIBLE, 1, progress=False)
+
+
+def test_cli_deprecated_policy_orca_still_works_with_a_warning(tmp_path, capsys):
+    from sb3_crowd.cli import main
+
+    out = tmp_path / "row.json"
+    assert main(["eval", "--policy", "orca", "--episodes", "2", "--json", str(out), "--no-progress"]) == 0
+    assert "--policy orca is deprecated here, use --model orca" in capsys.readouterr().err
+    assert json.loads(out.read_text())["episodes"] == 2

@@ -11,7 +11,9 @@ from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
 from crowd_sim.config import CrowdNavConfig
 from crowd_sim.env import CrowdNavEnv
-from crowd_sim.multi_agent import CrowdNavParallelEnv, agent_config, env as aec_env, parallel_env
+from crowd_sim.fields import HUMAN, ROBOT
+from crowd_sim.multi_agent import CrowdNavParallelEnv, agent_config, parallel_env
+from crowd_sim.multi_agent import env as aec_env
 from crowd_sim.world import action_table
 
 pytestmark = pytest.mark.filterwarnings("ignore:ignoring unknown reset option")
@@ -33,9 +35,14 @@ def run_episode(env, policy):
 
 
 # -- PettingZoo API -------------------------------------------------------------------------
-@pytest.mark.parametrize("kwargs", [dict(n_robots=3, human_num=5, robot_visible=True),
-                                    dict(n_robots=2, human_num=3, all_learning=True),
-                                    dict(n_robots=2, human_num=2, action_type="velocity", kinematics="unicycle")])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(n_robots=3, human_num=5, robot_visible=True),
+        dict(n_robots=2, human_num=3, all_learning=True),
+        dict(n_robots=2, human_num=2, action_type="velocity", kinematics="unicycle"),
+    ],
+)
 def test_parallel_api(kwargs):
     parallel_api_test(parallel_env(**kwargs), num_cycles=1000)
 
@@ -60,10 +67,15 @@ def test_seeded_resets_repeat_and_unseeded_copies_differ():
 
 
 # -- observation layout ---------------------------------------------------------------------
-@pytest.mark.parametrize("kwargs, slots", [(dict(n_robots=3, human_num=5), 7),
-                                           (dict(n_robots=2, human_num=4, max_humans=6), 7),
-                                           (dict(n_robots=1, human_num=5), 5),
-                                           (dict(n_robots=2, human_num=3, all_learning=True), 4)])
+@pytest.mark.parametrize(
+    "kwargs, slots",
+    [
+        (dict(n_robots=3, human_num=5), 7),
+        (dict(n_robots=2, human_num=4, max_humans=6), 7),
+        (dict(n_robots=1, human_num=5), 5),
+        (dict(n_robots=2, human_num=3, all_learning=True), 4),
+    ],
+)
 def test_observation_layout_equals_the_single_robot_env(kwargs, slots):
     env = parallel_env(**kwargs)
     single = CrowdNavEnv(human_num=slots)
@@ -74,13 +86,19 @@ def test_observation_layout_equals_the_single_robot_env(kwargs, slots):
         assert env.observation_space(agent) == single.observation_space
         assert env.action_space(agent) == single.action_space == spaces.Discrete(81)
         assert env.observation_space(agent).contains(obs[agent])
-        assert {k: (v.shape, v.dtype) for k, v in obs[agent].items()} == \
-            {k: (s.shape, s.dtype) for k, s in single.observation_space.spaces.items()}
+        assert {k: (v.shape, v.dtype) for k, v in obs[agent].items()} == {
+            k: (s.shape, s.dtype) for k, s in single.observation_space.spaces.items()
+        }
 
 
-@pytest.mark.parametrize("kwargs", [dict(robot_visible=True, discomfort_penalty_factor=0.5),
-                                    dict(scenario="square_crossing", randomize_attributes=True),
-                                    dict(kinematics="unicycle")])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(robot_visible=True, discomfort_penalty_factor=0.5),
+        dict(scenario="square_crossing", randomize_attributes=True),
+        dict(kinematics="unicycle"),
+    ],
+)
 def test_one_robot_is_the_single_robot_env(kwargs):
     """Same generator, same actions: the same observations, rewards, flags and infos (the same
     world, placement and reward function). Only the final ``humans_next`` may differ in the
@@ -124,10 +142,13 @@ def test_robots_see_each_other_like_humans():
         expected = np.c_[w.robot_pos[others], w.robot_vel[others], w.robot_radius[others]]
         np.testing.assert_allclose(o["humans"][2:], expected, rtol=1e-6)
         # the other robots' next states: constant velocity (their next actions are not known yet)
-        np.testing.assert_allclose(o["humans_next"][2:, :2], expected[:, :2] + expected[:, 2:4] * 0.25, rtol=1e-6)
-        np.testing.assert_allclose(o["humans_next"][:2, 2:4], w.human_next_vel, rtol=1e-6)
-    np.testing.assert_allclose(obs["robot_0"]["humans"][2, 2:4], action_table(env.config)[LEFT, 0] * np.array([-1, 0]),
-                               atol=1e-6)
+        np.testing.assert_allclose(
+            o["humans_next"][2:, HUMAN.pos], expected[:, HUMAN.pos] + expected[:, HUMAN.vel] * 0.25, rtol=1e-6
+        )
+        np.testing.assert_allclose(o["humans_next"][:2, HUMAN.vel], w.human_next_vel, rtol=1e-6)
+    np.testing.assert_allclose(
+        obs["robot_0"]["humans"][2, HUMAN.vel], action_table(env.config)[LEFT, 0] * np.array([-1, 0]), atol=1e-6
+    )
 
 
 def test_a_finished_robot_leaves_the_world():
@@ -195,7 +216,8 @@ def test_all_learning_has_no_orca_humans():
     assert env.world.human_slots == 0 and env.config.max_humans == 4
     for agent in env.agents:
         np.testing.assert_array_equal(obs[agent]["humans_mask"], 1)
-        assert obs[agent]["robot"][4] == env.config.robot_radius and obs[agent]["robot"][7] == env.config.robot_v_pref
+        assert obs[agent]["robot"][ROBOT.radius] == env.config.robot_radius
+        assert obs[agent]["robot"][ROBOT.v_pref] == env.config.robot_v_pref
     start = np.linalg.norm(env.world.robot_pos[2:], axis=1)  # where the humans would start
     assert np.all(np.abs(start - 4.0) < 0.8)
 
@@ -209,12 +231,20 @@ def test_render_rgb_array():
 
 
 # -- clear errors ---------------------------------------------------------------------------
-@pytest.mark.parametrize("kwargs, error", [
-    (dict(n_robots=0), ValueError), (dict(n_robots="2"), TypeError), (dict(n_robots=True), TypeError),
-    (dict(all_learning=1), TypeError), (dict(n_robots=1, human_num=0, all_learning=True), ValueError),
-    (dict(n_robots=2, scenario="mixed"), ValueError), (dict(n_robots=2, bogus=1), TypeError),
-    (dict(render_mode="human"), ValueError), (dict(human_num=-1), ValueError),
-])
+@pytest.mark.parametrize(
+    "kwargs, error",
+    [
+        (dict(n_robots=0), ValueError),
+        (dict(n_robots="2"), TypeError),
+        (dict(n_robots=True), TypeError),
+        (dict(all_learning=1), TypeError),
+        (dict(n_robots=1, human_num=0, all_learning=True), ValueError),
+        (dict(n_robots=2, scenario="mixed"), ValueError),
+        (dict(n_robots=2, bogus=1), TypeError),
+        (dict(render_mode="human"), ValueError),
+        (dict(human_num=-1), ValueError),
+    ],
+)
 def test_bad_construction(kwargs, error):
     with pytest.raises(error):
         parallel_env(**kwargs)
@@ -331,8 +361,9 @@ def test_sb3_vec_env_unwraps_supersuits_sb3_wrapper_and_rejects_others(supersuit
     from sb3_crowd.multi_agent import SB3MultiAgentVecEnv, black_death
 
     par = black_death(parallel_env(n_robots=2, human_num=1, time_limit=2.0))
-    ss_venv = supersuit.concat_vec_envs_v1(supersuit.pettingzoo_env_to_vec_env_v1(par), 1,
-                                           base_class="stable_baselines3")
+    ss_venv = supersuit.concat_vec_envs_v1(
+        supersuit.pettingzoo_env_to_vec_env_v1(par), 1, base_class="stable_baselines3"
+    )
     venv = SB3MultiAgentVecEnv(ss_venv)  # the config is found on the wrapped env
     assert venv.config == par.unwrapped.config
     venv.seed(0)
@@ -355,14 +386,22 @@ def test_dvl_and_ppo_train_a_shared_policy(supersuit):
     venv = make_multi_robot_vec_env(n_envs=1, seed=0, n_robots=3, human_num=2, robot_visible=True, time_limit=6.0)
     dvl = DVL("SARLPolicy", venv, il_episodes=0, learning_starts=30, batch_size=32, seed=0).learn(240)
     assert dvl.num_timesteps == 240 and dvl.crowd_config == venv.config
-    assert dvl.replay_buffer.timeouts[:dvl.replay_buffer.pos].any()  # 6 s episodes end in timeouts
+    assert dvl.replay_buffer.timeouts[: dvl.replay_buffer.pos].any()  # 6 s episodes end in timeouts
     assert len(dvl.ep_info_buffer) > 0
-    ppo = PPO("MultiInputPolicy", venv, n_steps=32, batch_size=48, n_epochs=2, seed=0,
-              policy_kwargs=dict(features_extractor_class=SARLExtractor)).learn(240)
+    ppo = PPO(
+        "MultiInputPolicy",
+        venv,
+        n_steps=32,
+        batch_size=48,
+        n_epochs=2,
+        seed=0,
+        policy_kwargs=dict(features_extractor_class=SARLExtractor),
+    ).learn(240)
     assert ppo.num_timesteps >= 240
     # The shared policy runs on the multi-robot env and, unchanged, on the single-robot env.
-    stats = evaluate_shared_policy(ppo, parallel_env(n_robots=3, human_num=2, robot_visible=True, time_limit=6.0),
-                                   n_episodes=1, seed=0)
+    stats = evaluate_shared_policy(
+        ppo, parallel_env(n_robots=3, human_num=2, robot_visible=True, time_limit=6.0), n_episodes=1, seed=0
+    )
     assert stats["agent_episodes"] == 3
     assert stats["success_rate"] + stats["collision_rate"] + stats["timeout_rate"] == pytest.approx(1.0)
     single = CrowdNavEnv(config=venv.config)

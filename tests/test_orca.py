@@ -1,4 +1,4 @@
-"""Tests for crowd_sim.orca: differential tests against RVO2 (pyrvo) + properties.
+"""Tests for the ORCA kernel (crowd_sim.humans.orca): differential tests against RVO2 (pyrvo) + properties.
 
 The oracle is the official RVO2 2.0.3 C++ library through ``pyrvo``.  RVO2
 computes in float32, ours in float64; scene inputs are rounded to float32 so
@@ -15,9 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st, HealthCheck
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from crowd_sim.orca import _lp2, _lp3, _orca_kernel, _orca_velocities_info, orca_velocities
+from crowd_sim.humans.orca import _lp2, _lp3, _orca_kernel, _orca_velocities_info, orca_velocities
 
 TOL = 1e-3  # m/s
 TH, DT, ND, MN = 5.0, 0.25, 10.0, 10
@@ -35,8 +36,7 @@ def random_scene(rng, kind, n=None):
     """A random scene. kind: 'sparse', 'crowd' (many LP3) or 'dense' (overlaps)."""
     if n is None:
         n = int(rng.integers(2, 21))
-    half = {"sparse": rng.uniform(2.0, 8.0), "crowd": 0.5 * np.sqrt(n),
-            "dense": 0.25 * np.sqrt(n)}[kind]
+    half = {"sparse": rng.uniform(2.0, 8.0), "crowd": 0.5 * np.sqrt(n), "dense": 0.25 * np.sqrt(n)}[kind]
     pos = f32(rng.uniform(-half, half, (n, 2)))
     vel = f32(rng.uniform(-1.0, 1.0, (n, 2)))
     pref = f32(rng.uniform(-1.5, 1.5, (n, 2)))
@@ -50,8 +50,16 @@ def rvo_sim(pos, vel, pref, rad, ms, th=TH, dt=DT, nd=ND, mn=MN):
     pyrvo = pytest.importorskip("pyrvo")
     sim = pyrvo.RVOSimulator(dt, nd, mn, th, th, 0.3, 1.0)
     for i in range(len(pos)):
-        sim.add_agent((float(pos[i, 0]), float(pos[i, 1])), nd, mn, th, th,
-                      float(rad[i]), float(ms[i]), (float(vel[i, 0]), float(vel[i, 1])))
+        sim.add_agent(
+            (float(pos[i, 0]), float(pos[i, 1])),
+            nd,
+            mn,
+            th,
+            th,
+            float(rad[i]),
+            float(ms[i]),
+            (float(vel[i, 0]), float(vel[i, 1])),
+        )
         sim.set_agent_pref_velocity(i, (float(pref[i, 0]), float(pref[i, 1])))
     sim.do_step()
     out = np.empty((len(pos), 2))
@@ -201,8 +209,7 @@ def test_matches_rvo2_random_scenes():
     for s in range(3000):
         scene = random_scene(rng, kinds[s % 3])
         ref, sim = rvo_sim(*scene)
-        out, info = _orca_velocities_info(*scene, time_horizon=TH, dt=DT,
-                                          neighbor_dist=ND, max_neighbors=MN)
+        out, info = _orca_velocities_info(*scene, time_horizon=TH, dt=DT, neighbor_dist=ND, max_neighbors=MN)
         e = np.abs(out - ref).max(axis=-1)
         errs.append(e)
         ok = e <= TOL
@@ -217,10 +224,12 @@ def test_matches_rvo2_random_scenes():
     e = np.concatenate(errs)
     total = e.size
     agree = (e <= TOL).mean()
-    print(f"\nRVO2 agreement: {agree:.4%} of {total} agents; median err {np.median(e):.2e}; "
-          f"collision agents {coll} ({coll / total:.1%}, agree {coll_ok / coll:.3%}); "
-          f"LP3 agents {lp3} ({lp3 / total:.1%}, agree {lp3_ok / lp3:.3%}); "
-          f"mismatches {len(mismatches)}")
+    print(
+        f"\nRVO2 agreement: {agree:.4%} of {total} agents; median err {np.median(e):.2e}; "
+        f"collision agents {coll} ({coll / total:.1%}, agree {coll_ok / coll:.3%}); "
+        f"LP3 agents {lp3} ({lp3 / total:.1%}, agree {lp3_ok / lp3:.3%}); "
+        f"mismatches {len(mismatches)}"
+    )
     assert total > 30000
     assert agree >= 0.995
     # The branches we care about are really exercised ...
@@ -232,11 +241,13 @@ def test_matches_rvo2_random_scenes():
     # Every disagreement is float32 rounding in RVO2's LP: replaying pyrvo's own
     # ORCA lines in float32 gives pyrvo's answer, in float64 gives ours.
     explained = 0
-    for (pos, vel, pref, rad, ms), sim, out, i in mismatches:
+    for (_pos, _vel, pref, _rad, ms), sim, out, i in mismatches:
         lines = rvo_lines(sim, i)
         v = sim.get_agent_velocity(i)
-        if (np.abs(replay_f32(lines, pref[i], ms[i]) - (v.x, v.y)).max() <= 1e-6
-                and np.abs(replay_f64(lines, pref[i], ms[i]) - out[i]).max() <= 1e-4):
+        if (
+            np.abs(replay_f32(lines, pref[i], ms[i]) - (v.x, v.y)).max() <= 1e-6
+            and np.abs(replay_f64(lines, pref[i], ms[i]) - out[i]).max() <= 1e-4
+        ):
             explained += 1
     print(f"mismatches explained by float32 LP rounding: {explained}/{len(mismatches)}")
     # (all of them on this machine; 90% leaves room for a differently compiled pyrvo)
@@ -270,8 +281,7 @@ def test_matches_rvo2_neighbor_limits():
 def _reference_neighbors(pos, i, sees_row, nd, mn):
     """RVO2's rule: seen agents with dist^2 < nd^2, nearest first, ties by index."""
     d = ((pos - pos[i]) ** 2).sum(-1)
-    cand = [int(j) for j in np.argsort(d, kind="stable")
-            if j != i and sees_row[j] and d[j] < nd * nd]
+    cand = [int(j) for j in np.argsort(d, kind="stable") if j != i and sees_row[j] and d[j] < nd * nd]
     return cand[:mn]
 
 
@@ -289,12 +299,10 @@ def test_neighbor_lists_match_rvo2_including_ties():
         mn = int(rng.integers(1, 6))
         nd = float(rng.choice([1.0, 2.0, 2.5, 10.0]))
         _, sim = rvo_sim(*scene, mn=mn, nd=nd)
-        _, info, nbr = _orca_velocities_info(*scene, max_neighbors=mn, neighbor_dist=nd,
-                                             return_neighbors=True)
+        _, info, nbr = _orca_velocities_info(*scene, max_neighbors=mn, neighbor_dist=nd, return_neighbors=True)
         pos = scene[0]
         for i in range(n):
-            ids = [sim.get_agent_agent_neighbor(i, k)
-                   for k in range(sim.get_agent_num_agent_neighbors(i))]
+            ids = [sim.get_agent_agent_neighbor(i, k) for k in range(sim.get_agent_num_agent_neighbors(i))]
             ours = [int(j) for j in nbr[i] if j >= 0]
             assert ours == ids, (s, i)
             assert info[i, 0] == len(ids)
@@ -317,9 +325,9 @@ def test_neighbor_selection_large_n_sees_and_ties():
         mn = int(rng.integers(1, 12))
         nd = float(rng.choice([1.0, 2.0, 3.0, np.inf]))
         z = np.zeros((W, n, 2))
-        _, info, nbr = _orca_velocities_info(pos, z, z, np.full(n, 0.2), np.ones(n),
-                                             sees=sees, max_neighbors=mn, neighbor_dist=nd,
-                                             return_neighbors=True)
+        _, info, nbr = _orca_velocities_info(
+            pos, z, z, np.full(n, 0.2), np.ones(n), sees=sees, max_neighbors=mn, neighbor_dist=nd, return_neighbors=True
+        )
         for w in range(W):
             for i in range(n):
                 ref = _reference_neighbors(pos[w], i, sees[w, i], nd, mn)
@@ -349,8 +357,8 @@ def test_padding_with_sees():
     rng = np.random.default_rng(5)
     pos, vel, pref, rad, ms = random_scene(rng, "crowd", 6)
     n_pad = 9
-    P = np.zeros((n_pad, 2)); V = np.zeros((n_pad, 2)); Pr = np.zeros((n_pad, 2))
-    R = np.zeros(n_pad); M = np.zeros(n_pad)
+    P, V, Pr = np.zeros((n_pad, 2)), np.zeros((n_pad, 2)), np.zeros((n_pad, 2))
+    R, M = np.zeros(n_pad), np.zeros(n_pad)
     P[:6], V[:6], Pr[:6], R[:6], M[:6] = pos, vel, pref, rad, ms
     P[6:] = pos[0]  # garbage: on top of agent 0
     sees = np.zeros((n_pad, n_pad), bool)
@@ -367,8 +375,7 @@ def test_batch_shapes_equal_per_world_calls():
     rng = np.random.default_rng(0)
     n = 7
     scenes = [random_scene(rng, ["sparse", "crowd", "dense"][k % 3], n) for k in range(12)]
-    stack = [np.stack([sc[a] for sc in scenes]).reshape((3, 4) + scenes[0][a].shape)
-             for a in range(5)]
+    stack = [np.stack([sc[a] for sc in scenes]).reshape((3, 4) + scenes[0][a].shape) for a in range(5)]
     sees = rng.random((3, 4, n, n)) < 0.8
     out = orca_velocities(*stack, sees=sees)
     assert out.shape == (3, 4, n, 2) and out.dtype == np.float64
@@ -376,8 +383,7 @@ def test_batch_shapes_equal_per_world_calls():
         b, w = divmod(k, 4)
         np.testing.assert_array_equal(out[b, w], orca_velocities(*sc, sees=sees[b, w]))
     # No batch dimension and a single world batch agree too.
-    np.testing.assert_array_equal(orca_velocities(*scenes[0]),
-                                  orca_velocities(*[a[None] for a in scenes[0]])[0])
+    np.testing.assert_array_equal(orca_velocities(*scenes[0]), orca_velocities(*[a[None] for a in scenes[0]])[0])
 
 
 def test_broadcasting_and_lists():
@@ -385,24 +391,25 @@ def test_broadcasting_and_lists():
     n = 5
     pos = rng.uniform(-2, 2, (4, n, 2))
     vel = rng.uniform(-1, 1, (4, n, 2))
-    pref = rng.uniform(-1, 1, (n, 2))        # shared by all worlds
-    rad = np.full(n, 0.3)                    # shared
-    ms = rng.uniform(0.5, 1.5, (4, 1, n))    # per world
-    sees = rng.random((n, n)) < 0.7          # shared
+    pref = rng.uniform(-1, 1, (n, 2))  # shared by all worlds
+    rad = np.full(n, 0.3)  # shared
+    ms = rng.uniform(0.5, 1.5, (4, 1, n))  # per world
+    sees = rng.random((n, n)) < 0.7  # shared
     full = orca_velocities(pos[:, None], vel[:, None], pref, rad, ms, sees=sees)
     assert full.shape == (4, 1, n, 2)
     for w in range(4):
-        np.testing.assert_array_equal(
-            full[w, 0], orca_velocities(pos[w], vel[w], pref, rad, ms[w, 0], sees=sees))
+        np.testing.assert_array_equal(full[w, 0], orca_velocities(pos[w], vel[w], pref, rad, ms[w, 0], sees=sees))
     # genuine broadcast [2, 1] x [1, 3]
     out = orca_velocities(pos[:2, None], vel[None, :3], pref, rad, ms[0, 0])
     assert out.shape == (2, 3, n, 2)
     np.testing.assert_array_equal(out[1, 2], orca_velocities(pos[1], vel[2], pref, rad, ms[0, 0]))
     # python lists and non-contiguous / other dtypes
-    o1 = orca_velocities(pos[0].tolist(), vel[0].tolist(), pref.tolist(), [0.3] * n,
-                         ms[0, 0].tolist(), sees=sees.astype(int).tolist())
-    o2 = orca_velocities(np.asfortranarray(pos[0]), np.repeat(vel[0], 2, axis=0)[::2],
-                         pref[:, ::1], rad, ms[0, 0], sees=sees)
+    o1 = orca_velocities(
+        pos[0].tolist(), vel[0].tolist(), pref.tolist(), [0.3] * n, ms[0, 0].tolist(), sees=sees.astype(int).tolist()
+    )
+    o2 = orca_velocities(
+        np.asfortranarray(pos[0]), np.repeat(vel[0], 2, axis=0)[::2], pref[:, ::1], rad, ms[0, 0], sees=sees
+    )
     np.testing.assert_array_equal(o1, o2)
 
 
@@ -411,52 +418,70 @@ def test_single_compiled_signature():
     for shape in [(), (1,), (3,), (2, 5), (1, 1, 2)]:
         for n in (1, 2, 6):
             p = rng.normal(size=shape + (n, 2))
-            orca_velocities(p, p.astype(np.float32), p.tolist(), np.ones(n) * 0.3,
-                            np.ones(shape + (n,)), sees=np.ones((n, n), bool))
-            orca_velocities(p, p, p, np.ones(n) * 0.3, np.ones(n), max_neighbors=3,
-                            neighbor_dist=2, time_horizon=2, dt=0.1)
+            orca_velocities(
+                p, p.astype(np.float32), p.tolist(), np.ones(n) * 0.3, np.ones(shape + (n,)), sees=np.ones((n, n), bool)
+            )
+            orca_velocities(
+                p, p, p, np.ones(n) * 0.3, np.ones(n), max_neighbors=3, neighbor_dist=2, time_horizon=2, dt=0.1
+            )
     assert len(_orca_kernel.signatures) == 1
 
 
 def test_empty_inputs():
-    assert orca_velocities(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)),
-                           np.zeros(0), np.zeros(0)).shape == (0, 2)
-    assert orca_velocities(np.zeros((0, 3, 2)), np.zeros((0, 3, 2)), np.zeros((0, 3, 2)),
-                           np.zeros(3), np.zeros(3)).shape == (0, 3, 2)
+    assert orca_velocities(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0)).shape == (
+        0,
+        2,
+    )
+    assert orca_velocities(
+        np.zeros((0, 3, 2)), np.zeros((0, 3, 2)), np.zeros((0, 3, 2)), np.zeros(3), np.zeros(3)
+    ).shape == (0, 3, 2)
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(velocities=np.zeros((4, 2))), "velocities"),
-    (dict(pref_velocities=np.zeros((3, 3))), "pref_velocities"),
-    (dict(radii=np.zeros(4)), "radii"),
-    (dict(max_speeds=np.zeros((3, 1))), "max_speeds"),
-    (dict(positions=np.zeros(3)), "positions"),
-    (dict(positions=np.zeros((2, 3, 2)), velocities=np.zeros((4, 3, 2))), "batch"),
-    (dict(sees=np.ones((3, 2), bool)), "sees"),
-    (dict(positions=[["a", "b"]] * 3), "positions"),
-    (dict(time_horizon=0.0), "time_horizon"),
-    (dict(dt=-1.0), "dt"),
-    (dict(neighbor_dist=-1.0), "neighbor_dist"),
-    (dict(max_neighbors=-1), "max_neighbors"),
-    (dict(max_neighbors=2.5), "max_neighbors"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(velocities=np.zeros((4, 2))), "velocities"),
+        (dict(pref_velocities=np.zeros((3, 3))), "pref_velocities"),
+        (dict(radii=np.zeros(4)), "radii"),
+        (dict(max_speeds=np.zeros((3, 1))), "max_speeds"),
+        (dict(positions=np.zeros(3)), "positions"),
+        (dict(positions=np.zeros((2, 3, 2)), velocities=np.zeros((4, 3, 2))), "batch"),
+        (dict(sees=np.ones((3, 2), bool)), "sees"),
+        (dict(positions=[["a", "b"]] * 3), "positions"),
+        (dict(time_horizon=0.0), "time_horizon"),
+        (dict(dt=-1.0), "dt"),
+        (dict(neighbor_dist=-1.0), "neighbor_dist"),
+        (dict(max_neighbors=-1), "max_neighbors"),
+        (dict(max_neighbors=2.5), "max_neighbors"),
+    ],
+)
 def test_shape_errors(kwargs, match):
-    args = dict(positions=np.zeros((3, 2)), velocities=np.zeros((3, 2)),
-                pref_velocities=np.zeros((3, 2)), radii=np.ones(3), max_speeds=np.ones(3))
+    args = dict(
+        positions=np.zeros((3, 2)),
+        velocities=np.zeros((3, 2)),
+        pref_velocities=np.zeros((3, 2)),
+        radii=np.ones(3),
+        max_speeds=np.ones(3),
+    )
     kw = {k: kwargs.pop(k) for k in list(kwargs) if k not in args}
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
-        orca_velocities(args["positions"], args["velocities"], args["pref_velocities"],
-                        args["radii"], args["max_speeds"], **kw)
+        orca_velocities(
+            args["positions"], args["velocities"], args["pref_velocities"], args["radii"], args["max_speeds"], **kw
+        )
 
 
 # --------------------------------------------------------------------------
 # properties
 # --------------------------------------------------------------------------
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 25),
-       kind=st.sampled_from(["sparse", "crowd", "dense"]),
-       mn=st.integers(0, 12), nd=st.sampled_from([0.0, 1.0, 3.0, 10.0]))
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 25),
+    kind=st.sampled_from(["sparse", "crowd", "dense"]),
+    mn=st.integers(0, 12),
+    nd=st.sampled_from([0.0, 1.0, 3.0, 10.0]),
+)
 def test_speed_never_above_max(seed, n, kind, mn, nd):
     rng = np.random.default_rng(seed)
     pos, vel, pref, rad, ms = random_scene(rng, kind, n)
@@ -495,14 +520,17 @@ def test_alone_or_unseen_moves_at_pref_clipped():
         sp = np.hypot(pref[:, 0], pref[:, 1])
         expect = pref * np.minimum(1.0, ms / sp)[:, None]
         np.testing.assert_allclose(
-            orca_velocities(pos, vel, pref, rad, ms, sees=np.zeros((6, 6), bool)), expect,
-            rtol=0, atol=1e-12)
-        np.testing.assert_allclose(orca_velocities(pos, vel, pref, rad, ms, max_neighbors=0),
-                                   expect, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(orca_velocities(pos, vel, pref, rad, ms, neighbor_dist=0.0),
-                                   expect, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(orca_velocities(pos[:1], vel[:1], pref[:1], rad[:1], ms[:1]),
-                                   expect[:1], rtol=0, atol=1e-12)
+            orca_velocities(pos, vel, pref, rad, ms, sees=np.zeros((6, 6), bool)), expect, rtol=0, atol=1e-12
+        )
+        np.testing.assert_allclose(
+            orca_velocities(pos, vel, pref, rad, ms, max_neighbors=0), expect, rtol=0, atol=1e-12
+        )
+        np.testing.assert_allclose(
+            orca_velocities(pos, vel, pref, rad, ms, neighbor_dist=0.0), expect, rtol=0, atol=1e-12
+        )
+        np.testing.assert_allclose(
+            orca_velocities(pos[:1], vel[:1], pref[:1], rad[:1], ms[:1]), expect[:1], rtol=0, atol=1e-12
+        )
 
 
 def test_coincident_and_degenerate_inputs_are_finite():
@@ -530,10 +558,12 @@ def test_coincident_and_degenerate_inputs_are_finite():
 @given(data=st.data(), n=st.integers(1, 8))
 def test_finite_for_arbitrary_finite_input(data, n):
     vals = st.sampled_from([0.0, 0.1, -0.1, 0.25, 0.3, 0.6, 1.0, -1.0, 2.0])
+
     def arr(shape, s=vals):
-        return np.array(data.draw(st.lists(s, min_size=int(np.prod(shape)),
-                                           max_size=int(np.prod(shape)))),
-                        dtype=np.float64).reshape(shape)
+        return np.array(
+            data.draw(st.lists(s, min_size=int(np.prod(shape)), max_size=int(np.prod(shape)))), dtype=np.float64
+        ).reshape(shape)
+
     pos, vel, pref = arr((n, 2)), arr((n, 2)), arr((n, 2))
     rad = np.abs(arr((n,)))
     ms = np.abs(arr((n,)))

@@ -7,7 +7,7 @@ import torch as th
 from crowd_sim.env import CrowdNavEnv
 from sb3_crowd import DVL
 from sb3_crowd.extractors import CADRLExtractor, LSTMRLExtractor
-from sb3_crowd.state import observation_joint_state
+from sb3_crowd.state import JOINT_STATE, observation_joint_state
 from sb3_crowd.vec_env import make_crowd_vec_env
 
 
@@ -44,7 +44,7 @@ def test_lstm_rl_reads_humans_farthest_first():
     ext = LSTMRLExtractor(env.observation_space)
     b = batch(obs)
     state = observation_joint_state(b, holonomic=True)[0]
-    order = th.argsort(state[:, 11], descending=True)
+    order = th.argsort(state[:, JOINT_STATE.d_i], descending=True)
     _, (h_n, _) = ext.lstm(state[order][None])
     th.testing.assert_close(ext(b)[0, 6:], h_n[0, 0])
     _, (h_wrong, _) = ext.lstm(state[order.flip(0)][None])

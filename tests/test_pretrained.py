@@ -7,12 +7,14 @@ from sb3_crowd.models import load_model, resolve_model_path, shipped_models
 
 # Issue targets ("at least the paper, on every column").
 TARGETS = {
-    "sarl-invisible": ("CrowdNav/CircleCrossing-v0",
-                       dict(success_rate=(">=", 0.99), collision_rate=("<=", 0.01), nav_time=("<=", 10.55),
-                            reward=(">=", 0.338))),
-    "sarl-visible": ("CrowdNav/CircleCrossingVisible-v0",
-                     dict(success_rate=(">=", 0.98), nav_time=("<=", 10.8), discomfort_freq=("<=", 0.04),
-                          reward=(">=", 0.325))),
+    "sarl-invisible": (
+        "CrowdNav/CircleCrossing-v0",
+        dict(success_rate=(">=", 0.99), collision_rate=("<=", 0.01), nav_time=("<=", 10.55), reward=(">=", 0.338)),
+    ),
+    "sarl-visible": (
+        "CrowdNav/CircleCrossingVisible-v0",
+        dict(success_rate=(">=", 0.98), nav_time=("<=", 10.8), discomfort_freq=("<=", 0.04), reward=(">=", 0.325)),
+    ),
 }
 
 
@@ -38,8 +40,15 @@ def test_eval_cli_accepts_a_shipped_name(tmp_path, capsys):
     out = tmp_path / "row.json"
     assert main(["eval", "--model", "sarl-invisible", "--episodes", "10", "--json", str(out), "--no-progress"]) == 0
     row = json.loads(out.read_text())
-    assert set(row) == {"success_rate", "collision_rate", "timeout_rate", "nav_time", "discomfort_freq",
-                        "reward", "episodes"}
+    assert set(row) == {
+        "success_rate",
+        "collision_rate",
+        "timeout_rate",
+        "nav_time",
+        "discomfort_freq",
+        "reward",
+        "episodes",
+    }
     assert row["episodes"] == 10
 
 
@@ -48,9 +57,11 @@ def test_eval_cli_accepts_a_shipped_name(tmp_path, capsys):
 def test_every_shipped_model_has_metadata_and_the_method_s_policy(name):
     import json
 
+    from sb3_crowd.methods import methods
     from sb3_crowd.models import PRETRAINED_DIR
     from sb3_crowd.reproduce import LEARNED, SETTINGS
-    from sb3_crowd.training import POLICIES
+
+    POLICIES = {name: m.policy.__name__ for name, m in methods().items()}
     from sb3_crowd.vec_env import make_crowd_vec_env
 
     method, setting = name.rsplit("-", 1)

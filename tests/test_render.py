@@ -14,8 +14,19 @@ import pytest
 
 import crowd_sim
 from crowd_sim.env import CrowdNavEnv, CrowdNavVectorEnv
-from crowd_sim.render import (FRAME_SIZE, GOAL_COLOR, HUMAN_COLORS, ROBOT_COLOR, FrameRenderer, TraceRecorder,
-                              attention_colors, hex_to_rgb, human_color, plot_scene, plot_trajectory)
+from crowd_sim.render import (
+    FRAME_SIZE,
+    GOAL_COLOR,
+    HUMAN_COLORS,
+    ROBOT_COLOR,
+    FrameRenderer,
+    TraceRecorder,
+    attention_colors,
+    hex_to_rgb,
+    human_color,
+    plot_scene,
+    plot_trajectory,
+)
 
 ENV_IDS = sorted(crowd_sim.ENV_IDS)
 GO = 25  # heading pi/2 at full speed
@@ -32,7 +43,8 @@ def _agent_checks(renderer, world, w=0, attention=None):
     covered by another agent's disc are skipped.
     """
     discs = [(world.robot_pos[w], world.robot_radius[w])] + [
-        (world.human_pos[w, i], world.human_radius[w, i]) for i in np.flatnonzero(world.human_mask[w])]
+        (world.human_pos[w, i], world.human_radius[w, i]) for i in np.flatnonzero(world.human_mask[w])
+    ]
     checks = [(renderer.to_pixel(*world.robot_pos[w]), hex_to_rgb(ROBOT_COLOR), "robot")]
     shades = None if attention is None else attention_colors(attention, world.human_mask[w])
     for i in np.flatnonzero(world.human_mask[w]):
@@ -51,8 +63,9 @@ def _assert_agents_drawn(frame, renderer, world, w=0, attention=None, atol=0):
     assert len(checks) >= 2, "nothing to check"
     for (row, col), expected, what in checks:
         got = frame[row, col].astype(int)
-        assert np.abs(got - expected.astype(int)).max() <= atol, \
+        assert np.abs(got - expected.astype(int)).max() <= atol, (
             f"{what}: pixel {got} at {(row, col)}, expected {expected}"
+        )
 
 
 def test_palette_is_distinct():
@@ -90,7 +103,7 @@ def test_agents_at_projected_pixels_over_an_episode_and_with_attention():
         env.step(GO)
     with pytest.raises(AssertionError):  # the checks see that agents have moved
         _assert_agents_drawn(stale, renderer, env.world)
-    for step in range(30):
+    for _step in range(30):
         frame = renderer.draw(env.world)
         _assert_agents_drawn(frame, renderer, env.world)
         att = rng.dirichlet(np.ones(7))
@@ -170,8 +183,12 @@ def test_record_video_wrapper(tmp_path):
     from gymnasium.wrappers import RecordVideo
 
     folder = tmp_path / "videos"
-    env = RecordVideo(gym.make("CrowdNav/CircleCrossing-v0", render_mode="rgb_array"), str(folder),
-                      episode_trigger=lambda e: True, disable_logger=True)
+    env = RecordVideo(
+        gym.make("CrowdNav/CircleCrossing-v0", render_mode="rgb_array"),
+        str(folder),
+        episode_trigger=lambda e: True,
+        disable_logger=True,
+    )
     env.reset(options={"split": "test", "case": 0})
     for _ in range(5):
         env.step(GO)

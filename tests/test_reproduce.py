@@ -17,9 +17,18 @@ TINY = dict(n_timesteps=64, n_envs=4, il_episodes=4, il_epochs=1, batch_size=16,
 def trained(tmp_path_factory):
     """All four learned methods, tiny, trained through ``reproduce(source="train")``."""
     root = tmp_path_factory.mktemp("reproduce")
-    results = rp.reproduce("invisible", episodes=2, source="train", out=str(root / "out"), runs_dir=str(root / "runs"),
-                           seeds=[0], variants=["linear", "humans10"], overrides=TINY,
-                           train_kwargs=dict(val_cases=2, val_freq=32), progress=False)
+    results = rp.reproduce(
+        "invisible",
+        episodes=2,
+        source="train",
+        out=str(root / "out"),
+        runs_dir=str(root / "runs"),
+        seeds=[0],
+        variants=["linear", "humans10"],
+        overrides=TINY,
+        train_kwargs=dict(val_cases=2, val_freq=32),
+        progress=False,
+    )
     return root, results
 
 
@@ -31,7 +40,10 @@ def test_reproduce_trains_every_method_and_writes_the_tables(trained):
     assert list(data["invisible"]) == list(rp.METHODS)
     for method, row in data["invisible"].items():
         assert set(row) == set(rp.METRICS), method
-        assert 0 <= row["success_rate"] <= 1 and abs(row["success_rate"] + row["collision_rate"] + row["timeout_rate"] - 1) < 1e-9
+        assert (
+            0 <= row["success_rate"] <= 1
+            and abs(row["success_rate"] + row["collision_rate"] + row["timeout_rate"] - 1) < 1e-9
+        )
     table = (out / "table_invisible.md").read_text()
     for name in ("ORCA", "CADRL", "LSTM-RL", "SARL", "LM-SARL"):
         assert f"| {name} |" in table
@@ -61,8 +73,17 @@ def test_reproduce_runs_are_resumed_not_retrained(trained, monkeypatch):
         raise AssertionError("retrained a finished run")
 
     monkeypatch.setattr("sb3_crowd.training.train", fail)
-    again = rp.reproduce("invisible", episodes=2, source="train", out=str(root / "again"), runs_dir=str(root / "runs"),
-                         seeds=[0], methods=["sarl"], overrides=TINY, progress=False)
+    again = rp.reproduce(
+        "invisible",
+        episodes=2,
+        source="train",
+        out=str(root / "again"),
+        runs_dir=str(root / "runs"),
+        seeds=[0],
+        methods=["sarl"],
+        overrides=TINY,
+        progress=False,
+    )
     assert again["invisible"]["sarl"]["mean"] == results["invisible"]["sarl"]["mean"]  # same model, same cases
 
 
@@ -87,8 +108,22 @@ def test_use_shipped_reads_the_package_models(trained, tmp_path, monkeypatch):
     from sb3_crowd.cli import main
 
     out = tmp_path / "out"
-    assert main(["reproduce", "--setting", "invisible", "--use-shipped", "--episodes", "2", "--out", str(out),
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "reproduce",
+                "--setting",
+                "invisible",
+                "--use-shipped",
+                "--episodes",
+                "2",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     data = json.loads((out / "results.json").read_text())
     for method in rp.METHODS:
         assert data["invisible"][method] == results["invisible"][method]["mean"], method
@@ -128,8 +163,10 @@ def test_tolerance_and_ordering_verdicts():
 
 
 def test_mean_and_spread_over_seeds():
-    rows = [dict(success_rate=1.0, collision_rate=0.0, timeout_rate=0.0, nav_time=10.0, discomfort_freq=0.0, reward=0.3),
-            dict(success_rate=0.0, collision_rate=1.0, timeout_rate=0.0, nav_time=None, discomfort_freq=0.0, reward=0.1)]
+    rows = [
+        dict(success_rate=1.0, collision_rate=0.0, timeout_rate=0.0, nav_time=10.0, discomfort_freq=0.0, reward=0.3),
+        dict(success_rate=0.0, collision_rate=1.0, timeout_rate=0.0, nav_time=None, discomfort_freq=0.0, reward=0.1),
+    ]
     mean = rp.mean_row(rows)
     assert mean["success_rate"] == 0.5 and mean["nav_time"] == 10.0 and np.isclose(mean["reward"], 0.2)
     assert np.isclose(rp.spread(rows, "reward"), 0.1)

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import base64
 import copy
-import hashlib
 import json
 import os
 import pickle
@@ -29,42 +28,19 @@ import numpy as np
 import pytest
 
 import crowd_sim
+from crowd_sim.checks import episode_digest
 from crowd_sim.env import CrowdNavEnv, CrowdNavVectorEnv
 from sb3_crowd.models import shipped_models
 
-ROOT = Path(__file__).resolve().parents[1]
 ENV_IDS = sorted(crowd_sim.ENV_IDS)
 ENV = "CrowdNav/CircleCrossing-v0"
 
 
 # -- determinism -----------------------------------------------------------------------------------
-def episode_digest(env_id: str, seed: int, steps: int = 120, **kwargs) -> str:
-    """SHA-256 of every observation, reward, flag and info of ``steps`` steps (resets included)."""
-    env = gym.make(env_id, **kwargs)
-    rng = np.random.default_rng(seed + 1)
-    h = hashlib.sha256()
-    obs, _ = env.reset(seed=seed)
-    for _ in range(steps):
-        for k in sorted(obs):
-            h.update(np.ascontiguousarray(obs[k]).tobytes())
-        action = _random_action(env.action_space, rng)
-        obs, reward, terminated, truncated, info = env.step(action)
-        h.update(np.float64(reward).tobytes() + bytes([terminated, truncated]))
-        h.update(f"{info['event']}|{info['min_dist']!r}|{info['time']!r}".encode())
-        if terminated or truncated:
-            obs, _ = env.reset()
-    return h.hexdigest()
-
-
-def _random_action(space, rng):
-    if isinstance(space, gym.spaces.Discrete):
-        return int(rng.integers(0, space.n))
-    return rng.uniform(space.low, space.high).astype(np.float32)
-
-
 #: (env id, kwargs) pairs whose digests are compared across processes.
 DIGEST_CASES = [(env_id, {}) for env_id in ENV_IDS] + [
-    (ENV, {"kinematics": "unicycle"}), (ENV, {"action_type": "velocity", "randomize_attributes": True}),
+    (ENV, {"kinematics": "unicycle"}),
+    (ENV, {"action_type": "velocity", "randomize_attributes": True}),
     ("CrowdNav/SquareCrossingVisible-v0", {"human_num": 20, "kinematics": "unicycle", "action_type": "velocity"}),
 ]
 
@@ -75,7 +51,10 @@ def all_digests() -> list:
 
 def test_same_seed_bit_identical_across_processes():
     here = all_digests()
-    code = f"import sys; sys.path.insert(0, {str(ROOT / 'tests')!r}); import test_robustness as t; print(t.all_digests())"
+    code = (
+        "from crowd_sim.checks import episode_digest; "
+        f"print([episode_digest(env_id, 7, **kw) for env_id, kw in {DIGEST_CASES!r}])"
+    )
     env = dict(os.environ, PYTHONHASHSEED="12345", OMP_NUM_THREADS="1")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300, check=True)
     there = eval(out.stdout.strip().splitlines()[-1])
@@ -111,7 +90,11 @@ def test_make_and_make_vec_give_the_same_seeded_episodes(env_id, kinematics):
             o, r, term, trunc, info = env.step(int(actions[i]))
             assert (vr[i], bool(vterm[i]), bool(vtrunc[i])) == (r, term, trunc)
             assert np.float32(r) == sr[i] and bool(sdone[i]) == (term or trunc)
-            assert (vinfo["event"][i], vinfo["min_dist"][i], vinfo["time"][i]) == (info["event"], info["min_dist"], info["time"])
+            assert (vinfo["event"][i], vinfo["min_dist"][i], vinfo["time"][i]) == (
+                info["event"],
+                info["min_dist"],
+                info["time"],
+            )
             if term or trunc:
                 ends += 1
                 o, _ = env.reset()  # the next episode from the same generator, as the vector env does
@@ -151,11 +134,16 @@ def _assert_same(a, b):
         assert a == b or (a != a and b != b), (a, b)
 
 
-@pytest.mark.parametrize("make", [
-    lambda: gym.make(ENV), lambda: gym.make("CrowdNav/Mixed-v0", kinematics="unicycle"),
-    lambda: CrowdNavEnv(scenario="square_crossing", robot_visible=True, human_num=10),
-    lambda: CrowdNavVectorEnv(num_envs=3, robot_visible=True),
-], ids=["made", "mixed-unicycle", "raw-square-visible", "vector"])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: gym.make(ENV),
+        lambda: gym.make("CrowdNav/Mixed-v0", kinematics="unicycle"),
+        lambda: CrowdNavEnv(scenario="square_crossing", robot_visible=True, human_num=10),
+        lambda: CrowdNavVectorEnv(num_envs=3, robot_visible=True),
+    ],
+    ids=["made", "mixed-unicycle", "raw-square-visible", "vector"],
+)
 @pytest.mark.parametrize("clone", ["pickle", "deepcopy"])
 def test_pickle_round_trip_continues_bit_identically(make, clone):
     env = make()
@@ -213,14 +201,17 @@ def test_same_training_seed_gives_the_same_model():
 
 
 # -- interruption ------------------------------------------------------------------------------------
-TRAIN = dict(n_timesteps=480, n_envs=8, il_episodes=8, il_epochs=1, batch_size=32, buffer_size=4000,
-             target_update_interval=160)
+TRAIN = dict(
+    n_timesteps=480, n_envs=8, il_episodes=8, il_epochs=1, batch_size=32, buffer_size=4000, target_update_interval=160
+)
 VAL_FREQ = 96  # validation and checkpoint every 96 env steps: 5 checkpoints in a run
 
 
 def _train_code(out: str) -> str:
-    return (f"from sb3_crowd.training import train; train('dvl', 'sarl', {ENV!r}, {out!r}, seed=0, "
-            f"overrides={TRAIN!r}, val_freq={VAL_FREQ}, val_cases=2, threads=1, progress_bar=False, verbose=0)")
+    return (
+        f"from sb3_crowd.training import train; train('dvl', 'sarl', {ENV!r}, {out!r}, seed=0, "
+        f"overrides={TRAIN!r}, val_freq={VAL_FREQ}, val_cases=2, threads=1, progress_bar=False, verbose=0)"
+    )
 
 
 def _run_state(out: Path) -> dict:
@@ -231,11 +222,19 @@ def _run_state(out: Path) -> dict:
 
     model = DVL.load(out / "checkpoint.zip", device="cpu")
     buffer = load_from_pkl(out / "replay_buffer.pkl")
-    return dict(timesteps=model.num_timesteps, buffer_rows=buffer.size(), buffer_pos=buffer.pos, full=buffer.full,
-                progress=model._current_progress_remaining, exploration=model.exploration_rate,
-                n_calls=model._n_calls, n_updates=model._n_updates, pretrained=model.pretrained,
-                lr=model.policy.optimizer.param_groups[0]["lr"],
-                summary_timesteps=json.loads((out / "summary.json").read_text())["timesteps"])
+    return dict(
+        timesteps=model.num_timesteps,
+        buffer_rows=buffer.size(),
+        buffer_pos=buffer.pos,
+        full=buffer.full,
+        progress=model._current_progress_remaining,
+        exploration=model.exploration_rate,
+        n_calls=model._n_calls,
+        n_updates=model._n_updates,
+        pretrained=model.pretrained,
+        lr=model.policy.optimizer.param_groups[0]["lr"],
+        summary_timesteps=json.loads((out / "summary.json").read_text())["timesteps"],
+    )
 
 
 def test_sigkill_mid_run_then_resume_matches_an_uninterrupted_run(tmp_path):
@@ -244,8 +243,9 @@ def test_sigkill_mid_run_then_resume_matches_an_uninterrupted_run(tmp_path):
     # the killed run: SIGKILL at a random moment after its first checkpoint
     killed = tmp_path / "killed"
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    proc = subprocess.Popen([sys.executable, "-c", _train_code(str(killed))], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _train_code(str(killed))], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
     try:
         deadline = time.monotonic() + 240
         while not (killed / "checkpoint.zip").exists():
@@ -262,8 +262,9 @@ def test_sigkill_mid_run_then_resume_matches_an_uninterrupted_run(tmp_path):
     from sb3_crowd.models import load_model
 
     assert load_model(killed / "checkpoint.zip").num_timesteps % VAL_FREQ == 0  # a whole checkpoint
-    kwargs = dict(seed=0, overrides=dict(TRAIN), val_freq=VAL_FREQ, val_cases=2, threads=1, progress_bar=False,
-                  verbose=0)
+    kwargs = dict(
+        seed=0, overrides=dict(TRAIN), val_freq=VAL_FREQ, val_cases=2, threads=1, progress_bar=False, verbose=0
+    )
     train("dvl", "sarl", ENV, str(killed), **kwargs)  # resume
     # the uninterrupted run
     whole = tmp_path / "whole"
@@ -277,7 +278,7 @@ def test_sigkill_mid_run_then_resume_matches_an_uninterrupted_run(tmp_path):
     (whole / "summary.json").unlink()
     again = train("dvl", "sarl", ENV, str(whole), **kwargs)
     assert again["timesteps"] == summary["timesteps"] and again["history"] == summary["history"]
-    assert again["best_val_reward"] == summary["best_val_reward"]
+    assert again["selected"] == summary["selected"] and again["selected"] is not None
 
 
 def _buffer_model(tmp_path):
@@ -289,8 +290,14 @@ def _buffer_model(tmp_path):
 
 def _add_rows(model, obs, k):
     for _ in range(k):
-        model.replay_buffer.add(obs, obs, np.zeros((model.n_envs, 1)), np.zeros(model.n_envs),
-                                np.zeros(model.n_envs), [{} for _ in range(model.n_envs)])
+        model.replay_buffer.add(
+            obs,
+            obs,
+            np.zeros((model.n_envs, 1)),
+            np.zeros(model.n_envs),
+            np.zeros(model.n_envs),
+            [{} for _ in range(model.n_envs)],
+        )
 
 
 def _check_pair(save_dir: Path):
@@ -344,6 +351,7 @@ def test_a_crash_at_any_point_of_a_checkpoint_write_leaves_a_consistent_pair(tmp
             data = Path(path).read_bytes()
             Path(path).write_bytes(data[: len(data) // 2])  # killed halfway through the write
             raise Crash
+
         return write
 
     monkeypatch.setattr(callbacks.os, "replace", replace)
@@ -365,7 +373,7 @@ def test_sigkill_during_checkpoint_writes_never_leaves_a_broken_pair(tmp_path):
     model, obs = _buffer_model(tmp_path)
     rng = np.random.default_rng()
     seen = []
-    for attempt in range(12):
+    for _attempt in range(12):
         pid = os.fork()
         if pid == 0:  # child: save, grow the buffer, save again ...
             try:
@@ -424,7 +432,7 @@ def _corrupt(good: Path, how: str, dest: Path) -> Path:
             info = zf.getinfo("policy.pth")
         body = bytearray(data)
         start = info.header_offset + 30 + len(info.filename) + len(info.extra) + 100
-        body[start:start + 64] = bytes(b ^ 0xFF for b in body[start:start + 64])
+        body[start : start + 64] = bytes(b ^ 0xFF for b in body[start : start + 64])
         dest.write_bytes(bytes(body))
     elif how == "text file":
         dest.write_text("this is not a model\n")
@@ -496,8 +504,11 @@ def test_other_algorithms_files_are_named_as_such(tmp_path):
     path = tmp_path / "ppo.zip"
     PPO("MlpPolicy", "CartPole-v1", n_steps=16, batch_size=16, device="cpu").save(path)
     for trusted in (None, False):
-        with pytest.raises(ValueError, match=r"ppo\.zip: not a DVL model: saved by another algorithm "
-                                             r"\(its policy comes from stable_baselines3\.common\.policies\)"):
+        with pytest.raises(
+            ValueError,
+            match=r"ppo\.zip: not a DVL model: saved by another algorithm "
+            r"\(its policy comes from stable_baselines3\.common\.policies\)",
+        ):
             load_model(path, trusted=trusted)
 
 
@@ -525,11 +536,16 @@ BAD_CONFIGS = {
     "bool as float": ({"tau": True}, r"'tau' must be a number, got True"),
     "bad schedule": ({"learning_rate": "fast"}, r"learning_rate: expected a number or 'lin_<number>'"),
     "optimizer as int": ({"optimizer": 3}, r"'optimizer' must be a string"),
-    "unknown env field": ({"env_kwargs": {"human_numm": 5}}, r"'env_kwargs': unknown CrowdNav config field\(s\) \['human_numm'\]"),
+    "unknown env field": (
+        {"env_kwargs": {"human_numm": 5}},
+        r"'env_kwargs': unknown CrowdNav config field\(s\) \['human_numm'\]",
+    ),
     "env field wrong type": ({"env_kwargs": {"human_num": "five"}}, r"'env_kwargs': human_num must be an int"),
     "env kwargs not a mapping": ({"env_kwargs": [1, 2]}, r"'env_kwargs' must be a mapping"),
-    "policy kwargs code": ({"policy_kwargs": "__import__('os').system('touch PWNED')"},
-                           r"policy_kwargs .*only dict\(...\) of literal values"),
+    "policy kwargs code": (
+        {"policy_kwargs": "__import__('os').system('touch PWNED')"},
+        r"policy_kwargs .*only dict\(...\) of literal values",
+    ),
     "policy kwargs syntax": ({"policy_kwargs": "dict(net_arch=[150,"}, r"policy_kwargs .* is not a Python expression"),
     "policy kwargs not a dict": ({"policy_kwargs": 5}, r"'policy_kwargs' must be a mapping"),
 }
@@ -556,35 +572,41 @@ def test_bad_yaml_configs_give_one_clear_error_naming_the_file_and_the_key(tmp_p
     assert not (Path.cwd() / "PWNED").exists()
 
 
-@pytest.mark.parametrize("text,message", [
-    ("batch_size: [1, 2\n", "not valid YAML"),
-    ("- a\n- b\n", "expected a mapping of env ids to hyperparameters, got a list"),
-    (f"{ENV}: 5\n", "must be a mapping of hyperparameters"),
-    ("CrowdNav/Other-v0:\n  batch_size: 3\n", "no entry for env id"),
-], ids=["syntax", "list", "entry-not-mapping", "no-entry"])
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        ("batch_size: [1, 2\n", "not valid YAML"),
+        ("- a\n- b\n", "expected a mapping of env ids to hyperparameters, got a list"),
+        (f"{ENV}: 5\n", "must be a mapping of hyperparameters"),
+        ("CrowdNav/Other-v0:\n  batch_size: 3\n", "no entry for env id"),
+    ],
+    ids=["syntax", "list", "entry-not-mapping", "no-entry"],
+)
 def test_malformed_yaml_files(tmp_path, text, message):
-    from sb3_crowd.training import load_hyperparameters
+    from sb3_crowd.hyperparams import load_entry
 
     path = tmp_path / "bad.yml"
     path.write_text(text)
     with pytest.raises(ValueError, match=message) as exc:
-        load_hyperparameters("dvl", ENV, str(path))
+        load_entry("dvl", ENV, str(path))
     assert str(exc.value).startswith(str(path))
     path.write_bytes(b"\xff\xfe\x00garbage")
     with pytest.raises(ValueError, match="not a text"):
-        load_hyperparameters("dvl", ENV, str(path))
+        load_entry("dvl", ENV, str(path))
 
 
 def test_yaml_number_quirks_are_accepted(tmp_path):
-    from sb3_crowd.training import _parse_policy_kwargs, _validate_params, load_hyperparameters
+    from sb3_crowd.hyperparams import load_entry, parse_policy_kwargs, validate_entry
 
     path = tmp_path / "ok.yml"
-    path.write_text(f"{ENV}:\n  il_learning_rate: 1e-3\n  buffer_size: !!float 1e5\n  gamma: 0.9\n"
-                    f"  policy_kwargs: \"dict(net_arch=[150, 100, 100])\"\n")
-    params = _validate_params(load_hyperparameters("dvl", ENV, str(path)), str(path), ENV)
+    path.write_text(
+        f"{ENV}:\n  il_learning_rate: 1e-3\n  buffer_size: !!float 1e5\n  gamma: 0.9\n"
+        f'  policy_kwargs: "dict(net_arch=[150, 100, 100])"\n'
+    )
+    params = validate_entry(load_entry("dvl", ENV, str(path)), str(path), ENV)
     assert params["il_learning_rate"] == 1e-3 and params["buffer_size"] == 100000
     assert isinstance(params["buffer_size"], int)
-    assert _parse_policy_kwargs(params["policy_kwargs"], str(path)) == {"net_arch": [150, 100, 100]}
+    assert parse_policy_kwargs(params["policy_kwargs"], str(path)) == {"net_arch": [150, 100, 100]}
 
 
 def test_cli_reports_a_bad_config_in_one_line(tmp_path, capsys):
@@ -632,7 +654,9 @@ def test_shipped_models_load_without_unpickling(name, monkeypatch):
     for (k, x), (k2, y) in zip(model.policy.state_dict().items(), reference.policy.state_dict().items()):
         assert k == k2 and th.equal(x, y)
     obs = make_crowd_vec_env(model.crowd_config, n_envs=16, seed=5).reset()
-    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], reference.predict(obs, deterministic=True)[0])
+    np.testing.assert_array_equal(
+        model.predict(obs, deterministic=True)[0], reference.predict(obs, deterministic=True)[0]
+    )
 
 
 class _Payload:
@@ -658,8 +682,11 @@ def test_safe_loading_refuses_a_file_that_would_run_code(model_file, tmp_path, m
                 data["lr_schedule"][":serialized:"] = base64.b64encode(pickle.dumps(_Payload(marker))).decode()
                 content = json.dumps(data).encode()
             out.writestr(item, content)
-    with pytest.raises(ValueError, match=r"evil\.zip: pickled entry 'lr_schedule' cannot be loaded safely "
-                                         r"\(refers to posix\.system"):
+    with pytest.raises(
+        ValueError,
+        match=r"evil\.zip: pickled entry 'lr_schedule' cannot be loaded safely "
+        r"\(refers to posix\.system",
+    ):
         load_model(evil, trusted=False)
     shipped = tmp_path / "pretrained"
     shipped.mkdir()
@@ -671,15 +698,39 @@ def test_safe_loading_refuses_a_file_that_would_run_code(model_file, tmp_path, m
 
 
 # -- soak ------------------------------------------------------------------------------------------------
+def test_soak_rounds_record_memory_and_the_growth_after_the_buffer_filled(tmp_path):
+    """A few tiny rounds of the soak loop: one sample per round, the summary of the rounds after
+    the replay buffer filled, and the JSON written."""
+    from sb3_crowd.soak import soak
+
+    out = tmp_path / "soak.json"
+    s = soak(
+        float("inf"),
+        max_rounds=3,
+        buffer_size=100,
+        n_envs=2,
+        round_steps=50,
+        eval_cases=2,
+        il_episodes=2,
+        out=str(out),
+        verbose=False,
+    )
+    assert s["rounds"] == len(s["samples"]) == 3 and s["timesteps"] == 150
+    assert [p["timesteps"] for p in s["samples"]] == [50, 100, 150]
+    assert s["buffer_rows"] == 50 and s["buffer_fixed_mb"] > 0
+    assert all(p["buffer_full"] and p["buffer_rows"] == 50 for p in s["samples"])  # 50 rows of 2 worlds per round
+    assert all(p["rss_mb"] > 0 and p["live_objects"] > 0 for p in s["samples"])
+    assert s["rounds_after_full"] == 2 and s["rss_at_full_mb"] == s["samples"][1]["rss_mb"]
+    assert s["rss_growth_after_full_mb"] == s["samples"][2]["rss_mb"] - s["samples"][1]["rss_mb"]
+    assert json.loads(out.read_text())["rounds"] == 3
+
+
 @pytest.mark.slow
 def test_soak_memory_stays_flat_once_the_buffer_is_full(tmp_path):
-    """A 10-minute soak (benchmarks/soak.py): RSS grows by < 20 MB after the replay buffer filled."""
-    import importlib.util
+    """A 10-minute soak (``sb3_crowd.soak``, benchmarks/soak.py's loop): RSS grows by < 20 MB after
+    the replay buffer filled."""
+    from sb3_crowd.soak import soak
 
-    spec = importlib.util.spec_from_file_location("soak", ROOT / "benchmarks" / "soak.py")
-    soak = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(soak)
-    s = soak.run(600, buffer_size=20_000, round_steps=2_000, eval_cases=20, out=str(tmp_path / "soak.json"),
-                 verbose=False)
+    s = soak(600, buffer_size=20_000, round_steps=2_000, eval_cases=20, out=str(tmp_path / "soak.json"), verbose=False)
     assert s.get("rounds_after_full", 0) >= 5, "the buffer filled too late to judge"
     assert s["rss_growth_after_full_mb"] < 20, s["rss_growth_after_full_mb"]

@@ -1,4 +1,4 @@
-"""Scenario sampling: SPEC.md reference cases, separation rule, scenario geometry, seeding."""
+"""Scenario sampling: reference cases (docs/settings.md "Reference cases"), separation rule, scenario geometry, seeding."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from crowd_sim.scenarios import (
     sample_humans,
 )
 
-# SPEC.md "Check values" (human start positions, 4 decimals).
+# docs/settings.md "Check values" (human start positions, 4 decimals).
 CHECK_VALUES = {
     ("test", 0): [(-2.6626, -2.838), (-3.6025, 0.159), (3.7671, 0.7452), (1.8872, -3.1112), (-3.434, 2.7513)],
     ("test", 1): [(-1.619, 3.449), (-4.1018, 1.387), (-2.6846, 3.3076), (-3.1461, -2.3959), (-3.5681, -0.094)],
@@ -93,7 +93,7 @@ def test_reference_rng_seeds():
 
 
 def _assert_separated(starts, goals, radii, config, check_goals=True):
-    """SPEC.md: every pair (robot included) at least r_i + r_j + discomfort_dist apart."""
+    """docs/settings.md: every pair (robot included) at least r_i + r_j + discomfort_dist apart."""
     (rx, ry), (rgx, rgy) = robot_start(config)
     p = np.vstack([[rx, ry], starts])
     g = np.vstack([[rgx, rgy], goals])
@@ -158,7 +158,7 @@ def test_randomised_attributes_ranges(scenario):
 
 
 def test_randomised_attributes_draw_v_pref_then_radius():
-    # SPEC.md order: v_pref = uniform(0.5, 1.5) then radius = uniform(0.3, 0.5), before the angle.
+    # docs/settings.md's order: v_pref = uniform(0.5, 1.5) then radius = uniform(0.3, 0.5), before the angle.
     config = CrowdNavConfig(randomize_attributes=True)
     spec = sample_humans(reference_rng("test", 0), config)
     rs = np.random.RandomState(1000)
@@ -231,13 +231,13 @@ def test_mixed_padding_and_mask_are_consistent():
         assert mask.dtype == np.float32
         np.testing.assert_array_equal(mask, np.arange(7) < spec.n)
         np.testing.assert_allclose(obs["humans"][: spec.n, :2], spec.position, atol=1e-6)
-        np.testing.assert_array_equal(obs["humans"][spec.n:], 0.0)
-        np.testing.assert_array_equal(obs["humans_next"][spec.n:], 0.0)
+        np.testing.assert_array_equal(obs["humans"][spec.n :], 0.0)
+        np.testing.assert_array_equal(obs["humans_next"][spec.n :], 0.0)
         assert env.observation_space.contains(obs)
         # padded slots stay empty while stepping
         for _ in range(3):
             obs, *_ = env.step(0)
-            np.testing.assert_array_equal(obs["humans"][spec.n:], 0.0)
+            np.testing.assert_array_equal(obs["humans"][spec.n :], 0.0)
             np.testing.assert_array_equal(obs["humans_mask"], np.arange(7) < spec.n)
 
 

@@ -25,9 +25,27 @@ optuna = pytest.importorskip("optuna")
 
 ENV_ID = "CrowdNav/CircleCrossing-v0"
 #: A trial of a few dozen steps: 2 ORCA demonstrations, one world, one evaluation episode.
-TINY = ["-n", "64", "--n-trials", "1", "--sampler", "random", "--pruner", "none", "--n-evaluations", "1",
-        "--eval-episodes", "1", "--no-optim-plots", "--num-threads", "1",
-        "--hyperparams", "il_episodes:2", "il_epochs:1", "n_envs:1"]
+TINY = [
+    "-n",
+    "64",
+    "--n-trials",
+    "1",
+    "--sampler",
+    "random",
+    "--pruner",
+    "none",
+    "--n-evaluations",
+    "1",
+    "--eval-episodes",
+    "1",
+    "--no-optim-plots",
+    "--num-threads",
+    "1",
+    "--hyperparams",
+    "il_episodes:2",
+    "il_epochs:1",
+    "n_envs:1",
+]
 WORKER_TIMEOUT = 300
 
 
@@ -37,8 +55,23 @@ def _workers(tmp_path, extra_per_worker):
     procs = []
     for i, extra in enumerate(extra_per_worker):
         log = open(tmp_path / f"worker{i}.log", "w")
-        cmd = [sys.executable, "-m", "sb3_crowd.zoo", "train", "--algo", "dvl", "--env", ENV_ID,
-               "-f", str(tmp_path / "logs"), "--optimize", "--seed", str(i + 1), *extra, *TINY]
+        cmd = [
+            sys.executable,
+            "-m",
+            "sb3_crowd.zoo",
+            "train",
+            "--algo",
+            "dvl",
+            "--env",
+            ENV_ID,
+            "-f",
+            str(tmp_path / "logs"),
+            "--optimize",
+            "--seed",
+            str(i + 1),
+            *extra,
+            *TINY,
+        ]
         procs.append((subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=log, stderr=subprocess.STDOUT), log))
     failed = []
     for i, (proc, log) in enumerate(procs):
@@ -71,10 +104,36 @@ def test_sqlite_two_workers_default_storage(tmp_path, capsys):
     from sb3_crowd import zoo
 
     logdir = tmp_path / "retrain"
-    rc = zoo.run("train", ["--algo", "dvl", "--env", ENV_ID, "-n", "32", "-f", str(logdir), "--seed", "0",
-                           "--storage", storage, "--study-name", "dvl-CrowdNav-CircleCrossing-v0",
-                           "--trial-id", "0", "--num-threads", "1", "--eval-freq", "-1",
-                           "--hyperparams", "il_episodes:2", "il_epochs:1", "n_envs:1", "batch_size:16"])
+    rc = zoo.run(
+        "train",
+        [
+            "--algo",
+            "dvl",
+            "--env",
+            ENV_ID,
+            "-n",
+            "32",
+            "-f",
+            str(logdir),
+            "--seed",
+            "0",
+            "--storage",
+            storage,
+            "--study-name",
+            "dvl-CrowdNav-CircleCrossing-v0",
+            "--trial-id",
+            "0",
+            "--num-threads",
+            "1",
+            "--eval-freq",
+            "-1",
+            "--hyperparams",
+            "il_episodes:2",
+            "il_epochs:1",
+            "n_envs:1",
+            "batch_size:16",
+        ],
+    )
     assert rc == 0
     (config,) = glob.glob(str(logdir / "dvl" / "*" / "CrowdNav-CircleCrossing-v0" / "config.yml"))
     with open(config) as f:
@@ -91,8 +150,11 @@ def test_sqlite_two_workers_default_storage(tmp_path, capsys):
 
 def _postgres_bindir():
     """The folder of Debian's (or the PATH's) ``initdb`` and ``postgres``, or None."""
-    candidates = sorted(glob.glob("/usr/lib/postgresql/*/bin"), key=lambda d: int(d.split("/")[-2])
-                        if d.split("/")[-2].isdigit() else 0, reverse=True)
+    candidates = sorted(
+        glob.glob("/usr/lib/postgresql/*/bin"),
+        key=lambda d: int(d.split("/")[-2]) if d.split("/")[-2].isdigit() else 0,
+        reverse=True,
+    )
     if shutil.which("initdb"):
         candidates.insert(0, os.path.dirname(shutil.which("initdb")))
     for d in candidates:
@@ -113,8 +175,10 @@ def postgres_url():
     psycopg2 = pytest.importorskip("psycopg2", reason="psycopg2 (the `zoo` extra: psycopg2-binary) is not installed")
     bindir = _postgres_bindir()
     if bindir is None:
-        pytest.skip("PostgreSQL server binaries (initdb, postgres) not found: install Debian's `postgresql` "
-                    "package (`apt-get install postgresql`; .ci/setup does, best effort)")
+        pytest.skip(
+            "PostgreSQL server binaries (initdb, postgres) not found: install Debian's `postgresql` "
+            "package (`apt-get install postgresql`; .ci/setup does, best effort)"
+        )
     run_as = {}
     if os.geteuid() == 0:  # initdb and postgres refuse to run as root
         try:
@@ -128,15 +192,37 @@ def postgres_url():
         if run_as:
             os.chown(root, run_as["user"], run_as["group"])
         data = os.path.join(root, "data")
-        init = subprocess.run([os.path.join(bindir, "initdb"), "-D", data, "-A", "trust", "-U", "postgres",
-                               "-E", "UTF8", "--no-sync"], cwd=root, capture_output=True, text=True, **run_as)
+        init = subprocess.run(
+            [os.path.join(bindir, "initdb"), "-D", data, "-A", "trust", "-U", "postgres", "-E", "UTF8", "--no-sync"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            **run_as,
+        )
         assert init.returncode == 0, init.stdout + init.stderr
         port = _free_port()
         log = open(os.path.join(root, "server.log"), "w")
-        proc = subprocess.Popen([os.path.join(bindir, "postgres"), "-D", data, "-p", str(port), "-k", root,
-                                 "-c", "listen_addresses=127.0.0.1", "-c", "fsync=off",
-                                 "-c", "full_page_writes=off"], cwd=root, stdout=log, stderr=subprocess.STDOUT,
-                                **run_as)
+        proc = subprocess.Popen(
+            [
+                os.path.join(bindir, "postgres"),
+                "-D",
+                data,
+                "-p",
+                str(port),
+                "-k",
+                root,
+                "-c",
+                "listen_addresses=127.0.0.1",
+                "-c",
+                "fsync=off",
+                "-c",
+                "full_page_writes=off",
+            ],
+            cwd=root,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            **run_as,
+        )
         log.close()
         deadline = time.monotonic() + 60
         while True:
@@ -167,9 +253,22 @@ def test_postgresql_two_workers(tmp_path, postgres_url):
     study = optuna.load_study(storage=postgres_url, study_name=study_name)
     trials = _complete(study)
     assert len(trials) == 2 and {t.number for t in trials} == {0, 1}
-    assert {tuple(sorted(t.params)) for t in trials} == {tuple(sorted(
-        ["learning_rate", "batch_size", "gradient_steps", "target_update_interval", "exploration_fraction",
-         "exploration_initial_eps", "exploration_final_eps", "optimizer"]))}
+    assert {tuple(sorted(t.params)) for t in trials} == {
+        tuple(
+            sorted(
+                [
+                    "learning_rate",
+                    "batch_size",
+                    "gradient_steps",
+                    "target_update_interval",
+                    "exploration_fraction",
+                    "exploration_initial_eps",
+                    "exploration_final_eps",
+                    "optimizer",
+                ]
+            )
+        )
+    }
     # different --seed per worker: different random start-up samples
     assert trials[0].params != trials[1].params
     assert not glob.glob(str(tmp_path / "logs" / "optuna.db"))  # the URL given, no SQLite default

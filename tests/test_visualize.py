@@ -17,8 +17,16 @@ from sb3_crowd import DVL
 from sb3_crowd.baselines import ORCAPolicy
 from sb3_crowd.cli import main
 from sb3_crowd.vec_env import make_crowd_vec_env
-from sb3_crowd.visualize import (animation_frames, load_training_log, plot_value_map, policy_attention, q_values,
-                                 run_episode, save_animation, save_value_map)
+from sb3_crowd.visualize import (
+    animation_frames,
+    load_training_log,
+    plot_value_map,
+    policy_attention,
+    q_values,
+    run_episode,
+    save_animation,
+    save_value_map,
+)
 
 ENV_ID = "CrowdNav/CircleCrossing-v0"
 
@@ -26,8 +34,9 @@ ENV_ID = "CrowdNav/CircleCrossing-v0"
 @pytest.fixture(scope="module")
 def model_path(tmp_path_factory):
     th.set_num_threads(1)
-    model = DVL("SARLPolicy", make_crowd_vec_env(ENV_ID, n_envs=4, seed=0), il_episodes=20, il_epochs=2,
-                seed=0, device="cpu")
+    model = DVL(
+        "SARLPolicy", make_crowd_vec_env(ENV_ID, n_envs=4, seed=0), il_episodes=20, il_epochs=2, seed=0, device="cpu"
+    )
     model.learn(100)
     path = tmp_path_factory.mktemp("model") / "tiny.zip"
     model.save(path)
@@ -164,13 +173,14 @@ def test_render_mp4_reads_back(trace, tmp_path):
     assert len(frames) >= len(trace)  # + one second held on the last frame
 
 
-@pytest.mark.parametrize("missing, named", [(("imageio_ffmpeg",), "imageio-ffmpeg"),
-                                            (("imageio", "imageio.v2"), "imageio")])
+@pytest.mark.parametrize(
+    "missing, named", [(("imageio_ffmpeg",), "imageio-ffmpeg"), (("imageio", "imageio.v2"), "imageio")]
+)
 def test_mp4_without_the_video_extra_names_it(missing, named, tmp_path, capsys, monkeypatch):
     for name in missing:
         monkeypatch.setitem(sys.modules, name, None)  # `import name` now raises ImportError
     out = tmp_path / "ep.mp4"
-    code, _, err = _run(capsys, "render", "--policy", "orca", "--case", "0", "--out", str(out))
+    code, _, err = _run(capsys, "render", "--model", "orca", "--case", "0", "--out", str(out))
     assert code == 2
     assert 'pip install "sb3-crowd[video]"' in err and f"needs {named} " in err
     assert not out.exists()
@@ -184,31 +194,36 @@ def test_render_value_map_and_compare(model_path, tmp_path, capsys):
     assert code == 0, err
     assert mpimg.imread(vm).shape[1] > mpimg.imread(vm).shape[0]  # scene + polar map side by side
     cmp = tmp_path / "cmp.png"
-    code, stdout, err = _run(capsys, "render", "--compare", "orca", f"SARL={model_path}", "--case", "0",
-                             "--out", str(cmp))
+    code, stdout, err = _run(
+        capsys, "render", "--compare", "orca", f"SARL={model_path}", "--case", "0", "--out", str(cmp)
+    )
     assert code == 0, err
     assert "ORCA:" in stdout and "SARL:" in stdout
     img = mpimg.imread(cmp)
     assert img.shape[1] > 1.5 * img.shape[0]  # two panels in a row
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--policy", "orca", "--case", "5000"], "unknown case 5000"),
-    (["--policy", "orca", "--case", "-1"], "unknown case -1"),
-    (["--policy", "orca", "--out-ext", ".avi"], ".png, .gif, .mp4"),
-    (["--model", "no/such/model.zip"], "no model file"),
-    (["--model", "not-a-shipped-model"], "no model file"),
-    (["--policy", "orca", "--value-map", "2"], "--value-map needs --model"),
-    (["--policy", "orca", "--env", "CrowdNav/Nope-v0"], "unknown env id"),
-    (["--policy", "dwa"], "unknown --policy"),
-    (["--compare", "orca", "orca", "--out-ext", ".gif"], "comparison must end with .png"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--model", "orca", "--case", "5000"], "unknown case 5000"),
+        (["--model", "orca", "--case", "-1"], "unknown case -1"),
+        (["--model", "orca", "--out-ext", ".avi"], ".png, .gif, .mp4"),
+        (["--model", "no/such/model.zip"], "no model file"),
+        (["--model", "not-a-shipped-model"], "no model file"),
+        (["--model", "orca", "--value-map", "2"], "--value-map needs --model"),
+        (["--model", "orca", "--env", "CrowdNav/Nope-v0"], "unknown env id"),
+        (["--model", "dwa"], "no model file 'dwa'"),
+        (["--policy", "dwa"], "unknown --policy"),
+        (["--compare", "orca", "orca", "--out-ext", ".gif"], "comparison must end with .png"),
+    ],
+)
 def test_render_bad_input(argv, message, tmp_path, capsys):
     ext = ".png"
     if "--out-ext" in argv:
         i = argv.index("--out-ext")
         ext = argv[i + 1]
-        argv = argv[:i] + argv[i + 2:]
+        argv = argv[:i] + argv[i + 2 :]
     out = tmp_path / f"x{ext}"
     code, _, err = _run(capsys, "render", *argv, "--out", str(out))
     assert code == 2
@@ -230,7 +245,7 @@ def test_render_needs_a_policy(capsys, tmp_path):
 _HEADLESS = """
 import sys
 from sb3_crowd.cli import main
-rc = main(["render", "--policy", "orca", "--case", "0", "--out", sys.argv[1]])
+rc = main(["render", "--model", "orca", "--case", "0", "--out", sys.argv[1]])
 assert rc == 0, rc
 assert "matplotlib.pyplot" not in sys.modules  # bare Agg figures only: no window, no plt.show()
 print("OK")
@@ -241,16 +256,27 @@ def test_render_headless_in_a_fresh_process(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MPLBACKEND")}
     env["OMP_NUM_THREADS"] = "1"
     out = tmp_path / "orca.gif"
-    proc = subprocess.run([sys.executable, "-c", _HEADLESS, str(out)], capture_output=True, text=True, env=env,
-                          timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", _HEADLESS, str(out)], capture_output=True, text=True, env=env, timeout=120
+    )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().endswith("OK") and out.stat().st_size > 1000
 
 
 # -- training curves --------------------------------------------------------------------------------
-POINTS = [dict(success_rate=0.5 + 0.1 * i, collision_rate=0.4 - 0.1 * i, timeout_rate=0.1,
-               nav_time=None if i == 0 else 12.0 - i, reward=0.1 + 0.05 * i, timesteps=1000 * i,
-               wall_clock=30.0 * (i + 1), episodes=10 * i) for i in range(4)]
+POINTS = [
+    dict(
+        success_rate=0.5 + 0.1 * i,
+        collision_rate=0.4 - 0.1 * i,
+        timeout_rate=0.1,
+        nav_time=None if i == 0 else 12.0 - i,
+        reward=0.1 + 0.05 * i,
+        timesteps=1000 * i,
+        wall_clock=30.0 * (i + 1),
+        episodes=10 * i,
+    )
+    for i in range(4)
+]
 
 
 def _jsonl_run(root):
@@ -263,14 +289,22 @@ def _jsonl_run(root):
 
 def _csv_run(root):
     (root / "logs").mkdir(parents=True)
-    cols = ["time/total_timesteps", "train/loss", "val/success_rate", "val/collision_rate", "val/nav_time",
-            "val/reward", "val/wall_clock"]
+    cols = [
+        "time/total_timesteps",
+        "train/loss",
+        "val/success_rate",
+        "val/collision_rate",
+        "val/nav_time",
+        "val/reward",
+        "val/wall_clock",
+    ]
     lines = [",".join(cols)]
     for p in POINTS:
         lines.append(f"{p['timesteps'] + 50},0.1,,,,,")  # a training row without validation
         nav = "" if p["nav_time"] is None else p["nav_time"]
-        lines.append(f"{p['timesteps']},0.1,{p['success_rate']},{p['collision_rate']},{nav},{p['reward']},"
-                     f"{p['wall_clock']}")
+        lines.append(
+            f"{p['timesteps']},0.1,{p['success_rate']},{p['collision_rate']},{nav},{p['reward']},{p['wall_clock']}"
+        )
     (root / "logs" / "progress.csv").write_text("\n".join(lines) + "\n")
     return root
 
@@ -289,8 +323,9 @@ def _tb_run(root):
     return root
 
 
-@pytest.mark.parametrize("make, source", [(_jsonl_run, "validation.jsonl"), (_csv_run, "progress.csv"),
-                                          (_tb_run, "logs")])
+@pytest.mark.parametrize(
+    "make, source", [(_jsonl_run, "validation.jsonl"), (_csv_run, "progress.csv"), (_tb_run, "logs")]
+)
 def test_training_curves_from_each_log_format(make, source, tmp_path, capsys):
     import matplotlib.image as mpimg
 

@@ -27,13 +27,19 @@ CFG = CrowdNavConfig()
 GOAL = (0.0, 4.0)
 
 
-def reward_of(config=CFG, t=0.0, robot_pos=(0.0, 0.0), robot_vel=(0.0, 0.0), humans=(), goal=GOAL,
-              robot_radius=0.3):
+def reward_of(config=CFG, t=0.0, robot_pos=(0.0, 0.0), robot_vel=(0.0, 0.0), humans=(), goal=GOAL, robot_radius=0.3):
     """step_reward on one hand-built scene; humans: list of (px, py, vx, vy, radius)."""
     h = np.array(humans, dtype=np.float64).reshape(-1, 5)
     r, e, d = step_reward(
-        config, np.array(t), np.array(robot_pos, float), np.array(robot_vel, float),
-        np.array(goal, float), np.array(robot_radius, float), h[:, 0:2], h[:, 2:4], h[:, 4],
+        config,
+        np.array(t),
+        np.array(robot_pos, float),
+        np.array(robot_vel, float),
+        np.array(goal, float),
+        np.array(robot_radius, float),
+        h[:, 0:2],
+        h[:, 2:4],
+        h[:, 4],
         np.ones(len(h), dtype=bool),
     )
     return float(r), EVENT_NAMES[int(e)], float(d)
@@ -133,8 +139,18 @@ def test_nothing_happens_reward_zero():
 
 def test_padded_humans_are_ignored():
     h = np.array([[0.0, 0.0], [3.0, 0.0]])
-    r, e, d = step_reward(CFG, np.array(0.0), np.zeros(2), np.zeros(2), np.array(GOAL), np.array(0.3),
-                          h, np.zeros((2, 2)), np.full(2, 0.3), np.array([False, True]))
+    r, e, d = step_reward(
+        CFG,
+        np.array(0.0),
+        np.zeros(2),
+        np.zeros(2),
+        np.array(GOAL),
+        np.array(0.3),
+        h,
+        np.zeros((2, 2)),
+        np.full(2, 0.3),
+        np.array([False, True]),
+    )
     assert EVENT_NAMES[int(e)] == "none" and float(d) == pytest.approx(2.4)
 
 
@@ -166,8 +182,9 @@ def test_segment_min_distance():
 def _one_human_world(collision_check: str) -> CrowdWorld:
     c = CrowdNavConfig(human_num=1, collision_check=collision_check)
     w = CrowdWorld(c, 1)
-    spec = HumanSpec(position=np.array([[1.0, 0.0]]), goal=np.array([[-3.0, 0.0]]),
-                     radius=np.array([0.3]), v_pref=np.array([1.0]))
+    spec = HumanSpec(
+        position=np.array([[1.0, 0.0]]), goal=np.array([[-3.0, 0.0]]), radius=np.array([0.3]), v_pref=np.array([1.0])
+    )
     w.reset_worlds([0], [spec])
     w.robot_pos[0] = (0.0, 0.0)
     w.robot_goal[0] = (0.0, 4.0)
@@ -394,8 +411,7 @@ def test_env_discomfort_rewards_follow_the_formula():
 def _reference_human_velocities(world, w=0):
     """Each human's ORCA velocity as the authors' code computes it: its own RVO simulation with
     itself and every agent it sees, every radius r + 0.01 + safety_space, max speed its v_pref."""
-    from crowd_sim.orca import orca_velocities
-    from crowd_sim.world import preferred_velocities
+    from crowd_sim.humans.orca import orca_velocities, preferred_velocities
 
     c = world.config
     s = c.human_safety_space
@@ -417,9 +433,18 @@ def _reference_human_velocities(world, w=0):
         speeds[0] = world.human_v_pref[w, i]
         sees = np.zeros((n, n), dtype=bool)
         sees[0, 1:] = True
-        v = orca_velocities(np.array(pos), np.array(vel), pref, np.array(rad) + 0.01 + s, speeds,
-                            time_horizon=c.orca_time_horizon, dt=c.time_step,
-                            neighbor_dist=c.orca_neighbor_dist, max_neighbors=c.orca_max_neighbors, sees=sees)
+        v = orca_velocities(
+            np.array(pos),
+            np.array(vel),
+            pref,
+            np.array(rad) + 0.01 + s,
+            speeds,
+            time_horizon=c.orca_time_horizon,
+            dt=c.time_step,
+            neighbor_dist=c.orca_neighbor_dist,
+            max_neighbors=c.orca_max_neighbors,
+            sees=sees,
+        )
         out[row] = v[0]
     return out
 
@@ -438,8 +463,12 @@ def _safety_scene():
     c = CrowdNavConfig(human_num=2, robot_visible=True, human_safety_space=0.2)
     w = CrowdWorld(c, 1)
     # human 0 walks straight at the robot (0, -4); human 1 is far from everyone
-    spec = HumanSpec(position=np.array([[0.3, -2.0], [3.0, 2.0]]), goal=np.array([[0.3, -8.0], [-3.0, 2.0]]),
-                     radius=np.array([0.3, 0.3]), v_pref=np.array([1.0, 1.0]))
+    spec = HumanSpec(
+        position=np.array([[0.3, -2.0], [3.0, 2.0]]),
+        goal=np.array([[0.3, -8.0], [-3.0, 2.0]]),
+        radius=np.array([0.3, 0.3]),
+        v_pref=np.array([1.0, 1.0]),
+    )
     w.reset_worlds([0], [spec])
     return w
 
@@ -447,3 +476,38 @@ def _safety_scene():
 def test_human_safety_space_enlarges_the_robot_too():
     w = _safety_scene()
     np.testing.assert_allclose(w.human_next_vel[0], _reference_human_velocities(w), atol=1e-12)
+
+
+# -- the observation is built from the named layouts of crowd_sim.fields --------------------------
+def test_observation_columns_follow_the_field_layouts():
+    from crowd_sim import world as world_mod
+    from crowd_sim.fields import HUMAN, ROBOT
+
+    assert world_mod.ROBOT_FIELDS == ROBOT.fields and world_mod.HUMAN_FIELDS == HUMAN.fields
+    c = CrowdNavConfig(human_num=3, max_humans=4, randomize_attributes=True)
+    w = CrowdWorld(c, 2)
+    w.reset_worlds([0, 1], [sample_humans(reference_rng("test", k), c) for k in range(2)])
+    w.step(np.array([[0.2, 0.5], [-0.1, 0.3]]), np.array([0.1, 0.2]))
+    obs = w.observation(dtype=np.float64)
+    assert obs["robot"].shape == (2, len(ROBOT)) and obs["humans"].shape == (2, 4, len(HUMAN))
+    for name in ("pos", "vel", "goal", "radius", "v_pref", "theta"):
+        np.testing.assert_array_equal(obs["robot"][:, getattr(ROBOT, name)], getattr(w, "robot_" + name))
+    m = w.human_mask
+    for name in ("pos", "vel", "radius"):
+        np.testing.assert_array_equal(obs["humans"][..., getattr(HUMAN, name)][m], getattr(w, "human_" + name)[m])
+    np.testing.assert_array_equal(obs["humans"][~m], 0.0)
+    next_pos = w.human_pos + w.human_next_vel * c.time_step
+    np.testing.assert_array_equal(obs["humans_next"][..., HUMAN.pos][m], next_pos[m])
+    np.testing.assert_array_equal(obs["humans_next"][..., HUMAN.vel][m], w.human_next_vel[m])
+
+
+def test_pack_needs_every_field_once():
+    from crowd_sim.fields import HUMAN
+    from crowd_sim.world import pack
+
+    out = pack(HUMAN, pos=np.ones((3, 2)), vel=np.zeros((3, 2)), radius=np.full(3, 0.3))
+    np.testing.assert_array_equal(out, [[1, 1, 0, 0, 0.3]] * 3)
+    with pytest.raises(ValueError, match=r"missing \['radius'\]"):
+        pack(HUMAN, pos=np.ones((3, 2)), vel=np.zeros((3, 2)))
+    with pytest.raises(ValueError, match=r"given twice \['px'\]"):
+        pack(HUMAN, pos=np.ones((3, 2)), px=np.ones(3), vel=np.zeros((3, 2)), radius=np.full(3, 0.3))

@@ -11,7 +11,11 @@ pytest.importorskip("rl_zoo3")
 
 import crowd_sim  # noqa: E402
 from sb3_crowd import zoo  # noqa: E402
-from sb3_crowd.training import METHODS, apply_method, load_hyperparameters  # noqa: E402
+from sb3_crowd.hyperparams import apply_method  # noqa: E402
+from sb3_crowd.hyperparams import load_entry as load_hyperparameters
+from sb3_crowd.methods import methods as _methods  # noqa: E402
+
+METHODS = {name: m.changes for name, m in _methods().items()}
 
 ENV_ID = "CrowdNav/CircleCrossing-v0"
 ENV_IDS = sorted(crowd_sim.ENV_IDS)
@@ -81,7 +85,7 @@ def test_default_config_and_argv():
     assert argv[argv.index("--gym-packages") + 1] == "crowd_sim"
     assert argv[argv.index("-conf") + 1] == zoo.default_config("dvl")
     argv = zoo.build_argv("train", ["--algo", "ppo", "-conf", "my.yml", "--gym-packages", "foo"])
-    assert argv.count("-conf") == 1 and argv[argv.index("--gym-packages") + 1: ][:2] == ["crowd_sim", "foo"]
+    assert argv.count("-conf") == 1 and argv[argv.index("--gym-packages") + 1 :][:2] == ["crowd_sim", "foo"]
     assert "-conf" not in zoo.build_argv("enjoy", ["--algo", "dvl"])
     assert "--storage" not in zoo.build_argv("train", ["--algo", "dvl", "--env", ENV_ID])
 
@@ -92,14 +96,31 @@ def test_method_argv():
     assert zoo.build_argv("train", ["--algo", "dvl", "--method=sarl"])[-1] == zoo.default_config("dvl")
     # an explicit -conf: the method's changes go into (the last) --hyperparams, the user's keys win
     paper = zoo.default_config("dvl_paper")
-    argv = zoo.build_argv("train", ["--algo", "dvl", "--env", ENV_ID, "-conf", paper, "--method", "cadrl",
-                                    "--hyperparams", "il_episodes:10", "-n", "5"])
+    argv = zoo.build_argv(
+        "train",
+        [
+            "--algo",
+            "dvl",
+            "--env",
+            ENV_ID,
+            "-conf",
+            paper,
+            "--method",
+            "cadrl",
+            "--hyperparams",
+            "il_episodes:10",
+            "-n",
+            "5",
+        ],
+    )
     i = argv.index("--hyperparams")
-    assert argv[i + 1:i + 4] == ["policy:'CADRLPolicy'", f"env_kwargs:{CADRL_ENV!r}", "il_episodes:10"]
+    assert argv[i + 1 : i + 4] == ["policy:'CADRLPolicy'", f"env_kwargs:{CADRL_ENV!r}", "il_episodes:10"]
     assert argv[i + 4] == "-n" and argv.count("--hyperparams") == 1 and argv.count("-conf") == 1
-    argv = zoo.build_argv("train", ["--algo", "dvl", "-conf", paper, "--method", "cadrl", "--env", ENV_ID,
-                                    "--hyperparams=policy:'LSTMRLPolicy'"])
-    assert argv[argv.index("--hyperparams") + 1:] [:2] == [f"env_kwargs:{CADRL_ENV!r}", "policy:'LSTMRLPolicy'"]
+    argv = zoo.build_argv(
+        "train",
+        ["--algo", "dvl", "-conf", paper, "--method", "cadrl", "--env", ENV_ID, "--hyperparams=policy:'LSTMRLPolicy'"],
+    )
+    assert argv[argv.index("--hyperparams") + 1 :][:2] == [f"env_kwargs:{CADRL_ENV!r}", "policy:'LSTMRLPolicy'"]
     for bad in (["--algo", "ppo", "--method", "cadrl"], ["--algo", "dvl", "--method", "orca"]):
         with pytest.raises(ValueError, match="--method"):
             zoo.build_argv("train", bad)
@@ -109,16 +130,31 @@ def test_method_argv():
 
 
 def test_optimize_defaults_to_sqlite(tmp_path):
-    argv = zoo.build_argv("train", ["--algo", "dvl", "--method", "cadrl", "--env", ENV_ID, "-f", str(tmp_path),
-                                    "--optimize"])
+    argv = zoo.build_argv(
+        "train", ["--algo", "dvl", "--method", "cadrl", "--env", ENV_ID, "-f", str(tmp_path), "--optimize"]
+    )
     assert argv[argv.index("--storage") + 1] == f"sqlite:///{tmp_path}/optuna.db"
     assert argv[argv.index("--study-name") + 1] == "dvl_cadrl-CrowdNav-CircleCrossing-v0"
-    argv = zoo.build_argv("train", ["--algo", "dvl", "--env", ENV_ID, "-conf", zoo.default_config("dvl_paper"),
-                                    "--method", "lstm_rl", "--trial-id", "3"])
+    argv = zoo.build_argv(
+        "train",
+        [
+            "--algo",
+            "dvl",
+            "--env",
+            ENV_ID,
+            "-conf",
+            zoo.default_config("dvl_paper"),
+            "--method",
+            "lstm_rl",
+            "--trial-id",
+            "3",
+        ],
+    )
     assert argv[argv.index("--storage") + 1] == f"sqlite:///{os.path.abspath('logs')}/optuna.db"
     assert argv[argv.index("--study-name") + 1] == "dvl_paper-lstm_rl-CrowdNav-CircleCrossing-v0"
-    argv = zoo.build_argv("train", ["--algo", "ppo", "--env", ENV_ID, "-optimize", "--storage", "x.log",
-                                    "--study-name", "s"])
+    argv = zoo.build_argv(
+        "train", ["--algo", "ppo", "--env", ENV_ID, "-optimize", "--storage", "x.log", "--study-name", "s"]
+    )
     assert argv.count("--storage") == 1 and argv.count("--study-name") == 1
     argv = zoo.build_argv("train", ["--algo", "dvl", "--env", ENV_ID, "--optimize", "--storage=postgresql://u@h/db"])
     if zoo._only_psycopg2():  # SQLAlchemy >= 2.1 would use psycopg 3 for a bare postgresql://
@@ -136,16 +172,16 @@ def test_method_configs_are_generated_from_dvl_yml():
             table = yaml.safe_load(f)
         assert table == {env_id: apply_method(entry, method) for env_id, entry in base.items()}
         for env_id in table:  # what sb3-crowd train --policy reads is the same entry
-            assert load_hyperparameters("dvl", env_id, policy=method) == table[env_id]
+            assert load_hyperparameters("dvl", env_id, method=method) == table[env_id]
             assert table[env_id]["policy"] == METHODS[method]["policy"]
     with open(zoo.default_config("dvl", "cadrl")) as f:
         assert all(e["env_kwargs"] == CADRL_ENV for e in yaml.safe_load(f).values())
-    paper = load_hyperparameters("dvl", ENV_ID, "paper", policy="cadrl")
+    paper = load_hyperparameters("dvl", ENV_ID, "paper", method="cadrl")
     assert paper["env_kwargs"] == CADRL_ENV and paper["optimizer"] == "sgd" and paper["policy"] == "CADRLPolicy"
 
 
 def test_entries_cover_the_registered_env_ids():
-    for (name, method), path in _entry_files().items():
+    for (name, _method), path in _entry_files().items():
         with open(path) as f:
             table = yaml.safe_load(f)
         if name == "dvl_paper":  # the paper's settings only (Tables I and II)
@@ -168,8 +204,17 @@ def test_every_entry_builds_in_rl_zoo3(tmp_path, capsys):
         if name == "dvl_paper" and "env_kwargs" in METHODS[method]:
             extra["env_kwargs"] = METHODS[method]["env_kwargs"]
         for env_id in env_ids:
-            manager = ExperimentManager(argparse.Namespace(), algo, env_id, str(tmp_path), config=path, verbose=0,
-                                        hyperparams={"n_envs": 1, **extra}, seed=0, device="cpu")
+            manager = ExperimentManager(
+                argparse.Namespace(),
+                algo,
+                env_id,
+                str(tmp_path),
+                config=path,
+                verbose=0,
+                hyperparams={"n_envs": 1, **extra},
+                seed=0,
+                device="cpu",
+            )
             model, _ = manager.setup_experiment()
             env = model.get_env()
             action, _ = model.predict(env.reset(), deterministic=True)
@@ -195,8 +240,28 @@ def test_train_then_enjoy(name, method, env_id, tmp_path, capsys):
     else:
         select = ["--method", method]
     logdir, env_dir = str(tmp_path), env_id.replace("/", "-")  # rl-zoo3's folder name of the env id
-    rc = zoo.run("train", ["--algo", algo, "--env", env_id, "-n", str(n), "-f", logdir, "--seed", "0",
-                           "--num-threads", "1", "--eval-freq", "-1", *select, "--hyperparams", *hyperparams])
+    rc = zoo.run(
+        "train",
+        [
+            "--algo",
+            algo,
+            "--env",
+            env_id,
+            "-n",
+            str(n),
+            "-f",
+            logdir,
+            "--seed",
+            "0",
+            "--num-threads",
+            "1",
+            "--eval-freq",
+            "-1",
+            *select,
+            "--hyperparams",
+            *hyperparams,
+        ],
+    )
     assert rc == 0
     run_dir = os.path.join(logdir, algo, f"{env_dir}_1")
     model_path = os.path.join(run_dir, f"{env_dir}.zip")
@@ -223,8 +288,25 @@ def test_train_then_enjoy(name, method, env_id, tmp_path, capsys):
     capsys.readouterr()
     # rl-zoo3's enjoy replays the training env_kwargs; CADRL is then watched among five humans
     five = ["--env-kwargs", "human_num:5"] if method == "cadrl" else []
-    rc = zoo.run("enjoy", ["--algo", algo, "--env", env_id, "-f", logdir, "-n", "120", "--no-render",
-                           "--num-threads", "1", "--seed", "0", *five])
+    rc = zoo.run(
+        "enjoy",
+        [
+            "--algo",
+            algo,
+            "--env",
+            env_id,
+            "-f",
+            logdir,
+            "-n",
+            "120",
+            "--no-render",
+            "--num-threads",
+            "1",
+            "--seed",
+            "0",
+            *five,
+        ],
+    )
     assert rc == 0
     out = capsys.readouterr().out
     assert "Episode Length" in out  # at least one episode finished (timeouts at 97 steps)

@@ -1,6 +1,7 @@
-# Deep V-learning, the PAPER's recipe (SPEC.md "Deep V-learning"), rl-zoo3 format.
+# Deep V-learning, the PAPER's recipe (docs/settings.md "Deep V-learning"), rl-zoo3 format.
 # 3,000 ORCA demonstrations, 50 imitation epochs at lr 0.01, SGD with momentum 0.9 (the authors'
-# code), 10,000 RL episodes (~ 2.6M env steps with one world; here in env steps), batch 100,
+# code), 10,000 RL episodes (about 5e5 env steps at ~50 steps an episode; counted here in env
+# steps), batch 100,
 # target network updated every 50 episodes (~ 2,500 steps), replay 100,000,
 # epsilon 0.5 -> 0.1 over the first 40% of training. Expect hours on a CPU.
 CrowdNav/CircleCrossing-v0: &paper

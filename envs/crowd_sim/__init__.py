@@ -1,4 +1,4 @@
-"""crowd_sim: a batched crowd simulator (ORCA humans) with gymnasium environments.
+"""crowd_sim: a batched crowd simulator with gymnasium environments (ORCA humans by default).
 
 Importing the package registers the ``CrowdNav/...`` ids with gymnasium::
 
@@ -12,20 +12,28 @@ from crowd_sim.config import CrowdNavConfig
 from crowd_sim.orca import orca_velocities
 
 __all__ = ["CrowdNavConfig", "orca_velocities", "register_envs", "ENV_IDS"]
-__version__ = "0.1.0"
+#: Which distribution this ``crowd_sim`` is: the authors' CrowdNav and its forks install an
+#: unrelated package of the same name (docs/environments.md, "The crowd_sim name").
+DISTRIBUTION = "sb3-crowd"
+try:  # the version is defined once, in pyproject.toml
+    from importlib.metadata import PackageNotFoundError, version
 
-#: Registered ids and their default kwargs (every other config field keeps SPEC.md's default).
+    __version__ = version("sb3-crowd")
+except PackageNotFoundError:  # running from a source tree that was not installed
+    __version__ = "0+unknown"
+
+#: Registered ids and their default kwargs (every other config field keeps its default, docs/settings.md).
 ENV_IDS = {
     # Paper Table I: the robot is invisible to the humans, no discomfort penalty.
-    "CrowdNav/CircleCrossing-v0": dict(scenario="circle_crossing", robot_visible=False,
-                                       discomfort_penalty_factor=0.0),
+    "CrowdNav/CircleCrossing-v0": dict(scenario="circle_crossing", robot_visible=False, discomfort_penalty_factor=0.0),
     # Paper Table II: the humans see and avoid the robot; discomfort penalty on.
-    "CrowdNav/CircleCrossingVisible-v0": dict(scenario="circle_crossing", robot_visible=True,
-                                              discomfort_penalty_factor=0.5),
-    "CrowdNav/SquareCrossing-v0": dict(scenario="square_crossing", robot_visible=False,
-                                       discomfort_penalty_factor=0.0),
-    "CrowdNav/SquareCrossingVisible-v0": dict(scenario="square_crossing", robot_visible=True,
-                                              discomfort_penalty_factor=0.5),
+    "CrowdNav/CircleCrossingVisible-v0": dict(
+        scenario="circle_crossing", robot_visible=True, discomfort_penalty_factor=0.5
+    ),
+    "CrowdNav/SquareCrossing-v0": dict(scenario="square_crossing", robot_visible=False, discomfort_penalty_factor=0.0),
+    "CrowdNav/SquareCrossingVisible-v0": dict(
+        scenario="square_crossing", robot_visible=True, discomfort_penalty_factor=0.5
+    ),
     # The reference code's training mix (static and crossing crowds of 0-5 humans).
     "CrowdNav/Mixed-v0": dict(scenario="mixed", robot_visible=False, discomfort_penalty_factor=0.0),
 }

@@ -1,4 +1,4 @@
-"""One validated configuration for the crowd world: every default of SPEC.md lives here.
+"""One validated configuration for the crowd world: every default (docs/settings.md) lives here.
 
 `CrowdNavConfig`'s fields are the keyword arguments of every environment
 (``gymnasium.make("CrowdNav/CircleCrossing-v0", human_num=10)``), so this dataclass is the single
@@ -13,6 +13,8 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any, Optional
 
+from crowd_sim.humans import DEFAULT_HUMAN_MODEL, available_human_models
+
 SCENARIOS = ("circle_crossing", "square_crossing", "mixed")
 KINEMATICS = ("holonomic", "unicycle")
 ACTION_TYPES = ("discrete", "velocity")
@@ -20,7 +22,7 @@ LOOKAHEADS = ("true", "linear")
 COLLISION_CHECKS = ("reference", "exact")
 SPLITS = ("train", "val", "test")
 
-#: Seed offset of each split of the reference cases (SPEC.md): case k of split s uses
+#: Seed offset of each split of the reference cases (docs/settings.md): case k of split s uses
 #: ``numpy.random.RandomState(SPLIT_SEED_OFFSET[s] + k)``.
 SPLIT_SEED_OFFSET = {"val": 0, "test": 1000, "train": 2000}
 #: Number of cases of each split that the reference code offers (val and test: 1000 seeds each
@@ -30,7 +32,7 @@ SPLIT_SIZE = {"val": 1000, "test": 1000, "train": 2**32 - 1 - 2000}
 
 @dataclass(frozen=True)
 class CrowdNavConfig:
-    """Settings of a crowd-navigation world (defaults: SPEC.md, i.e. the authors' code).
+    """Settings of a crowd-navigation world (defaults: docs/settings.md, i.e. the authors' code).
 
     World
         scenario: ``"circle_crossing"``, ``"square_crossing"`` or ``"mixed"`` (the reference
@@ -57,9 +59,13 @@ class CrowdNavConfig:
         discomfort_penalty_factor (0.5; the invisible-setting ids set it to 0 as Table I does).
         collision_check: ``"reference"`` (relative motion uses the humans' velocities from before
             the step, as the authors' code does) or ``"exact"`` (their applied velocities).
-    ORCA (humans)
+    Humans
+        human_model: the model that moves the humans, a name registered in
+            :mod:`crowd_sim.humans` (``"orca"``, the default: RVO2's ORCA, as in the paper; add
+            models with ``crowd_sim.humans.register_human_model``). See docs/settings.md.
         orca_neighbor_dist (10 m), orca_max_neighbors (10), orca_time_horizon (5 s),
-        orca_radius_margin (0.01 m added to every radius), human_safety_space (0 m).
+        orca_radius_margin (0.01 m added to every radius), human_safety_space (0 m): the ORCA
+            model's settings (the margin is also the ORCA robot baseline's).
     Episodes
         case_split: when set (``"train"``, ``"val"``, ``"test"``), a ``reset()`` without options
             draws the next reference case of that split (as the authors' code does) instead of
@@ -94,6 +100,7 @@ class CrowdNavConfig:
     orca_time_horizon: float = 5.0
     orca_radius_margin: float = 0.01
     human_safety_space: float = 0.0
+    human_model: str = DEFAULT_HUMAN_MODEL
     case_split: Optional[str] = None
 
     def __post_init__(self) -> None:
@@ -135,23 +142,30 @@ class CrowdNavConfig:
         _choice("action_type", self.action_type, ACTION_TYPES)
         _choice("lookahead", self.lookahead, LOOKAHEADS)
         _choice("collision_check", self.collision_check, COLLISION_CHECKS)
+        _choice("human_model", self.human_model, available_human_models())
         if self.case_split is not None:
             _choice("case_split", self.case_split, SPLITS)
         if self.human_num < 0:
             raise ValueError(f"human_num must be >= 0, got {self.human_num}")
         if self.max_humans < max(self.human_num, 1):
-            raise ValueError(
-                f"max_humans ({self.max_humans}) must be >= human_num ({self.human_num}) and >= 1"
-            )
+            raise ValueError(f"max_humans ({self.max_humans}) must be >= human_num ({self.human_num}) and >= 1")
         if self.scenario == "mixed" and self.max_humans < 5:
             raise ValueError(f"scenario 'mixed' draws up to 5 humans: max_humans must be >= 5, got {self.max_humans}")
-        for name in ("time_step", "time_limit", "circle_radius", "square_width", "human_radius",
-                     "human_v_pref", "robot_radius", "robot_v_pref", "orca_neighbor_dist",
-                     "orca_time_horizon"):
+        for name in (
+            "time_step",
+            "time_limit",
+            "circle_radius",
+            "square_width",
+            "human_radius",
+            "human_v_pref",
+            "robot_radius",
+            "robot_v_pref",
+            "orca_neighbor_dist",
+            "orca_time_horizon",
+        ):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("discomfort_dist", "discomfort_penalty_factor", "orca_radius_margin",
-                     "human_safety_space"):
+        for name in ("discomfort_dist", "discomfort_penalty_factor", "orca_radius_margin", "human_safety_space"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.time_limit <= self.time_step:
@@ -183,9 +197,7 @@ class CrowdNavConfig:
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(kwargs) - names)
         if unknown:
-            raise TypeError(
-                f"unknown CrowdNav config field(s) {unknown}; valid fields: {sorted(names)}"
-            )
+            raise TypeError(f"unknown CrowdNav config field(s) {unknown}; valid fields: {sorted(names)}")
         return cls(**kwargs)
 
     def to_dict(self) -> dict:
@@ -193,14 +205,35 @@ class CrowdNavConfig:
 
 
 _FIELD_TYPES = {
-    "scenario": str, "human_num": int, "max_humans": int, "robot_visible": bool,
-    "randomize_attributes": bool, "kinematics": str, "action_type": str, "lookahead": str,
-    "time_step": float, "time_limit": float, "circle_radius": float, "square_width": float,
-    "human_radius": float, "human_v_pref": float, "robot_radius": float, "robot_v_pref": float,
-    "success_reward": float, "collision_penalty": float, "discomfort_dist": float,
-    "discomfort_penalty_factor": float, "collision_check": str, "speed_samples": int,
-    "rotation_samples": int, "orca_neighbor_dist": float, "orca_max_neighbors": int,
-    "orca_time_horizon": float, "orca_radius_margin": float, "human_safety_space": float,
+    "scenario": str,
+    "human_num": int,
+    "max_humans": int,
+    "robot_visible": bool,
+    "randomize_attributes": bool,
+    "kinematics": str,
+    "action_type": str,
+    "lookahead": str,
+    "time_step": float,
+    "time_limit": float,
+    "circle_radius": float,
+    "square_width": float,
+    "human_radius": float,
+    "human_v_pref": float,
+    "robot_radius": float,
+    "robot_v_pref": float,
+    "success_reward": float,
+    "collision_penalty": float,
+    "discomfort_dist": float,
+    "discomfort_penalty_factor": float,
+    "collision_check": str,
+    "speed_samples": int,
+    "rotation_samples": int,
+    "orca_neighbor_dist": float,
+    "orca_max_neighbors": int,
+    "orca_time_horizon": float,
+    "orca_radius_margin": float,
+    "human_safety_space": float,
+    "human_model": str,
     "case_split": str,
 }
 

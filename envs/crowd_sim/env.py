@@ -7,7 +7,7 @@ call (numpy, no subprocesses) and is every registered id's ``vector_entry_point`
 
 from __future__ import annotations
 
-from typing import Any, Dict, Optional, Sequence, Tuple
+from typing import Any, Dict, Optional, Sequence, Tuple, Union
 
 import gymnasium as gym
 import numpy as np
@@ -16,8 +16,9 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from crowd_sim.config import SPLIT_SIZE, SPLITS, CrowdNavConfig
+from crowd_sim.fields import HUMAN, ROBOT
 from crowd_sim.scenarios import HumanSpec, reference_rng, sample_humans
-from crowd_sim.world import EVENT_NAMES, HUMAN_FIELDS, ROBOT_FIELDS, CrowdWorld
+from crowd_sim.world import EVENT_NAMES, CrowdWorld
 
 _BIG = np.float32(1e4)
 
@@ -25,24 +26,29 @@ _BIG = np.float32(1e4)
 def make_spaces(config: CrowdNavConfig) -> Tuple[spaces.Dict, spaces.Space]:
     """Observation and action spaces of one world under ``config``."""
     H = config.max_humans
-    obs = spaces.Dict({
-        "robot": spaces.Box(-_BIG, _BIG, (len(ROBOT_FIELDS),), np.float32),
-        "humans": spaces.Box(-_BIG, _BIG, (H, len(HUMAN_FIELDS)), np.float32),
-        "humans_mask": spaces.Box(0.0, 1.0, (H,), np.float32),
-        "humans_next": spaces.Box(-_BIG, _BIG, (H, len(HUMAN_FIELDS)), np.float32),
-    })
+    obs = spaces.Dict(
+        {
+            "robot": spaces.Box(-_BIG, _BIG, (len(ROBOT),), np.float32),
+            "humans": spaces.Box(-_BIG, _BIG, (H, len(HUMAN)), np.float32),
+            "humans_mask": spaces.Box(0.0, 1.0, (H,), np.float32),
+            "humans_next": spaces.Box(-_BIG, _BIG, (H, len(HUMAN)), np.float32),
+        }
+    )
     if config.action_type == "discrete":
         act: spaces.Space = spaces.Discrete(config.n_actions)
     elif config.kinematics == "holonomic":
         v = config.robot_v_pref
         act = spaces.Box(-v, v, (2,), np.float32)
     else:
-        act = spaces.Box(np.array([0.0, -np.pi / 4], np.float32),
-                         np.array([config.robot_v_pref, np.pi / 4], np.float32), dtype=np.float32)
+        act = spaces.Box(
+            np.array([0.0, -np.pi / 4], np.float32),
+            np.array([config.robot_v_pref, np.pi / 4], np.float32),
+            dtype=np.float32,
+        )
     return obs, act
 
 
-class _CaseSource:
+class CaseSource:
     """Draws the humans of new episodes: reference cases by split, or a generator's episodes.
 
     Split mode walks the cases ``start, start + stride, start + 2 stride, ...`` of each split
@@ -55,6 +61,11 @@ class _CaseSource:
         self.counter = {s: start for s in SPLITS}
 
     def draw(self, np_random: np.random.Generator, options: Optional[dict]) -> Tuple[HumanSpec, Dict[str, Any]]:
+        """The humans of the next episode and its case info (``{"split", "case"}``, or ``{}``).
+
+        ``options``: the reset options ``split`` and ``case``; without a split (here or in the
+        config's ``case_split``) the episode comes from ``np_random``.
+        """
         options = dict(options or {})
         unknown = set(options) - {"split", "case"}
         if unknown:
@@ -76,8 +87,9 @@ class _CaseSource:
         return spec, {"split": split, "case": int(case)}
 
 
-def _resolve_config(config: Optional[CrowdNavConfig], kwargs: Dict[str, Any], render_mode: Optional[str],
-                    render_modes: Sequence[str]) -> CrowdNavConfig:
+def resolve_config(
+    config: Optional[CrowdNavConfig], kwargs: Dict[str, Any], render_mode: Optional[str], render_modes: Sequence[str]
+) -> CrowdNavConfig:
     """The env's config from ``config=`` and/or field kwargs; validates ``render_mode`` too."""
     if render_mode is not None and render_mode not in render_modes:
         raise ValueError(f"render_mode must be one of {list(render_modes)}, got {render_mode!r}")
@@ -86,8 +98,12 @@ def _resolve_config(config: Optional[CrowdNavConfig], kwargs: Dict[str, Any], re
     return config.replace(**kwargs) if kwargs else config
 
 
-def _check_actions(config: CrowdNavConfig, action_space: spaces.Space, actions: np.ndarray, batched: bool) -> np.ndarray:
-    """Validate a (batch of) action(s): a clear error, never a silent clip."""
+def check_actions(config: CrowdNavConfig, action_space: spaces.Space, actions: np.ndarray, batched: bool) -> np.ndarray:
+    """Validate a (batch of) action(s): a clear error, never a silent clip.
+
+    Returns discrete actions as int indices ``[N]`` (``[1]`` unbatched), velocity actions as
+    float64 ``[N, 2]`` (``[1, 2]`` unbatched).
+    """
     if config.action_type == "discrete":
         a = np.asarray(actions)
         if a.dtype.kind not in "iu":
@@ -120,14 +136,16 @@ def _info(result: Dict[str, np.ndarray], i: int) -> Dict[str, Any]:
 
 
 class CrowdNavEnv(gym.Env):
-    """A robot crossing a crowd of ORCA-driven humans to its goal (Chen et al., ICRA 2019).
+    """A robot crossing a crowd of humans to its goal (Chen et al., ICRA 2019).
 
     ## Description
     The robot starts at (0, -4) at rest and must reach (0, 4) among ``human_num`` humans that
-    move with ORCA toward their own goals (circle crossing: the point opposite their start;
-    square crossing: the other side of a square). With ``robot_visible=False`` (paper Table I)
-    the humans ignore the robot; with ``True`` (Table II) they avoid it. All settings are the
-    fields of :class:`crowd_sim.config.CrowdNavConfig`, passed as keyword arguments.
+    walk toward their own goals (circle crossing: the point opposite their start; square
+    crossing: the other side of a square), driven by the human model (``human_model``, ORCA by
+    default; see :mod:`crowd_sim.humans`). With ``robot_visible=False`` (paper Table I) the ORCA
+    humans ignore the robot; with ``True`` (Table II) they avoid it. All settings are the
+    fields of :class:`crowd_sim.config.CrowdNavConfig`, passed as keyword arguments
+    (docs/settings.md).
 
     ## Action Space
     ``Discrete(81)`` by default: index 0 is stop, index ``1 + 5 h + k`` moves at speed
@@ -138,11 +156,12 @@ class CrowdNavEnv(gym.Env):
 
     ## Observation Space
     A ``Dict`` of float32 Boxes in the world frame (``H = max_humans``):
-    ``robot`` (9,): px, py, vx, vy, radius, gx, gy, v_pref, theta;
-    ``humans`` (H, 5): px, py, vx, vy, radius per human slot (zeros where absent);
+    ``robot`` (9,): px, py, vx, vy, radius, gx, gy, v_pref, theta (:data:`crowd_sim.fields.ROBOT`);
+    ``humans`` (H, 5): px, py, vx, vy, radius per human slot (zeros where absent;
+    :data:`crowd_sim.fields.HUMAN`);
     ``humans_mask`` (H,): 1 for a present human, 0 for padding;
-    ``humans_next`` (H, 5): the humans after this step: their true next states (ORCA, computed
-    before the robot acts) or, with ``lookahead="linear"``, constant-velocity predictions.
+    ``humans_next`` (H, 5): the humans after this step: their true next states (from the human
+    model, computed before the robot acts) or, with ``lookahead="linear"``, constant-velocity predictions.
 
     ## Rewards
     Per step, first case that holds: timeout (t ≥ time_limit - 1) 0; collision (d_min < 0)
@@ -167,20 +186,20 @@ class CrowdNavEnv(gym.Env):
     ## Arguments
     Any field of :class:`~crowd_sim.config.CrowdNavConfig` (``scenario``, ``human_num``,
     ``max_humans``, ``robot_visible``, ``randomize_attributes``, ``kinematics``,
-    ``action_type``, ``lookahead``, ``time_step``, ``time_limit``, ...), plus ``render_mode``
+    ``action_type``, ``lookahead``, ``human_model``, ``time_step``, ``time_limit``, ...), plus ``render_mode``
     (``"rgb_array"`` or ``"human"``) or ``config=CrowdNavConfig(...)``.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}
 
     def __init__(self, render_mode: Optional[str] = None, config: Optional[CrowdNavConfig] = None, **kwargs: Any):
-        config = _resolve_config(config, kwargs, render_mode, self.metadata["render_modes"])
+        config = resolve_config(config, kwargs, render_mode, self.metadata["render_modes"])
         self.config = config
         self.render_mode = render_mode
         self.observation_space, self.action_space = make_spaces(config)
         self.metadata = dict(self.metadata, render_fps=int(round(1.0 / config.time_step)))
         self.world = CrowdWorld(config, 1)
-        self._cases = _CaseSource(config)
+        self._cases = CaseSource(config)
         self._needs_reset = True
         self._renderer = None
 
@@ -197,9 +216,10 @@ class CrowdNavEnv(gym.Env):
     def step(self, action):
         if self._needs_reset:
             raise RuntimeError("call reset() before step() (the episode has ended or never started)")
-        a = _check_actions(self.config, self.action_space, action, batched=False)
-        vel, theta = self.world.robot_action_velocity(a if self.config.action_type == "discrete" else a.reshape(1, 2),
-                                                      self.config.action_type)
+        a = check_actions(self.config, self.action_space, action, batched=False)
+        vel, theta = self.world.robot_action_velocity(
+            a if self.config.action_type == "discrete" else a.reshape(1, 2), self.config.action_type
+        )
         result = self.world.step(vel, theta)
         terminated, truncated = bool(result["terminated"][0]), bool(result["truncated"][0])
         self._needs_reset = terminated or truncated
@@ -246,9 +266,15 @@ class CrowdNavVectorEnv(VectorEnv):
 
     metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.SAME_STEP, "render_fps": 4}
 
-    def __init__(self, num_envs: int = 1, render_mode: Optional[str] = None,
-                 config: Optional[CrowdNavConfig] = None, autoreset: bool = True, **kwargs: Any):
-        config = _resolve_config(config, kwargs, render_mode, self.metadata["render_modes"])
+    def __init__(
+        self,
+        num_envs: int = 1,
+        render_mode: Optional[str] = None,
+        config: Optional[CrowdNavConfig] = None,
+        autoreset: bool = True,
+        **kwargs: Any,
+    ):
+        config = resolve_config(config, kwargs, render_mode, self.metadata["render_modes"])
         self.config = config
         self.autoreset = bool(autoreset)
         if not self.autoreset:
@@ -260,7 +286,7 @@ class CrowdNavVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._generators = [np.random.default_rng() for _ in range(self.num_envs)]
-        self._cases = [_CaseSource(config, start=i, stride=self.num_envs) for i in range(self.num_envs)]
+        self._cases = [CaseSource(config, start=i, stride=self.num_envs) for i in range(self.num_envs)]
         self._split: Optional[str] = config.case_split
         self._needs_reset = True
         self._renderer = None
@@ -298,9 +324,12 @@ class CrowdNavVectorEnv(VectorEnv):
     def _batch_reset_info(self, infos: Sequence[dict]) -> Dict[str, Any]:
         n = self.num_envs
         out: Dict[str, Any] = {
-            "event": np.array(["none"] * n, dtype=object), "_event": np.ones(n, bool),
-            "min_dist": np.full(n, np.inf), "_min_dist": np.ones(n, bool),
-            "time": np.zeros(n), "_time": np.ones(n, bool),
+            "event": np.array(["none"] * n, dtype=object),
+            "_event": np.ones(n, bool),
+            "min_dist": np.full(n, np.inf),
+            "_min_dist": np.ones(n, bool),
+            "time": np.zeros(n),
+            "_time": np.ones(n, bool),
         }
         if infos and "case" in infos[0]:
             out["case"] = np.array([d["case"] for d in infos])
@@ -310,7 +339,7 @@ class CrowdNavVectorEnv(VectorEnv):
     def step(self, actions):
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
-        a = _check_actions(self.config, self.single_action_space, actions, batched=True)
+        a = check_actions(self.config, self.single_action_space, actions, batched=True)
         if len(a) != self.num_envs:
             raise ValueError(f"expected {self.num_envs} actions, got {len(a)}")
         vel, theta = self.world.robot_action_velocity(a, self.config.action_type)
@@ -321,17 +350,22 @@ class CrowdNavVectorEnv(VectorEnv):
         infos: Dict[str, Any] = {
             "event": np.array([EVENT_NAMES[e] for e in result["event"]], dtype=object),
             "_event": np.ones(n, bool),
-            "min_dist": result["min_dist"], "_min_dist": np.ones(n, bool),
-            "time": result["time"], "_time": np.ones(n, bool),
+            "min_dist": result["min_dist"],
+            "_min_dist": np.ones(n, bool),
+            "time": result["time"],
+            "_time": np.ones(n, bool),
         }
         if done.any() and self.autoreset:
             ended = np.flatnonzero(done)
             infos["final_obs"] = {k: v.copy() for k, v in obs.items()}
             infos["_final_obs"] = done.copy()
             infos["final_info"] = {
-                "event": infos["event"].copy(), "_event": done.copy(),
-                "min_dist": result["min_dist"].copy(), "_min_dist": done.copy(),
-                "time": result["time"].copy(), "_time": done.copy(),
+                "event": infos["event"].copy(),
+                "_event": done.copy(),
+                "min_dist": result["min_dist"].copy(),
+                "_min_dist": done.copy(),
+                "time": result["time"].copy(),
+                "_time": done.copy(),
             }
             infos["_final_info"] = done.copy()
             opts = {"split": self._split} if self._split else None
@@ -353,3 +387,25 @@ class CrowdNavVectorEnv(VectorEnv):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def env_config(env: Union[str, CrowdNavConfig, None] = None, **overrides: Any) -> CrowdNavConfig:
+    """The config of a registered id (its kwargs applied to the defaults, then ``overrides``) or of
+    a given config; a ``ValueError`` lists the registered ids for an unknown one."""
+    if isinstance(env, CrowdNavConfig):
+        return env.replace(**overrides) if overrides else env
+    import gymnasium
+
+    import crowd_sim  # noqa: F401  (registers the ids)
+
+    env_id = env or "CrowdNav/CircleCrossing-v0"
+    if env_id.startswith("crowd_sim:"):
+        env_id = env_id.split(":", 1)[1]
+    spec = gymnasium.registry.get(env_id)
+    if spec is None or spec.entry_point != "crowd_sim.env:CrowdNavEnv":
+        known = sorted(k for k in gymnasium.registry if k.startswith("CrowdNav/"))
+        what = "unknown env id" if spec is None else "not a crowd_sim env id"
+        raise ValueError(f"{what} {env_id!r}; registered CrowdNav ids: {known}")
+    kwargs = dict(gymnasium.registry[env_id].kwargs)
+    kwargs.update(overrides)
+    return CrowdNavConfig.from_kwargs(**kwargs)

@@ -1,7 +1,7 @@
 """Several robots in one crowd: a PettingZoo ``ParallelEnv`` over the same world as ``CrowdNavEnv``.
 
 ``parallel_env(n_robots=3, human_num=5)`` puts ``n_robots`` learning robots among ``human_num``
-ORCA humans. Every robot is an agent (``"robot_0"``, ``"robot_1"``, ...) with exactly the
+humans (ORCA by default). Every robot is an agent (``"robot_0"``, ``"robot_1"``, ...) with exactly the
 single-robot env's spaces, so one shared policy (DVL, PPO, ...) drives them all:
 
 - **observation**: the ``Dict`` of :class:`crowd_sim.env.CrowdNavEnv` (``robot``, ``humans``,
@@ -9,7 +9,7 @@ single-robot env's spaces, so one shared policy (DVL, PPO, ...) drives them all:
   human slots: slots ``0 .. max_humans - 1`` are the humans (padding masked out as usual), the
   last ``n_robots - 1`` slots are the *other* robots in index order, seen like humans
   (position, velocity, radius). A robot that has finished leaves the world: its slot is then
-  masked out. ``humans_next`` holds the humans' true next states (ORCA, or constant velocity
+  masked out. ``humans_next`` holds the humans' true next states (their model's, or constant velocity
   with ``lookahead="linear"``); for the other robots, whose actions are chosen at the same time,
   it is always the constant-velocity prediction;
 - **action**: ``Discrete(81)`` per robot (the same action set, :func:`crowd_sim.world.action_table`;
@@ -25,9 +25,11 @@ single-robot env's spaces, so one shared policy (DVL, PPO, ...) drives them all:
   flags are in that step's dicts) and from the world: nobody sees it or collides with it again.
   ``info`` holds ``event``, ``min_dist`` and ``time`` as in the single-robot env.
 
-Humans are driven by ORCA exactly as in the single-robot world (:func:`crowd_sim.world
-.human_orca_velocities`): with ``robot_visible=True`` (paper Table II) they see and avoid every
-robot, otherwise they ignore all robots (Table I).
+Humans are driven by the config's human model exactly as in the single-robot world (ORCA by
+default, :mod:`crowd_sim.humans`; the model sees every robot still in the episode): with
+``robot_visible=True`` (paper Table II) ORCA humans see and avoid every robot, otherwise they
+ignore all robots (Table I). The world steps with the single-robot world's functions
+(:mod:`crowd_sim.world`), on one world's arrays with ``R`` robots.
 
 Placement: ``robot_0`` starts at (0, -circle_radius) with its goal at (0, +circle_radius), as in
 the single-robot env; the other robots are drawn by the scenario's sampler
@@ -57,7 +59,6 @@ Stable-Baselines3 through SuperSuit see :mod:`sb3_crowd.multi_agent`.
 
 from __future__ import annotations
 
-import functools
 import warnings
 from typing import Any, Dict, List, Optional, Tuple
 
@@ -68,18 +69,20 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from crowd_sim.config import CrowdNavConfig
-from crowd_sim.env import _CaseSource, _check_actions, _resolve_config, make_spaces
+from crowd_sim.env import CaseSource, check_actions, make_spaces, resolve_config
+from crowd_sim.humans import make_human_model
 from crowd_sim.scenarios import HumanSpec, robot_start
 from crowd_sim.world import (
-    EVENT_COLLISION,
     EVENT_NAMES,
-    EVENT_NONE,
-    EVENT_SUCCESS,
-    EVENT_TIMEOUT,
     action_table,
-    action_velocities,
-    human_orca_velocities,
-    step_reward,
+    actions_to_velocities,
+    collision_check_velocities,
+    lookahead_velocities,
+    move_humans,
+    next_human_velocities,
+    observation_dict,
+    robot_vectors,
+    step_outcome,
 )
 
 __all__ = ["CrowdNavParallelEnv", "MultiRobotWorld", "parallel_env", "env", "agent_config"]
@@ -99,8 +102,10 @@ def agent_config(config: CrowdNavConfig, n_robots: int, all_learning: bool = Fal
     reads (action set, time step, reward).
     """
     if config.scenario == "mixed" and (n_robots > 1 or all_learning):
-        raise ValueError("scenario 'mixed' (a random number of humans) supports one robot only, "
-                         f"got n_robots={n_robots}, all_learning={all_learning}")
+        raise ValueError(
+            "scenario 'mixed' (a random number of humans) supports one robot only, "
+            f"got n_robots={n_robots}, all_learning={all_learning}"
+        )
     if all_learning:
         n_agents = n_robots + config.human_num
         if n_agents < 2:
@@ -116,8 +121,9 @@ class MultiRobotWorld:
     ``robot_theta``, ``robot_radius``, ``robot_v_pref`` ``[R]``; ``robot_active`` ``[R]`` bool
     (still in the episode); ``time`` (s, a float); ``human_pos``, ``human_vel``, ``human_goal``,
     ``human_next_vel`` ``[H, 2]``; ``human_radius``, ``human_v_pref`` ``[H]``; ``human_mask``
-    ``[H]`` bool. An agent's obstacles are ``K = H + R - 1`` slots: the human slots, then the
-    other robots in index order (:meth:`others`).
+    ``[H]`` bool; ``human_model`` (the :class:`~crowd_sim.humans.HumanModel` of
+    ``config.human_model``). An agent's obstacles are ``K = H + R - 1`` slots: the human slots,
+    then the other robots in index order (:meth:`others`).
     """
 
     def __init__(self, config: CrowdNavConfig, n_robots: int, human_slots: int):
@@ -139,14 +145,16 @@ class MultiRobotWorld:
         self.human_radius = np.full(H, config.human_radius)
         self.human_v_pref = np.full(H, config.human_v_pref)
         self.human_mask = np.zeros(H, dtype=bool)
+        self.human_model = make_human_model(config.human_model)
         self.actions = action_table(config)
         #: ``[R, R - 1]``: for robot i, the indices of the other robots in index order.
-        self.other_robots = np.array([[j for j in range(R) if j != i] for i in range(R)],
-                                     dtype=np.int64).reshape(R, R - 1)
+        self.other_robots = np.array([[j for j in range(R) if j != i] for i in range(R)], dtype=np.int64).reshape(
+            R, R - 1
+        )
 
     def reset(self, spec: HumanSpec) -> None:
-        """New episode: robot 0 per SPEC.md, robots 1.. from the first ``R - 1`` agents of
-        ``spec`` (the scenario sampler's output), the humans from the rest."""
+        """New episode: robot 0 as in the single-robot env, robots 1.. from the first ``R - 1``
+        agents of ``spec`` (the scenario sampler's output), the humans from the rest."""
         R, H = self.n_robots, self.human_slots
         c = self.config
         k = spec.n - (R - 1)
@@ -154,8 +162,8 @@ class MultiRobotWorld:
             raise ValueError(f"the scenario drew {spec.n} agents for {R - 1} extra robots and {H} human slots")
         (sx, sy), (gx, gy) = robot_start(c)
         self.robot_pos[0], self.robot_goal[0] = (sx, sy), (gx, gy)
-        self.robot_pos[1:] = spec.position[:R - 1]
-        self.robot_goal[1:] = spec.goal[:R - 1]
+        self.robot_pos[1:] = spec.position[: R - 1]
+        self.robot_goal[1:] = spec.goal[: R - 1]
         self.robot_vel[:] = 0.0
         self.robot_radius[:] = c.robot_radius
         self.robot_v_pref[:] = c.robot_v_pref
@@ -165,24 +173,39 @@ class MultiRobotWorld:
         self.time = 0.0
         self.human_mask[:] = False
         self.human_mask[:k] = True
-        for name, value, pad in (("pos", spec.position, 0.0), ("goal", spec.goal, 0.0),
-                                 ("radius", spec.radius, c.human_radius), ("v_pref", spec.v_pref, c.human_v_pref)):
+        for name, value, pad in (
+            ("pos", spec.position, 0.0),
+            ("goal", spec.goal, 0.0),
+            ("radius", spec.radius, c.human_radius),
+            ("v_pref", spec.v_pref, c.human_v_pref),
+        ):
             arr = getattr(self, "human_" + name)
             arr[...] = pad
-            arr[:k] = value[R - 1:]
+            arr[:k] = value[R - 1 :]
         self.human_vel[:] = 0.0
         self.compute_human_velocities()
 
     def compute_human_velocities(self) -> None:
-        """Set ``human_next_vel`` from the current state (ORCA; humans see the active robots when
-        ``robot_visible``)."""
-        self.human_next_vel = human_orca_velocities(
-            self.config, self.robot_pos[None], self.robot_vel[None], self.robot_radius[None],
-            self.robot_active[None], self.human_pos[None], self.human_vel[None], self.human_goal[None],
-            self.human_radius[None], self.human_v_pref[None], self.human_mask[None])[0]
+        """Set ``human_next_vel`` from the current state (the human model, as one world whose
+        robots are the active ones: ORCA humans see them when ``robot_visible``)."""
+        self.human_next_vel = next_human_velocities(
+            self.human_model,
+            self.config,
+            self.robot_pos[None],
+            self.robot_vel[None],
+            self.robot_radius[None],
+            self.robot_active[None],
+            self.human_pos[None],
+            self.human_vel[None],
+            self.human_goal[None],
+            self.human_radius[None],
+            self.human_v_pref[None],
+            self.human_mask[None],
+        )[0]
 
-    def others(self, robot_vel: Optional[np.ndarray] = None, human_vel: Optional[np.ndarray] = None
-               ) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def others(
+        self, robot_vel: Optional[np.ndarray] = None, human_vel: Optional[np.ndarray] = None
+    ) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Every robot's obstacles: positions and velocities ``[R, K, 2]``, radii and mask ``[R, K]``.
 
         Slots ``0 .. H-1`` are the humans, the rest the other robots (masked when inactive).
@@ -194,7 +217,9 @@ class MultiRobotWorld:
         idx = self.other_robots
         pos = np.concatenate([np.broadcast_to(self.human_pos, (R, self.human_slots, 2)), self.robot_pos[idx]], axis=1)
         vel = np.concatenate([np.broadcast_to(hv, (R, self.human_slots, 2)), rv[idx]], axis=1)
-        radius = np.concatenate([np.broadcast_to(self.human_radius, (R, self.human_slots)), self.robot_radius[idx]], axis=1)
+        radius = np.concatenate(
+            [np.broadcast_to(self.human_radius, (R, self.human_slots)), self.robot_radius[idx]], axis=1
+        )
         mask = np.concatenate([np.broadcast_to(self.human_mask, (R, self.human_slots)), self.robot_active[idx]], axis=1)
         return pos, vel, radius, mask
 
@@ -203,12 +228,7 @@ class MultiRobotWorld:
 
         ``kind="discrete"``: indices ``[R]`` into the action table; ``"velocity"``: ``[R, 2]``.
         """
-        if kind == "discrete":
-            return action_velocities(self.config, self.actions[np.asarray(actions, dtype=np.int64)], self.robot_theta)
-        actions = np.asarray(actions, dtype=np.float64).reshape(self.n_robots, 2)
-        if self.config.kinematics == "holonomic":
-            return actions.copy(), self.robot_theta.copy()
-        return action_velocities(self.config, actions, self.robot_theta)
+        return actions_to_velocities(self.config, self.actions, actions, self.robot_theta, kind)
 
     def step(self, robot_vel: np.ndarray, robot_theta: np.ndarray) -> Dict[str, np.ndarray]:
         """Advance one time step; active robots move at ``robot_vel`` ``[R, 2]``.
@@ -220,47 +240,39 @@ class MultiRobotWorld:
         c = self.config
         active = self.robot_active.copy()
         robot_vel = np.where(active[:, None], robot_vel, 0.0)
-        check = self.human_vel if c.collision_check == "reference" else self.human_next_vel
+        # Robot-robot pairs use both robots' actual velocities, whatever collision_check says.
+        check = collision_check_velocities(c, self.human_vel, self.human_next_vel)
         pos, vel, radius, mask = self.others(robot_vel=robot_vel, human_vel=check)
-        reward, event, d_min = step_reward(
-            c, np.full(self.n_robots, self.time), self.robot_pos, robot_vel, self.robot_goal,
-            self.robot_radius, pos, vel, radius, mask)
-        reward = np.where(active, reward, 0.0)
-        event = np.where(active, event, EVENT_NONE)
-        d_min = np.where(active, d_min, np.inf)
-        dt = c.time_step
-        self.robot_pos = self.robot_pos + robot_vel * dt
+        result = step_outcome(
+            c,
+            np.full(self.n_robots, self.time),
+            self.robot_pos,
+            robot_vel,
+            self.robot_goal,
+            self.robot_radius,
+            pos,
+            vel,
+            radius,
+            mask,
+            active=active,
+        )
+        self.robot_pos = self.robot_pos + robot_vel * c.time_step
         self.robot_vel = np.where(active[:, None], robot_vel, self.robot_vel)
         self.robot_theta = np.where(active, robot_theta, self.robot_theta)
-        self.human_pos = self.human_pos + self.human_next_vel * dt
-        self.human_vel = self.human_next_vel.copy()
-        self.time += dt
-        terminated = active & ((event == EVENT_COLLISION) | (event == EVENT_SUCCESS))
-        truncated = active & (event == EVENT_TIMEOUT)
-        self.robot_active &= ~(terminated | truncated)
+        self.human_pos, self.human_vel = move_humans(c, self.human_pos, self.human_next_vel)
+        self.time += c.time_step
+        self.robot_active &= ~(result["terminated"] | result["truncated"])
         self.compute_human_velocities()
-        return {"reward": reward, "event": event, "min_dist": d_min, "terminated": terminated,
-                "truncated": truncated, "time": self.time}
+        result["time"] = self.time
+        return result
 
     def observation(self, dtype=np.float32) -> Dict[str, np.ndarray]:
         """Every robot's observation, batched ``[R, ...]`` (the single-robot layout, ``K`` slots)."""
         c = self.config
-        robot = np.concatenate([
-            self.robot_pos, self.robot_vel, self.robot_radius[:, None], self.robot_goal,
-            self.robot_v_pref[:, None], self.robot_theta[:, None]], axis=1)
         pos, vel, radius, mask = self.others()
-        m = mask[..., None]
-        humans = np.where(m, np.concatenate([pos, vel, radius[..., None]], axis=2), 0.0)
-        h_next_vel = self.human_next_vel if c.lookahead == "true" else self.human_vel
-        next_vel = vel.copy()
-        next_vel[:, :self.human_slots] = h_next_vel  # the other robots: constant velocity
-        humans_next = np.where(m, np.concatenate([pos + next_vel * c.time_step, next_vel, radius[..., None]], axis=2), 0.0)
-        return {
-            "robot": robot.astype(dtype),
-            "humans": humans.astype(dtype),
-            "humans_mask": mask.astype(dtype),
-            "humans_next": humans_next.astype(dtype),
-        }
+        next_vel = vel.copy()  # the other robots: constant velocity
+        next_vel[:, : self.human_slots] = lookahead_velocities(c.lookahead, self.human_vel, self.human_next_vel)
+        return observation_dict(c, robot_vectors(self), pos, vel, radius, mask, next_vel, dtype)
 
 
 class CrowdNavParallelEnv(ParallelEnv):
@@ -279,18 +291,28 @@ class CrowdNavParallelEnv(ParallelEnv):
     the :class:`MultiRobotWorld`.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "name": "crowd_nav_multi_robot_v0", "is_parallelizable": True,
-                "render_fps": 4}
+    metadata = {
+        "render_modes": ["rgb_array"],
+        "name": "crowd_nav_multi_robot_v0",
+        "is_parallelizable": True,
+        "render_fps": 4,
+    }
 
-    def __init__(self, n_robots: int = 2, all_learning: bool = False, render_mode: Optional[str] = None,
-                 config: Optional[CrowdNavConfig] = None, **kwargs: Any):
+    def __init__(
+        self,
+        n_robots: int = 2,
+        all_learning: bool = False,
+        render_mode: Optional[str] = None,
+        config: Optional[CrowdNavConfig] = None,
+        **kwargs: Any,
+    ):
         if isinstance(n_robots, bool) or not isinstance(n_robots, (int, np.integer)):
             raise TypeError(f"n_robots must be an int, got {n_robots!r}")
         if n_robots < 1:
             raise ValueError(f"n_robots must be >= 1, got {n_robots}")
         if not isinstance(all_learning, (bool, np.bool_)):
             raise TypeError(f"all_learning must be a bool, got {all_learning!r}")
-        world_config = _resolve_config(config, kwargs, render_mode, self.metadata["render_modes"])
+        world_config = resolve_config(config, kwargs, render_mode, self.metadata["render_modes"])
         self.world_config = world_config
         self.n_robots = int(n_robots)
         self.all_learning = bool(all_learning)
@@ -306,7 +328,7 @@ class CrowdNavParallelEnv(ParallelEnv):
         self._spaces = {a: make_spaces(self.config) for a in self.possible_agents}
         # The scenario sampler places the extra robots first, then the humans: that is
         # sample_humans under the agent view's human_num (R - 1 + human_num).
-        self._cases = _CaseSource(self.config)
+        self._cases = CaseSource(self.config)
         self._np_random: Optional[np.random.Generator] = None  # made at the first reset
         self._renderer = None
 
@@ -369,7 +391,7 @@ class CrowdNavParallelEnv(ParallelEnv):
         else:
             a = np.zeros((self.world.n_robots, 2))
         for agent, i in zip(self.agents, live):
-            a[i] = _check_actions(c, space, actions[agent], batched=False)[0]
+            a[i] = check_actions(c, space, actions[agent], batched=False)[0]
         vel, theta = self.world.action_velocity(a, c.action_type)
         result = self.world.step(vel, theta)
         obs = self.world.observation()
@@ -379,8 +401,11 @@ class CrowdNavParallelEnv(ParallelEnv):
             rewards[agent] = float(result["reward"][i])
             terminations[agent] = bool(result["terminated"][i])
             truncations[agent] = bool(result["truncated"][i])
-            infos[agent] = {"event": EVENT_NAMES[int(result["event"][i])],
-                            "min_dist": float(result["min_dist"][i]), "time": float(result["time"])}
+            infos[agent] = {
+                "event": EVENT_NAMES[int(result["event"][i])],
+                "min_dist": float(result["min_dist"][i]),
+                "time": float(result["time"]),
+            }
         self.agents = [a for a in self.agents if not (terminations[a] or truncations[a])]
         return observations, rewards, terminations, truncations, infos
 
@@ -398,9 +423,17 @@ class CrowdNavParallelEnv(ParallelEnv):
         pos, vel, radius, mask = w.others()
         done = [a for a in self.possible_agents if a not in self.agents]
         return self._renderer.draw_scene(
-            robot_pos=w.robot_pos[0], robot_vel=w.robot_vel[0], robot_radius=w.robot_radius[0],
-            goal=w.robot_goal[0], human_pos=pos[0], human_vel=vel[0], human_radius=radius[0],
-            human_mask=mask[0], time=w.time, status=f"{len(done)} finished" if done else "")
+            robot_pos=w.robot_pos[0],
+            robot_vel=w.robot_vel[0],
+            robot_radius=w.robot_radius[0],
+            goal=w.robot_goal[0],
+            human_pos=pos[0],
+            human_vel=vel[0],
+            human_radius=radius[0],
+            human_mask=mask[0],
+            time=w.time,
+            status=f"{len(done)} finished" if done else "",
+        )
 
     def close(self) -> None:
         if self._renderer is not None:
@@ -413,8 +446,9 @@ class CrowdNavParallelEnv(ParallelEnv):
         return state
 
 
-def parallel_env(n_robots: int = 2, human_num: Optional[int] = None, all_learning: bool = False,
-                 **kwargs: Any) -> CrowdNavParallelEnv:
+def parallel_env(
+    n_robots: int = 2, human_num: Optional[int] = None, all_learning: bool = False, **kwargs: Any
+) -> CrowdNavParallelEnv:
     """The multi-robot crowd env as a PettingZoo ``ParallelEnv`` (see the module docstring).
 
     ``human_num``: ORCA humans (learning agents with ``all_learning``); ``None`` keeps the

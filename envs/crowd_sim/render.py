@@ -31,10 +31,18 @@ FRAME_SIZE = 480  # pixels, square frames
 ROBOT_COLOR = "#f2c200"
 GOAL_COLOR = "#d62728"
 #: One colour per human slot (cycled): no yellow or red, so that the robot and goal stay distinct.
-HUMAN_COLORS = ("#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#8c564b", "#e377c2",
-                "#7f7f7f", "#393b79", "#637939")
-#: Kept for backward compatibility (the first frames used tab10).
-HUMAN_CMAP = "tab10"
+HUMAN_COLORS = (
+    "#1f77b4",
+    "#2ca02c",
+    "#9467bd",
+    "#ff7f0e",
+    "#17becf",
+    "#8c564b",
+    "#e377c2",
+    "#7f7f7f",
+    "#393b79",
+    "#637939",
+)
 #: Colormap of the attention shades (light: little attention, dark: the most attended human).
 ATTENTION_CMAP = "Reds"
 #: Shade range used in ATTENTION_CMAP: weight 0 → ATTENTION_RANGE[0], the largest → [1].
@@ -130,10 +138,18 @@ class EpisodeTrace:
         att = None
         if self.attention is not None and np.isfinite(self.attention[k]).any():
             att = self.attention[k]
-        return dict(robot_pos=self.robot_pos[k], robot_vel=self.robot_vel[k], robot_radius=self.robot_radius,
-                    goal=self.robot_goal, human_pos=self.human_pos[k], human_vel=self.human_vel[k],
-                    human_radius=self.human_radius, human_mask=self.human_mask, time=self.time[k],
-                    attention=att)
+        return dict(
+            robot_pos=self.robot_pos[k],
+            robot_vel=self.robot_vel[k],
+            robot_radius=self.robot_radius,
+            goal=self.robot_goal,
+            human_pos=self.human_pos[k],
+            human_vel=self.human_vel[k],
+            human_radius=self.human_radius,
+            human_mask=self.human_mask,
+            time=self.time[k],
+            attention=att,
+        )
 
     def title(self) -> str:
         """``"<label>: success in 10.75 s"`` (or collision / timeout at t)."""
@@ -155,14 +171,25 @@ class TraceRecorder:
         self.obs: List[Dict[str, np.ndarray]] = []
         self._static: Optional[Dict[str, np.ndarray]] = None
 
-    def add(self, world, w: int = 0, attention: Optional[np.ndarray] = None,
-            obs: Optional[Dict[str, np.ndarray]] = None) -> None:
+    def add(
+        self, world, w: int = 0, attention: Optional[np.ndarray] = None, obs: Optional[Dict[str, np.ndarray]] = None
+    ) -> None:
         if self._static is None:
-            self._static = dict(robot_radius=float(world.robot_radius[w]), robot_goal=world.robot_goal[w].copy(),
-                                human_radius=world.human_radius[w].copy(), human_mask=world.human_mask[w].copy())
-        self.rows.append(dict(time=float(world.time[w]), robot_pos=world.robot_pos[w].copy(),
-                              robot_vel=world.robot_vel[w].copy(), human_pos=world.human_pos[w].copy(),
-                              human_vel=world.human_vel[w].copy()))
+            self._static = dict(
+                robot_radius=float(world.robot_radius[w]),
+                robot_goal=world.robot_goal[w].copy(),
+                human_radius=world.human_radius[w].copy(),
+                human_mask=world.human_mask[w].copy(),
+            )
+        self.rows.append(
+            dict(
+                time=float(world.time[w]),
+                robot_pos=world.robot_pos[w].copy(),
+                robot_vel=world.robot_vel[w].copy(),
+                human_pos=world.human_pos[w].copy(),
+                human_vel=world.human_vel[w].copy(),
+            )
+        )
         self.attention.append(None if attention is None else np.asarray(attention, dtype=np.float64).reshape(-1))
         if obs is not None:
             self.obs.append({k: np.array(v, copy=True) for k, v in obs.items()})
@@ -179,11 +206,20 @@ class TraceRecorder:
             attention = np.full((len(self.rows), H), np.nan)
             for k, a in enumerate(self.attention):
                 if a is not None:
-                    attention[k, :len(a)] = a[:H]
+                    attention[k, : len(a)] = a[:H]
         stack = {k: np.stack([r[k] for r in self.rows]) for k in self.rows[0]}
-        return EpisodeTrace(dt=self.config.time_step, attention=attention, actions=list(self.actions),
-                            obs=list(self.obs), event=event, label=self.label, config=self.config,
-                            **stack, **self._static, **extra)
+        return EpisodeTrace(
+            dt=self.config.time_step,
+            attention=attention,
+            actions=list(self.actions),
+            obs=list(self.obs),
+            event=event,
+            label=self.label,
+            config=self.config,
+            **stack,
+            **self._static,
+            **extra,
+        )
 
 
 # -- frames ----------------------------------------------------------------------------------
@@ -200,8 +236,15 @@ class FrameRenderer:
         (below the discs, so the discs keep their colour).
     """
 
-    def __init__(self, config: CrowdNavConfig, human: bool = False, dpi: int = 80, size: int = FRAME_SIZE,
-                 blit: bool = True, velocities: bool = True):
+    def __init__(
+        self,
+        config: CrowdNavConfig,
+        human: bool = False,
+        dpi: int = 80,
+        size: int = FRAME_SIZE,
+        blit: bool = True,
+        velocities: bool = True,
+    ):
         import matplotlib
         from matplotlib.collections import LineCollection
         from matplotlib.figure import Figure
@@ -255,26 +298,58 @@ class FrameRenderer:
             self.ax.add_patch(c)
             self.humans.append(c)
             # the slot number as a mathtext marker: drawn as a cached path, ~5x cheaper than a Text
-            self.labels.append(self.ax.plot([0], [0], marker=f"${i}$", markersize=6.5 if i < 10 else 9,
-                                            markeredgewidth=0, color="white", linestyle="none", zorder=4)[0])
-            self.scores.append(self.ax.text(0, 0, "", ha="left", va="bottom", fontsize=fs, zorder=4,
-                                            color="#333333"))
+            self.labels.append(
+                self.ax.plot(
+                    [0],
+                    [0],
+                    marker=f"${i}$",
+                    markersize=6.5 if i < 10 else 9,
+                    markeredgewidth=0,
+                    color="white",
+                    linestyle="none",
+                    zorder=4,
+                )[0]
+            )
+            self.scores.append(self.ax.text(0, 0, "", ha="left", va="bottom", fontsize=fs, zorder=4, color="#333333"))
         self.clock = self.ax.text(0.02, 0.97, "", transform=self.ax.transAxes, va="top", fontsize=11, zorder=5)
-        self.status = self.ax.text(0.98, 0.97, "", transform=self.ax.transAxes, va="top", ha="right",
-                                   fontsize=11, zorder=5)
-        self.note = self.ax.text(0.02, 0.02, "", transform=self.ax.transAxes, va="bottom", fontsize=8,
-                                 color="#555555", zorder=5)
+        self.status = self.ax.text(
+            0.98, 0.97, "", transform=self.ax.transAxes, va="top", ha="right", fontsize=11, zorder=5
+        )
+        self.note = self.ax.text(
+            0.02, 0.02, "", transform=self.ax.transAxes, va="bottom", fontsize=8, color="#555555", zorder=5
+        )
         # the attention weights as a list (as in the paper's video), only when attention is given
-        self.panel = self.ax.text(0.02, 0.91, "", transform=self.ax.transAxes, va="top", fontsize=8,
-                                  family="monospace", color="#333333", zorder=5)
-        self._animated = [self.paths, self.velocity, self.goal, *self.humans, self.robot, *self.labels,
-                          *self.scores, self.clock, self.status, self.note, self.panel]
+        self.panel = self.ax.text(
+            0.02,
+            0.91,
+            "",
+            transform=self.ax.transAxes,
+            va="top",
+            fontsize=8,
+            family="monospace",
+            color="#333333",
+            zorder=5,
+        )
+        self._animated = [
+            self.paths,
+            self.velocity,
+            self.goal,
+            *self.humans,
+            self.robot,
+            *self.labels,
+            *self.scores,
+            self.clock,
+            self.status,
+            self.note,
+            self.panel,
+        ]
         self._animated.sort(key=lambda a: a.get_zorder())  # blitting draws them in this order
         self._background = None
         self.blit = self.blit and bool(getattr(self.fig.canvas, "supports_blit", False))
         self._human_colors = [human_color(i) for i in range(config.max_humans)]
         self._path_colors = [matplotlib.colors.to_rgba(ROBOT_COLOR)] + [
-            matplotlib.colors.to_rgba(c) for c in self._human_colors]
+            matplotlib.colors.to_rgba(c) for c in self._human_colors
+        ]
         if self.blit:
             for a in self._animated:
                 a.set_animated(True)
@@ -293,13 +368,28 @@ class FrameRenderer:
     def draw(self, world, w: int = 0, attention: Optional[np.ndarray] = None, status: str = "") -> np.ndarray:
         """Frame of world ``w`` of a :class:`~crowd_sim.world.CrowdWorld` (``uint8 [size, size, 3]``)."""
         return self.draw_scene(
-            robot_pos=world.robot_pos[w], robot_vel=world.robot_vel[w], robot_radius=world.robot_radius[w],
-            goal=world.robot_goal[w], human_pos=world.human_pos[w], human_vel=world.human_vel[w],
-            human_radius=world.human_radius[w], human_mask=world.human_mask[w], time=world.time[w],
-            attention=attention, status=status)
+            robot_pos=world.robot_pos[w],
+            robot_vel=world.robot_vel[w],
+            robot_radius=world.robot_radius[w],
+            goal=world.robot_goal[w],
+            human_pos=world.human_pos[w],
+            human_vel=world.human_vel[w],
+            human_radius=world.human_radius[w],
+            human_mask=world.human_mask[w],
+            time=world.time[w],
+            attention=attention,
+            status=status,
+        )
 
-    def draw_trace(self, trace: EpisodeTrace, k: int, attention: bool = True, paths: bool = True,
-                   status: Optional[str] = None, note: str = "") -> np.ndarray:
+    def draw_trace(
+        self,
+        trace: EpisodeTrace,
+        k: int,
+        attention: bool = True,
+        paths: bool = True,
+        status: Optional[str] = None,
+        note: str = "",
+    ) -> np.ndarray:
         """Frame of step ``k`` of an episode, with the paths so far and the attention (if any)."""
         scene = trace.scene(k)
         if not attention:
@@ -308,12 +398,25 @@ class FrameRenderer:
             status = trace.label + (f"  [{trace.event}]" if k == len(trace) - 1 and trace.event != "none" else "")
         hist = None
         if paths and k > 0:
-            hist = (trace.robot_pos[:k + 1], trace.human_pos[:k + 1])
+            hist = (trace.robot_pos[: k + 1], trace.human_pos[: k + 1])
         return self.draw_scene(**scene, status=status, paths=hist, note=note)
 
-    def draw_scene(self, robot_pos, robot_vel, robot_radius, goal, human_pos, human_vel, human_radius, human_mask,
-                   time: float, attention: Optional[np.ndarray] = None, status: str = "",
-                   paths: Optional[Tuple[np.ndarray, np.ndarray]] = None, note: str = "") -> np.ndarray:
+    def draw_scene(
+        self,
+        robot_pos,
+        robot_vel,
+        robot_radius,
+        goal,
+        human_pos,
+        human_vel,
+        human_radius,
+        human_mask,
+        time: float,
+        attention: Optional[np.ndarray] = None,
+        status: str = "",
+        paths: Optional[Tuple[np.ndarray, np.ndarray]] = None,
+        note: str = "",
+    ) -> np.ndarray:
         """Frame of one state given as arrays (one world: ``human_pos [H, 2]`` ...).
 
         ``attention`` ``[H]``: shade the humans by it and print the weights; ``paths``:
@@ -358,8 +461,9 @@ class FrameRenderer:
         else:
             self.paths.set_visible(False)
         if shades is not None:
-            self.panel.set_text("attention\n" + "\n".join(
-                f"#{i}: {float(attention[i]):.2f}" for i in range(len(mask)) if mask[i]))
+            self.panel.set_text(
+                "attention\n" + "\n".join(f"#{i}: {float(attention[i]):.2f}" for i in range(len(mask)) if mask[i])
+            )
             self.panel.set_visible(True)
         else:
             self.panel.set_visible(False)
@@ -412,8 +516,9 @@ def plot_limits(traces: Sequence[EpisodeTrace], margin: float = 0.5) -> Tuple[np
     """Axis limits ``(lo [2], hi [2])`` in m that show every agent of ``traces`` (whole metres)."""
     pts = []
     for trace in traces:
-        pts += [trace.robot_pos, trace.robot_goal[None]] + [trace.human_pos[:, i] for i in range(len(trace.human_mask))
-                                                           if trace.human_mask[i]]
+        pts += [trace.robot_pos, trace.robot_goal[None]] + [
+            trace.human_pos[:, i] for i in range(len(trace.human_mask)) if trace.human_mask[i]
+        ]
     allp = np.concatenate(pts)
     allp = allp[np.all(np.abs(allp) < 50, axis=1)]  # e.g. the mixed scenario's parked dummy human
     lo = np.floor(allp.min(axis=0) - 0.5 - margin)
@@ -435,9 +540,16 @@ def _setup_axes(ax, trace: EpisodeTrace, limits: Optional[Tuple[np.ndarray, np.n
     ax.tick_params(labelsize=8)
 
 
-def plot_trajectory(ax, trace: EpisodeTrace, every: float = 1.0, label_every: Optional[float] = 1.0,
-                    title: Optional[str] = None, fontsize: float = 6.5, legend: bool = True,
-                    limits: Optional[Tuple[np.ndarray, np.ndarray]] = None) -> None:
+def plot_trajectory(
+    ax,
+    trace: EpisodeTrace,
+    every: float = 1.0,
+    label_every: Optional[float] = 1.0,
+    title: Optional[str] = None,
+    fontsize: float = 6.5,
+    legend: bool = True,
+    limits: Optional[Tuple[np.ndarray, np.ndarray]] = None,
+) -> None:
     """The paper's Fig. 5 in one axes: every agent's path, its disc every ``every`` s, time labels.
 
     Paths are coloured per agent (humans: ``human_color(i)``, hollow discs; the robot: filled
@@ -454,8 +566,7 @@ def plot_trajectory(ax, trace: EpisodeTrace, every: float = 1.0, label_every: Op
     step = max(int(round(every / dt)), 1)
     marks = sorted(set(range(0, n, step)) | {n - 1})
     label_step = None if label_every is None else max(int(round(label_every / dt)), 1)
-    ax.plot(*trace.robot_goal, marker="*", color=GOAL_COLOR, markersize=15, linestyle="none", zorder=5,
-            label="goal")
+    ax.plot(*trace.robot_goal, marker="*", color=GOAL_COLOR, markersize=15, linestyle="none", zorder=5, label="goal")
     humans = [i for i in range(len(trace.human_mask)) if trace.human_mask[i]]
     for i in humans:
         p = trace.human_pos[:, i]
@@ -465,13 +576,25 @@ def plot_trajectory(ax, trace: EpisodeTrace, every: float = 1.0, label_every: Op
         ax.plot(p[:, 0], p[:, 1], color=col, linewidth=1.2, zorder=1)
         for k in marks:
             ax.add_patch(Circle(p[k], trace.human_radius[i], fill=False, edgecolor=col, linewidth=1.0, zorder=2))
-        ax.text(p[0, 0], p[0, 1], str(i), color=col, fontsize=fontsize + 2, ha="center", va="center",
-                fontweight="bold", zorder=3)
+        ax.text(
+            p[0, 0],
+            p[0, 1],
+            str(i),
+            color=col,
+            fontsize=fontsize + 2,
+            ha="center",
+            va="center",
+            fontweight="bold",
+            zorder=3,
+        )
     rp = trace.robot_pos
     ax.plot(rp[:, 0], rp[:, 1], color=ROBOT_COLOR, linewidth=1.8, zorder=3)
     for k in marks:
-        ax.add_patch(Circle(rp[k], trace.robot_radius, facecolor=ROBOT_COLOR, edgecolor="black",
-                            linewidth=0.6, alpha=0.9, zorder=4))
+        ax.add_patch(
+            Circle(
+                rp[k], trace.robot_radius, facecolor=ROBOT_COLOR, edgecolor="black", linewidth=0.6, alpha=0.9, zorder=4
+            )
+        )
     if label_step is not None:
         labelled = [k for k in marks if k % label_step == 0]
         if labelled[-1] != n - 1:  # always label the end; drop a regular label just before it
@@ -482,7 +605,8 @@ def plot_trajectory(ax, trace: EpisodeTrace, every: float = 1.0, label_every: Op
         for k in labelled:
             t = f"{trace.time[k]:.0f}" if abs(trace.time[k] - round(trace.time[k])) < 1e-6 else f"{trace.time[k]:.2f}"
             agents = [(-1, rp[k], trace.robot_radius, "black")] + [
-                (i, trace.human_pos[k, i], trace.human_radius[i], human_color(i)) for i in humans]
+                (i, trace.human_pos[k, i], trace.human_radius[i], human_color(i)) for i in humans
+            ]
             for i, p, r, col in agents:
                 if np.all(np.abs(p) > 50) or (i >= 0 and i in last and np.hypot(*(p - last[i])) < r):
                     continue
@@ -493,9 +617,10 @@ def plot_trajectory(ax, trace: EpisodeTrace, every: float = 1.0, label_every: Op
     if legend:
         from matplotlib.lines import Line2D
 
-        handles = [Line2D([], [], marker="o", color=ROBOT_COLOR, markeredgecolor="black", linestyle="-",
-                          label="robot"),
-                   Line2D([], [], marker="*", color=GOAL_COLOR, linestyle="none", markersize=10, label="goal")]
+        handles = [
+            Line2D([], [], marker="o", color=ROBOT_COLOR, markeredgecolor="black", linestyle="-", label="robot"),
+            Line2D([], [], marker="*", color=GOAL_COLOR, linestyle="none", markersize=10, label="goal"),
+        ]
         ax.legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.8)
     ax.set_title(trace.title() if title is None else title, fontsize=9)
 
@@ -510,8 +635,15 @@ def scene_limits(trace: EpisodeTrace, k: int, margin: float = 1.0, min_span: flo
     return centre - half, centre + half
 
 
-def plot_scene(ax, trace: EpisodeTrace, k: int, attention: bool = True, history: bool = True,
-               fontsize: float = 8, limits: Optional[Tuple[np.ndarray, np.ndarray]] = None) -> None:
+def plot_scene(
+    ax,
+    trace: EpisodeTrace,
+    k: int,
+    attention: bool = True,
+    history: bool = True,
+    fontsize: float = 8,
+    limits: Optional[Tuple[np.ndarray, np.ndarray]] = None,
+) -> None:
     """State ``k`` of an episode in one axes (the paper's Fig. 6): humans numbered, shaded by
     attention with the weights written next to them (and listed), velocities as arrows (where
     each agent is in 1 s), the robot's path so far. ``limits``: default :func:`scene_limits`."""
@@ -519,14 +651,23 @@ def plot_scene(ax, trace: EpisodeTrace, k: int, attention: bool = True, history:
 
     _setup_axes(ax, trace, scene_limits(trace, k) if limits is None else limits)
     rp, rv = trace.robot_pos[k], trace.robot_vel[k]
-    att = trace.attention[k] if (attention and trace.attention is not None
-                                 and np.isfinite(trace.attention[k]).any()) else None
+    att = (
+        trace.attention[k]
+        if (attention and trace.attention is not None and np.isfinite(trace.attention[k]).any())
+        else None
+    )
     mask = trace.human_mask
     shades = attention_colors(att, mask) if att is not None else None
     ax.plot(*trace.robot_goal, marker="*", color=GOAL_COLOR, markersize=15, linestyle="none", zorder=5)
     if history and k > 0:
-        ax.plot(trace.robot_pos[:k + 1, 0], trace.robot_pos[:k + 1, 1], color=ROBOT_COLOR, linestyle="--",
-                linewidth=1.2, zorder=1)
+        ax.plot(
+            trace.robot_pos[: k + 1, 0],
+            trace.robot_pos[: k + 1, 1],
+            color=ROBOT_COLOR,
+            linestyle="--",
+            linewidth=1.2,
+            zorder=1,
+        )
     for i in range(len(mask)):
         if not mask[i]:
             continue
@@ -536,17 +677,42 @@ def plot_scene(ax, trace: EpisodeTrace, k: int, attention: bool = True, history:
         if np.hypot(*v) > 1e-6:
             ax.annotate("", xy=p + v, xytext=p, arrowprops=dict(arrowstyle="->", color="black", lw=1.0), zorder=3)
         dark = _is_dark(face) if shades is not None else True
-        ax.text(p[0], p[1], str(i), ha="center", va="center", fontsize=fontsize, zorder=4,
-                color="white" if dark else "black", fontweight="bold")
+        ax.text(
+            p[0],
+            p[1],
+            str(i),
+            ha="center",
+            va="center",
+            fontsize=fontsize,
+            zorder=4,
+            color="white" if dark else "black",
+            fontweight="bold",
+        )
         if att is not None:
-            ax.text(p[0] + 0.8 * r, p[1] + 0.8 * r, f"{att[i]:.2f}", fontsize=fontsize - 1, zorder=6, color="#222222",
-                    bbox=dict(boxstyle="round,pad=0.15", facecolor="white", alpha=0.75, linewidth=0))
+            ax.text(
+                p[0] + 0.8 * r,
+                p[1] + 0.8 * r,
+                f"{att[i]:.2f}",
+                fontsize=fontsize - 1,
+                zorder=6,
+                color="#222222",
+                bbox=dict(boxstyle="round,pad=0.15", facecolor="white", alpha=0.75, linewidth=0),
+            )
     ax.add_patch(Circle(rp, trace.robot_radius, facecolor=ROBOT_COLOR, edgecolor="black", zorder=3))
     if np.hypot(*rv) > 1e-6:
         ax.annotate("", xy=rp + rv, xytext=rp, arrowprops=dict(arrowstyle="->", color="black", lw=1.2), zorder=4)
     if att is not None:  # the weights as a list too (labels next to humans can overlap in a dense crowd)
         rows = "\n".join(f"#{i}: {att[i]:.2f}" for i in range(len(mask)) if mask[i])
-        ax.text(0.02, 0.98, "attention\n" + rows, transform=ax.transAxes, va="top", ha="left", fontsize=fontsize - 1,
-                family="monospace", zorder=7,
-                bbox=dict(boxstyle="round,pad=0.3", facecolor="white", alpha=0.85, edgecolor="#cccccc"))
+        ax.text(
+            0.02,
+            0.98,
+            "attention\n" + rows,
+            transform=ax.transAxes,
+            va="top",
+            ha="left",
+            fontsize=fontsize - 1,
+            family="monospace",
+            zorder=7,
+            bbox=dict(boxstyle="round,pad=0.3", facecolor="white", alpha=0.85, edgecolor="#cccccc"),
+        )
     ax.set_title(f"t = {trace.time[k]:.2f} s (step {k})", fontsize=9)

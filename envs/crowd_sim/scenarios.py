@@ -104,8 +104,7 @@ def _attributes(rng: RandomLike, config: CrowdNavConfig) -> Tuple[float, float]:
     return config.human_radius, config.human_v_pref
 
 
-def _too_close(x: float, y: float, radius: float, agents: Sequence[_Agent], margin: float,
-               against_goal: bool) -> bool:
+def _too_close(x: float, y: float, radius: float, agents: Sequence[_Agent], margin: float, against_goal: bool) -> bool:
     for a in agents:
         ax, ay = (a.gx, a.gy) if against_goal else (a.px, a.py)
         if math.hypot(x - ax, y - ay) < radius + a.radius + margin:
@@ -118,7 +117,8 @@ def _give_up(config: CrowdNavConfig, agents: Sequence[_Agent], what: str) -> Val
         f"scenario {config.scenario!r}: no free {what} for human {len(agents) - 1} (0-based) after "
         f"{MAX_SAMPLING_ATTEMPTS} attempts; the scene is too crowded for human_num={config.human_num} "
         f"(circle_radius={config.circle_radius}, square_width={config.square_width}, "
-        f"human_radius={config.human_radius}): use fewer humans or a larger scene")
+        f"human_radius={config.human_radius}): use fewer humans or a larger scene"
+    )
 
 
 def _circle_crossing_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequence[_Agent]) -> _Agent:
@@ -130,8 +130,10 @@ def _circle_crossing_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequ
         py_noise = (rng.random() - 0.5) * v_pref
         px = config.circle_radius * np.cos(angle) + px_noise
         py = config.circle_radius * np.sin(angle) + py_noise
-        if not (_too_close(px, py, radius, agents, margin, against_goal=False)
-                or _too_close(px, py, radius, agents, margin, against_goal=True)):
+        if not (
+            _too_close(px, py, radius, agents, margin, against_goal=False)
+            or _too_close(px, py, radius, agents, margin, against_goal=True)
+        ):
             break
     else:
         raise _give_up(config, agents, "start")
@@ -197,7 +199,7 @@ def _mixed_humans(rng: RandomLike, config: CrowdNavConfig, agents: List[_Agent])
 
 
 def reference_rng(split: str, case: int) -> np.random.RandomState:
-    """The legacy generator of reference case ``case`` of ``split`` (SPEC.md seeds)."""
+    """The legacy generator of reference case ``case`` of ``split`` (seeds: docs/settings.md)."""
     from crowd_sim.config import SPLIT_SEED_OFFSET, SPLIT_SIZE
 
     if split not in SPLIT_SEED_OFFSET:

@@ -10,10 +10,16 @@ One :meth:`CrowdWorld.step` does what the authors' ``CrowdSim.step`` does, for e
 2. the step's reward from :func:`step_reward` (timeout, collision, success, discomfort, in that
    order) on the segment-based closest distance d_min between the robot's and every human's
    boundary;
-3. every agent moves (humans with the ORCA velocities computed when this state was observed);
-4. the humans' next ORCA velocities are computed from the new state
-   (:meth:`CrowdWorld.compute_human_velocities`), so the observation can carry the humans' true
-   next states (``humans_next``) before the robot chooses its next action.
+3. every agent moves (humans with the velocities their model gave when this state was observed);
+4. the humans' next velocities are computed from the new state by the config's human model
+   (:mod:`crowd_sim.humans`, ORCA by default; :meth:`CrowdWorld.compute_human_velocities`), so
+   the observation can carry the humans' true next states (``humans_next``) before the robot
+   chooses its next action.
+
+The multi-robot world (:class:`crowd_sim.multi_agent.MultiRobotWorld`) runs the same step on its
+own arrays through the functions here: :func:`actions_to_velocities`, :func:`step_outcome`,
+:func:`next_human_velocities`, :func:`move_humans`, :func:`robot_vectors` and
+:func:`observation_dict`.
 """
 
 from __future__ import annotations
@@ -23,7 +29,9 @@ from typing import Dict, Optional, Sequence, Tuple
 import numpy as np
 
 from crowd_sim.config import CrowdNavConfig
-from crowd_sim.orca import orca_velocities
+from crowd_sim.fields import HUMAN, HUMAN_FIELDS, ROBOT, ROBOT_FIELDS, Layout
+from crowd_sim.humans import HumanModel, make_human_model
+from crowd_sim.humans.orca import preferred_velocities  # noqa: F401  (imported from here by tests/benchmarks)
 from crowd_sim.scenarios import HumanSpec, robot_start
 
 # Event codes (``info["event"]`` names in EVENT_NAMES); the reward's case order is
@@ -31,10 +39,25 @@ from crowd_sim.scenarios import HumanSpec, robot_start
 EVENT_NONE, EVENT_DISCOMFORT, EVENT_SUCCESS, EVENT_COLLISION, EVENT_TIMEOUT = 0, 1, 2, 3, 4
 EVENT_NAMES = ("none", "discomfort", "success", "collision", "timeout")
 
-#: Robot observation layout (``obs["robot"]``).
-ROBOT_FIELDS = ("px", "py", "vx", "vy", "radius", "gx", "gy", "v_pref", "theta")
-#: Human observation layout (``obs["humans"]`` and ``obs["humans_next"]`` per slot).
-HUMAN_FIELDS = ("px", "py", "vx", "vy", "radius")
+__all__ = [
+    "CrowdWorld",
+    "EVENT_NAMES",
+    "ROBOT_FIELDS",
+    "HUMAN_FIELDS",
+    "action_table",
+    "action_velocities",
+    "actions_to_velocities",
+    "segment_min_distance",
+    "step_reward",
+    "step_outcome",
+    "collision_check_velocities",
+    "next_human_velocities",
+    "move_humans",
+    "pack",
+    "robot_vectors",
+    "lookahead_velocities",
+    "observation_dict",
+]
 
 
 def action_table(config: CrowdNavConfig) -> np.ndarray:
@@ -102,7 +125,7 @@ def step_reward(
     human_radius: np.ndarray,
     human_mask: np.ndarray,
 ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The reward of one step, its event code and d_min (SPEC.md "Reward"), for any batch shape.
+    """The reward of one step, its event code and d_min (docs/settings.md, Reward), for any batch shape.
 
     Shapes (``...`` is any batch shape, e.g. ``[B]`` worlds or ``[B, 81]`` candidate actions,
     ``H`` human slots): ``time``, ``robot_radius``: ``[...]``; ``robot_pos``, ``robot_vel`` (the
@@ -143,14 +166,80 @@ def step_reward(
     return reward, event, d_min
 
 
-def preferred_velocities(position: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    """ORCA preferred velocity ``[..., 2]``: toward the goal, scaled to length 1 when longer."""
-    d = goal - position
-    norm = np.sqrt(np.sum(d * d, axis=-1, keepdims=True))
-    return np.where(norm > 1.0, d / np.where(norm > 0, norm, 1.0), d)
+def actions_to_velocities(
+    config: CrowdNavConfig, table: np.ndarray, actions: np.ndarray, theta: np.ndarray, kind: str
+) -> Tuple[np.ndarray, np.ndarray]:
+    """World-frame velocities ``[N, 2]`` (m/s) and headings ``[N]`` (rad) of ``N`` robots' actions.
+
+    ``kind="discrete"``: ``actions`` are indices ``[N]`` into ``table`` (:func:`action_table`);
+    ``kind="velocity"``: ``[N, 2]``, (vx, vy) for holonomic, (v, rotation) for unicycle.
+    ``theta``: the robots' current headings ``[N]``.
+    """
+    if kind == "discrete":
+        return action_velocities(config, table[np.asarray(actions, dtype=np.int64)], theta)
+    actions = np.asarray(actions, dtype=np.float64).reshape(len(theta), 2)
+    if config.kinematics == "holonomic":
+        return actions.copy(), theta.copy()
+    return action_velocities(config, actions, theta)
 
 
-def human_orca_velocities(
+def step_outcome(
+    config: CrowdNavConfig,
+    time: np.ndarray,
+    robot_pos: np.ndarray,
+    robot_vel: np.ndarray,
+    robot_goal: np.ndarray,
+    robot_radius: np.ndarray,
+    other_pos: np.ndarray,
+    other_vel: np.ndarray,
+    other_radius: np.ndarray,
+    other_mask: np.ndarray,
+    active: Optional[np.ndarray] = None,
+) -> Dict[str, np.ndarray]:
+    """The outcome of one step of ``N`` robots, each among its ``K`` others (:func:`step_reward`).
+
+    ``time``, ``robot_radius`` ``[N]``; ``robot_pos``, ``robot_vel`` (during the step),
+    ``robot_goal`` ``[N, 2]``; ``other_*``: the others each robot can collide with,
+    ``[N, K, 2]`` / ``[N, K]``. ``active`` ``[N]`` bool (optional): robots not in the episode
+    any more get reward 0, event none, d_min inf and neither flag.
+
+    Returns ``[N]`` arrays ``reward``, ``event``, ``min_dist``, ``terminated`` (collision or
+    success) and ``truncated`` (timeout).
+    """
+    reward, event, d_min = step_reward(
+        config, time, robot_pos, robot_vel, robot_goal, robot_radius, other_pos, other_vel, other_radius, other_mask
+    )
+    if active is not None:
+        reward = np.where(active, reward, 0.0)
+        event = np.where(active, event, EVENT_NONE)
+        d_min = np.where(active, d_min, np.inf)
+    return {
+        "reward": reward,
+        "event": event,
+        "min_dist": d_min,
+        "terminated": (event == EVENT_COLLISION) | (event == EVENT_SUCCESS),
+        "truncated": event == EVENT_TIMEOUT,
+    }
+
+
+def collision_check_velocities(config: CrowdNavConfig, human_vel: np.ndarray, human_next_vel: np.ndarray) -> np.ndarray:
+    """The human velocities the step's collision check assumes (``config.collision_check``).
+
+    ``"reference"``: their velocities from before the step (the authors' code); ``"exact"``: the
+    ones they move with during it.
+    """
+    return human_vel if config.collision_check == "reference" else human_next_vel
+
+
+def move_humans(
+    config: CrowdNavConfig, human_pos: np.ndarray, human_next_vel: np.ndarray
+) -> Tuple[np.ndarray, np.ndarray]:
+    """The humans' positions and velocities after one step at ``human_next_vel`` (new arrays)."""
+    return human_pos + human_next_vel * config.time_step, human_next_vel.copy()
+
+
+def next_human_velocities(
+    model: HumanModel,
     config: CrowdNavConfig,
     robot_pos: np.ndarray,
     robot_vel: np.ndarray,
@@ -163,39 +252,111 @@ def human_orca_velocities(
     human_v_pref: np.ndarray,
     human_mask: np.ndarray,
 ) -> np.ndarray:
-    """The humans' next ORCA velocities ``[B, H, 2]`` among ``R`` robots (SPEC.md "ORCA").
+    """The humans' next velocities ``[B, H, 2]`` from ``model`` (:meth:`HumanModel.velocities`).
 
-    Shapes: ``robot_pos``, ``robot_vel`` ``[B, R, 2]``; ``robot_radius``, ``robot_mask`` (robot
-    present) ``[B, R]``; ``human_pos``, ``human_vel``, ``human_goal`` ``[B, H, 2]``;
-    ``human_radius``, ``human_v_pref``, ``human_mask`` ``[B, H]``.
-
-    Each present human sees the other present humans and, when ``config.robot_visible``, every
-    present robot (with its current velocity); every radius is enlarged by
-    ``orca_radius_margin`` + ``human_safety_space`` (as in the reference ORCA policy, a human
-    enlarges every agent it sees, robots too); the max speed is the human's v_pref. Padded
-    human slots get zero velocity. ORCA's agent order is the robots first, then the human slots.
+    Shapes as there: robots ``[B, R, ...]``, humans ``[B, H, ...]``. Checks the model's result
+    (shape, finite) and zeroes the padded slots; returns a new float64 array.
     """
-    c = config
-    n, R = robot_pos.shape[:2]
-    H = human_pos.shape[1]
-    if H == 0:
-        return np.zeros((n, 0, 2))
-    pos = np.concatenate([robot_pos, human_pos], axis=1)
-    vel = np.concatenate([robot_vel, human_vel], axis=1)
-    pref = np.zeros_like(pos)
-    pref[:, R:] = preferred_velocities(human_pos, human_goal)
-    margin = c.orca_radius_margin + c.human_safety_space
-    radii = np.concatenate([robot_radius + margin, human_radius + margin], axis=1)
-    speeds = np.concatenate([np.zeros((n, R)), np.where(human_mask, human_v_pref, 0.0)], axis=1)
-    sees = np.zeros((n, R + H, R + H), dtype=bool)
-    sees[:, R:, R:] = human_mask[:, None, :] & human_mask[:, :, None]
-    sees[:, R:, R:] &= ~np.eye(H, dtype=bool)
-    if c.robot_visible:
-        sees[:, R:, :R] = human_mask[:, :, None] & robot_mask[:, None, :]
-    new = orca_velocities(pos, vel, pref, radii, speeds, time_horizon=c.orca_time_horizon,
-                          dt=c.time_step, neighbor_dist=c.orca_neighbor_dist,
-                          max_neighbors=c.orca_max_neighbors, sees=sees)
-    return np.where(human_mask[..., None], new[:, R:], 0.0)
+    out = np.asarray(
+        model.velocities(
+            config,
+            robot_pos,
+            robot_vel,
+            robot_radius,
+            robot_mask,
+            human_pos,
+            human_vel,
+            human_goal,
+            human_radius,
+            human_v_pref,
+            human_mask,
+        ),
+        dtype=np.float64,
+    )
+    if out.shape != human_pos.shape:
+        raise ValueError(
+            f"human model {model.name!r} returned velocities of shape {out.shape}, expected {human_pos.shape}"
+        )
+    if not np.isfinite(out).all():
+        raise ValueError(f"human model {model.name!r} returned non-finite velocities")
+    return np.where(human_mask[..., None], out, 0.0)
+
+
+def pack(layout: Layout, **values: np.ndarray) -> np.ndarray:
+    """Vectors of ``layout`` ``[..., len(layout)]`` (float64) from one array per field or group.
+
+    A field takes ``[...]``, a group ``[..., size]`` (e.g. ``pack(HUMAN, pos=p, vel=v,
+    radius=r)``); every field must be given exactly once, so a new field of
+    :mod:`crowd_sim.fields` fails here until its value is supplied.
+    """
+    first_name, first = next(iter(values.items()))
+    lead = np.shape(first)[:-1] if first_name in layout.groups else np.shape(first)
+    out = np.empty(tuple(lead) + (len(layout),))
+    filled = np.zeros(len(layout), dtype=np.int64)
+    for name, value in values.items():
+        index = getattr(layout, name)
+        out[..., index] = value
+        filled[index] += 1
+    if (filled != 1).any():
+        missing = [f for f, k in zip(layout.fields, filled) if k == 0]
+        twice = [f for f, k in zip(layout.fields, filled) if k > 1]
+        raise ValueError(f"pack({layout!r}): fields missing {missing}, given twice {twice}")
+    return out
+
+
+def robot_vectors(world) -> np.ndarray:
+    """The robots' observation vectors ``[N, len(ROBOT)]`` (float64, :data:`~crowd_sim.fields.ROBOT`).
+
+    ``world``: anything with the arrays ``robot_pos``, ``robot_vel``, ``robot_goal`` ``[N, 2]`` and
+    ``robot_radius``, ``robot_v_pref``, ``robot_theta`` ``[N]`` (a :class:`CrowdWorld`: ``N = B``
+    worlds; a multi-robot world: ``N = R`` robots).
+    """
+    return pack(
+        ROBOT,
+        pos=world.robot_pos,
+        vel=world.robot_vel,
+        radius=world.robot_radius,
+        goal=world.robot_goal,
+        v_pref=world.robot_v_pref,
+        theta=world.robot_theta,
+    )
+
+
+def lookahead_velocities(lookahead: str, human_vel: np.ndarray, human_next_vel: np.ndarray) -> np.ndarray:
+    """The human velocities ``humans_next`` assumes: ``"true"`` the model's next ones, ``"linear"``
+    the current ones (constant-velocity propagation)."""
+    return human_next_vel if lookahead == "true" else human_vel
+
+
+def observation_dict(
+    config: CrowdNavConfig,
+    robot: np.ndarray,
+    other_pos: np.ndarray,
+    other_vel: np.ndarray,
+    other_radius: np.ndarray,
+    other_mask: np.ndarray,
+    next_vel: np.ndarray,
+    dtype=np.float32,
+) -> Dict[str, np.ndarray]:
+    """The observation dict of ``N`` robots (world frame), with ``K`` slots each.
+
+    ``robot``: ``[N, len(ROBOT)]`` (:func:`robot_vectors`);
+    ``other_pos``, ``other_vel`` ``[N, K, 2]``, ``other_radius``, ``other_mask`` ``[N, K]``: what
+    each robot sees in its slots; ``next_vel`` ``[N, K, 2]``: the velocities ``humans_next``
+    assumes for the next step (its positions are ``other_pos + next_vel * dt``). Masked slots
+    are zeros.
+    """
+    m = other_mask[..., None]
+    humans = np.where(m, pack(HUMAN, pos=other_pos, vel=other_vel, radius=other_radius), 0.0)
+    humans_next = np.where(
+        m, pack(HUMAN, pos=other_pos + next_vel * config.time_step, vel=next_vel, radius=other_radius), 0.0
+    )
+    return {
+        "robot": robot.astype(dtype),
+        "humans": humans.astype(dtype),
+        "humans_mask": other_mask.astype(dtype),
+        "humans_next": humans_next.astype(dtype),
+    }
 
 
 class CrowdWorld:
@@ -205,7 +366,8 @@ class CrowdWorld:
     ``robot_theta``, ``robot_radius``, ``robot_v_pref``, ``time`` ``[B]``; ``human_pos``,
     ``human_vel``, ``human_goal``, ``human_next_vel`` ``[B, H, 2]``; ``human_radius``,
     ``human_v_pref`` ``[B, H]``; ``human_mask`` ``[B, H]`` bool.
-    ``human_next_vel`` holds the ORCA velocities the humans will apply at the next step.
+    ``human_next_vel`` holds the velocities the humans will apply at the next step, from
+    ``human_model`` (the :class:`~crowd_sim.humans.HumanModel` that ``config.human_model`` names).
     """
 
     def __init__(self, config: CrowdNavConfig, n_worlds: int = 1):
@@ -228,6 +390,7 @@ class CrowdWorld:
         self.human_radius = np.full((B, H), config.human_radius)
         self.human_v_pref = np.full((B, H), config.human_v_pref)
         self.human_mask = np.zeros((B, H), dtype=bool)
+        self.human_model = make_human_model(config.human_model)
         self._actions = action_table(config)
 
     @property
@@ -237,7 +400,7 @@ class CrowdWorld:
 
     # -- episodes ---------------------------------------------------------------------------
     def reset_worlds(self, worlds: Sequence[int], specs: Sequence[HumanSpec]) -> None:
-        """Start new episodes in ``worlds`` with the humans of ``specs`` (robot per SPEC.md)."""
+        """Start new episodes in ``worlds`` with the humans of ``specs`` (robot per docs/settings.md)."""
         worlds = np.asarray(worlds, dtype=np.int64).reshape(-1)
         if len(worlds) != len(specs):
             raise ValueError(f"{len(worlds)} worlds but {len(specs)} human specs")
@@ -265,23 +428,31 @@ class CrowdWorld:
             self.human_v_pref[w, :k] = spec.v_pref
         self.compute_human_velocities(worlds)
 
-    # -- ORCA for the humans ----------------------------------------------------------------
+    # -- the humans' model ------------------------------------------------------------------
     def compute_human_velocities(self, worlds: Optional[np.ndarray] = None) -> None:
-        """Set ``human_next_vel`` from the current state (ORCA, SPEC.md settings).
+        """Set ``human_next_vel`` of ``worlds`` (default: all) from the current state.
 
-        Each human sees the other present humans and, when ``robot_visible``, the robot (with
-        its current velocity); every radius is enlarged by ``orca_radius_margin`` (+ the humans'
-        safety space); the max speed is the human's v_pref. See :func:`human_orca_velocities`.
+        The human model sees the robot as one robot per world (``[n, 1, ...]``, with its current
+        velocity; the ORCA model lets the humans avoid it only when ``robot_visible``).
         """
         sl = slice(None) if worlds is None else np.asarray(worlds)
         n = np.arange(self.n_worlds)[sl].size
         if n == 0:
             return
-        self.human_next_vel[sl] = human_orca_velocities(
-            self.config, self.robot_pos[sl][:, None], self.robot_vel[sl][:, None],
-            self.robot_radius[sl][:, None], np.ones((n, 1), dtype=bool),
-            self.human_pos[sl], self.human_vel[sl], self.human_goal[sl], self.human_radius[sl],
-            self.human_v_pref[sl], self.human_mask[sl])
+        self.human_next_vel[sl] = next_human_velocities(
+            self.human_model,
+            self.config,
+            self.robot_pos[sl][:, None],
+            self.robot_vel[sl][:, None],
+            self.robot_radius[sl][:, None],
+            np.ones((n, 1), dtype=bool),
+            self.human_pos[sl],
+            self.human_vel[sl],
+            self.human_goal[sl],
+            self.human_radius[sl],
+            self.human_v_pref[sl],
+            self.human_mask[sl],
+        )
 
     # -- stepping ---------------------------------------------------------------------------
     def robot_action_velocity(self, actions: np.ndarray, kind: str) -> Tuple[np.ndarray, np.ndarray]:
@@ -290,13 +461,7 @@ class CrowdWorld:
         ``kind="discrete"``: ``actions`` are indices ``[B]`` into :attr:`action_set`;
         ``kind="velocity"``: ``[B, 2]``, (vx, vy) for holonomic, (v, rotation) for unicycle.
         """
-        if kind == "discrete":
-            table = self._actions[np.asarray(actions, dtype=np.int64)]
-            return action_velocities(self.config, table, self.robot_theta)
-        actions = np.asarray(actions, dtype=np.float64).reshape(self.n_worlds, 2)
-        if self.config.kinematics == "holonomic":
-            return actions.copy(), self.robot_theta.copy()
-        return action_velocities(self.config, actions, self.robot_theta)
+        return actions_to_velocities(self.config, self._actions, actions, self.robot_theta, kind)
 
     def step(self, robot_vel: np.ndarray, robot_theta: np.ndarray) -> Dict[str, np.ndarray]:
         """Advance every world by one time step with the robot moving at ``robot_vel`` ``[B, 2]``.
@@ -306,53 +471,50 @@ class CrowdWorld:
         (timeout), ``time`` (simulated time after the step).
         """
         c = self.config
-        check_vel = self.human_vel if c.collision_check == "reference" else self.human_next_vel
-        reward, event, d_min = step_reward(
-            c, self.time, self.robot_pos, robot_vel, self.robot_goal, self.robot_radius,
-            self.human_pos, check_vel, self.human_radius, self.human_mask,
+        check_vel = collision_check_velocities(c, self.human_vel, self.human_next_vel)
+        result = step_outcome(
+            c,
+            self.time,
+            self.robot_pos,
+            robot_vel,
+            self.robot_goal,
+            self.robot_radius,
+            self.human_pos,
+            check_vel,
+            self.human_radius,
+            self.human_mask,
         )
-        dt = c.time_step
-        self.robot_pos = self.robot_pos + robot_vel * dt
+        self.robot_pos = self.robot_pos + robot_vel * c.time_step
         self.robot_vel = np.array(robot_vel, dtype=np.float64)
         self.robot_theta = np.array(robot_theta, dtype=np.float64)
-        self.human_pos = self.human_pos + self.human_next_vel * dt
-        self.human_vel = self.human_next_vel.copy()
-        self.time = self.time + dt
+        self.human_pos, self.human_vel = move_humans(c, self.human_pos, self.human_next_vel)
+        self.time = self.time + c.time_step
         self.compute_human_velocities()
-        return {
-            "reward": reward,
-            "event": event,
-            "min_dist": d_min,
-            "terminated": (event == EVENT_COLLISION) | (event == EVENT_SUCCESS),
-            "truncated": event == EVENT_TIMEOUT,
-            "time": self.time.copy(),
-        }
+        result["time"] = self.time.copy()
+        return result
 
     # -- observations -----------------------------------------------------------------------
     def humans_next(self, lookahead: str) -> Tuple[np.ndarray, np.ndarray]:
         """Next human positions and velocities ``[B, H, 2]`` for the observation.
 
-        ``"true"``: the simulator's true next states (position + ORCA velocity · dt);
+        ``"true"``: the simulator's true next states (position + the model's velocity · dt);
         ``"linear"``: constant-velocity propagation of the current velocities.
         """
-        vel = self.human_next_vel if lookahead == "true" else self.human_vel
+        vel = lookahead_velocities(lookahead, self.human_vel, self.human_next_vel)
         pos = self.human_pos + vel * self.config.time_step
         m = self.human_mask[..., None]
         return np.where(m, pos, 0.0), np.where(m, vel, 0.0)
 
     def observation(self, dtype=np.float32) -> Dict[str, np.ndarray]:
         """The batched observation dict (world frame; padded human slots are zeros)."""
-        m = self.human_mask[..., None]
-        robot = np.concatenate([
-            self.robot_pos, self.robot_vel, self.robot_radius[:, None], self.robot_goal,
-            self.robot_v_pref[:, None], self.robot_theta[:, None]], axis=1)
-        humans = np.concatenate([self.human_pos, self.human_vel, self.human_radius[..., None]], axis=2)
-        humans = np.where(m, humans, 0.0)
-        next_pos, next_vel = self.humans_next(self.config.lookahead)
-        humans_next = np.concatenate([next_pos, next_vel, np.where(m, self.human_radius[..., None], 0.0)], axis=2)
-        return {
-            "robot": robot.astype(dtype),
-            "humans": humans.astype(dtype),
-            "humans_mask": self.human_mask.astype(dtype),
-            "humans_next": humans_next.astype(dtype),
-        }
+        next_vel = lookahead_velocities(self.config.lookahead, self.human_vel, self.human_next_vel)
+        return observation_dict(
+            self.config,
+            robot_vectors(self),
+            self.human_pos,
+            self.human_vel,
+            self.human_radius,
+            self.human_mask,
+            next_vel,
+            dtype,
+        )

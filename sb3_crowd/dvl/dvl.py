@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import time
+import warnings
 from typing import Any, ClassVar, Dict, Iterator, Optional, Type, TypeVar
 
 import numpy as np
@@ -17,7 +18,7 @@ from stable_baselines3.common.utils import LinearSchedule, obs_as_tensor, polyak
 from torch.nn import functional as F
 
 from crowd_sim.config import CrowdNavConfig
-from sb3_crowd.dvl.policies import CADRLPolicy, LMSARLPolicy, LSTMRLPolicy, MultiInputPolicy, SARLPolicy, ValuePolicy
+from sb3_crowd.dvl.policies import MultiInputPolicy, ValuePolicy
 from sb3_crowd.paper import GAMMA
 
 SelfDVL = TypeVar("SelfDVL", bound="DVL")
@@ -36,7 +37,9 @@ class DVL(OffPolicyAlgorithm):
     ``il_episodes`` ORCA-robot demonstrations, V regressed on their discounted returns, and the
     demonstrations seed the replay buffer.
 
-    Defaults follow SPEC.md's recipe (γ 0.9, lr 0.001, batch 100, buffer 100k, ε 0.5 → 0.1);
+    The RL defaults are the paper's recipe (docs/settings.md "Deep V-learning": γ 0.9, lr 0.001,
+    batch 100, buffer 100k, ε 0.5 → 0.1); imitation defaults to 1,000 episodes, 20 epochs, lr 0.001
+    and the optimiser to Adam;
     ``sb3-crowd train`` uses the fast recipe of ``zoo_configs/dvl.yml`` (the paper's is
     ``zoo_configs/dvl_paper.yml``).
 
@@ -66,17 +69,13 @@ class DVL(OffPolicyAlgorithm):
     :param il_epochs: epochs of value regression on them.
     :param il_learning_rate: learning rate of that regression.
     :param il_batch_size: minibatch size of that regression.
-    :param il_safety_space: ORCA robot safety space for demonstrations (``None``: SPEC.md's
+    :param il_safety_space: ORCA robot safety space for demonstrations (``None``: docs/settings.md's
         0.15 m invisible, 0 visible).
     """
 
-    policy_aliases: ClassVar[Dict[str, Type[BasePolicy]]] = {
-        "SARLPolicy": SARLPolicy,
-        "LMSARLPolicy": LMSARLPolicy,
-        "LSTMRLPolicy": LSTMRLPolicy,
-        "CADRLPolicy": CADRLPolicy,
-        "MultiInputPolicy": MultiInputPolicy,
-    }
+    #: The policy names DVL accepts: ``MultiInputPolicy`` (any crowd extractor) plus the policy of
+    #: every method of :mod:`sb3_crowd.methods`, which adds them when it registers a method.
+    policy_aliases: ClassVar[Dict[str, Type[BasePolicy]]] = {"MultiInputPolicy": MultiInputPolicy}
     policy: ValuePolicy
     exploration_schedule: Schedule
 
@@ -122,18 +121,34 @@ class DVL(OffPolicyAlgorithm):
             if int(value) < 0:
                 raise ValueError(f"{name} must be >= 0, got {value}")
         super().__init__(
-            policy, env, learning_rate, buffer_size, learning_starts, batch_size, tau, gamma, train_freq,
-            gradient_steps, action_noise=None, replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs, policy_kwargs=policy_kwargs,
-            stats_window_size=stats_window_size, tensorboard_log=tensorboard_log, verbose=verbose,
-            device=device, seed=seed, sde_support=False, supported_action_spaces=(spaces.Discrete,),
+            policy,
+            env,
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise=None,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            supported_action_spaces=(spaces.Discrete,),
             support_multi_env=True,
         )
         self.exploration_initial_eps = exploration_initial_eps
         self.exploration_final_eps = exploration_final_eps
         self.exploration_fraction = exploration_fraction
         self.target_update_interval = int(target_update_interval)
-        self.optimizer = optimizer
+        self.optimizer_name = optimizer
         self.max_grad_norm = max_grad_norm
         self.averaging_tau = None if averaging_tau is None else float(averaging_tau)
         self.il_episodes = int(il_episodes)
@@ -148,13 +163,28 @@ class DVL(OffPolicyAlgorithm):
         if _init_setup_model:
             self._setup_model()
 
+    @property
+    def optimizer(self) -> str:
+        """Deprecated: the optimiser's name is :attr:`optimizer_name`; the torch optimiser is
+        ``model.policy.optimizer``."""
+        warnings.warn(
+            "DVL.optimizer is deprecated (it is the optimiser's name, not torch's optimiser): "
+            "use DVL.optimizer_name, or model.policy.optimizer for the torch optimiser",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return self.optimizer_name
+
     # -- setup --------------------------------------------------------------------------------
     def _setup_model(self) -> None:
         if "crowd_config" not in self.policy_kwargs:
             self.policy_kwargs["crowd_config"] = self._env_config().to_dict()
         self.policy_kwargs.setdefault("gamma", self.gamma)
         if "optimizer_class" not in self.policy_kwargs:
-            cls, kwargs = OPTIMIZERS[self.optimizer]
+            # files saved before the attribute was renamed hold "optimizer" instead
+            name = self.__dict__.get("optimizer_name", self.__dict__.get("optimizer", "adam"))
+            self.optimizer_name = name
+            cls, kwargs = OPTIMIZERS[name]
             self.policy_kwargs["optimizer_class"] = cls
             self.policy_kwargs["optimizer_kwargs"] = {**kwargs, **self.policy_kwargs.get("optimizer_kwargs", {})}
         super()._setup_model()
@@ -211,8 +241,9 @@ class DVL(OffPolicyAlgorithm):
         """y = r + (1 - done) γ^{dt·v_pref} V_target(s') ``[batch]`` (done: collision/success)."""
         with th.no_grad():
             v_next = self.policy.value(next_observations, target=True)
-            discount = th.pow(th.as_tensor(self.gamma, dtype=v_next.dtype),
-                              self.crowd_config.time_step * observations["robot"][:, 7])
+            discount = th.pow(
+                th.as_tensor(self.gamma, dtype=v_next.dtype), self.crowd_config.time_step * observations["robot"][:, 7]
+            )
             return rewards.reshape(-1) + (1.0 - dones.reshape(-1)) * discount * v_next
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
@@ -230,8 +261,9 @@ class DVL(OffPolicyAlgorithm):
             th.nn.utils.clip_grad_norm_(self.policy.value_net.parameters(), self.max_grad_norm)
             self.policy.optimizer.step()
             if self.averaging_tau is not None:
-                polyak_update(self.policy.value_net.parameters(), self.policy.value_net_average.parameters(),
-                              self.averaging_tau)
+                polyak_update(
+                    self.policy.value_net.parameters(), self.policy.value_net_average.parameters(), self.averaging_tau
+                )
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/loss", float(np.mean(losses)))
@@ -277,7 +309,7 @@ class DVL(OffPolicyAlgorithm):
             perm = th.randperm(n, device=self.device)
             total = 0.0
             for i in range(0, n, batch_size):
-                idx = perm[i:i + batch_size]
+                idx = perm[i : i + batch_size]
                 value = policy.value({k: v[idx] for k, v in obs.items()})
                 loss = F.mse_loss(value, returns[idx])
                 optimizer.zero_grad()
@@ -294,15 +326,23 @@ class DVL(OffPolicyAlgorithm):
         self.pretrained = True
         seconds = time.perf_counter() - start
         self.wall_clock["pretrain"] += seconds
-        summary = {"episodes": demos.episodes, "transitions": n, "events": demos.events,
-                   "loss": loss_value, "returns_var": float(np.var(demos.returns)), "seconds": seconds}
+        summary = {
+            "episodes": demos.episodes,
+            "transitions": n,
+            "events": demos.events,
+            "loss": loss_value,
+            "returns_var": float(np.var(demos.returns)),
+            "seconds": seconds,
+        }
         if getattr(self, "_logger", None) is not None:  # set by learn() or set_logger()
             self.logger.record("imitation/loss", loss_value)
             self.logger.record("imitation/episodes", demos.episodes)
             self.logger.record("imitation/seconds", seconds)
         if self.verbose:
-            print(f"imitation: {demos.episodes} episodes {demos.events}, {n} transitions, "
-                  f"{epochs} epochs, loss {loss_value:.4f}, {seconds:.1f} s")
+            print(
+                f"imitation: {demos.episodes} episodes {demos.events}, {n} transitions, "
+                f"{epochs} epochs, loss {loss_value:.4f}, {seconds:.1f} s"
+            )
         return summary
 
     def _seed_replay_buffer(self, demos) -> None:
@@ -319,8 +359,9 @@ class DVL(OffPolicyAlgorithm):
                 [{} for _ in range(e)],
             )
 
-    def _setup_learn(self, total_timesteps, callback=None, reset_num_timesteps=True, tb_log_name="run",
-                     progress_bar=False):
+    def _setup_learn(
+        self, total_timesteps, callback=None, reset_num_timesteps=True, tb_log_name="run", progress_bar=False
+    ):
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if self.il_episodes > 0 and not self.pretrained:
             self.pretrain(progress_bar=progress_bar)
@@ -339,9 +380,14 @@ class DVL(OffPolicyAlgorithm):
         """Imitation pretraining (once, if ``il_episodes > 0``), then deep V-learning."""
         start = time.perf_counter()
         try:
-            return super().learn(total_timesteps=total_timesteps, callback=callback, log_interval=log_interval,
-                                 tb_log_name=tb_log_name, reset_num_timesteps=reset_num_timesteps,
-                                 progress_bar=progress_bar)
+            return super().learn(
+                total_timesteps=total_timesteps,
+                callback=callback,
+                log_interval=log_interval,
+                tb_log_name=tb_log_name,
+                reset_num_timesteps=reset_num_timesteps,
+                progress_bar=progress_bar,
+            )
         finally:
             self.wall_clock["learn"] += time.perf_counter() - start
 

@@ -22,9 +22,9 @@ from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel, BasePolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
-from torch import nn
 
 from crowd_sim.config import CrowdNavConfig
+from crowd_sim.fields import HUMAN, ROBOT
 from crowd_sim.world import EVENT_COLLISION, EVENT_SUCCESS, action_table, step_reward
 from sb3_crowd.extractors import JointStateExtractor, LMSARLExtractor, LSTMRLExtractor, SARLExtractor, mlp
 from sb3_crowd.paper import GAMMA
@@ -47,8 +47,9 @@ class ValueNetwork(BaseModel):
         net_arch: Sequence[int] = PLANNING_DIMS,
         normalize_images: bool = False,
     ):
-        super().__init__(observation_space, action_space, features_extractor=features_extractor,
-                         normalize_images=normalize_images)
+        super().__init__(
+            observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
+        )
         self.net_arch = list(net_arch)
         self.planning = mlp(features_dim, [*self.net_arch, 1])  # f_v
 
@@ -117,8 +118,12 @@ class ValuePolicy(BasePolicy):
         if issubclass(features_extractor_class, (SARLExtractor, LSTMRLExtractor, JointStateExtractor)):
             features_extractor_kwargs.setdefault("holonomic", crowd_config.kinematics == "holonomic")
         super().__init__(
-            observation_space, action_space, features_extractor_class, features_extractor_kwargs,
-            optimizer_class=optimizer_class, optimizer_kwargs=optimizer_kwargs,
+            observation_space,
+            action_space,
+            features_extractor_class,
+            features_extractor_kwargs,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
             normalize_images=normalize_images,
         )
         self.net_arch = list(PLANNING_DIMS if net_arch is None else net_arch)
@@ -140,8 +145,9 @@ class ValuePolicy(BasePolicy):
 
     def make_value_net(self) -> ValueNetwork:
         extractor = self.make_features_extractor()
-        return self.value_network_class(self.observation_space, self.action_space, extractor, extractor.features_dim,
-                                        self.net_arch).to(self.device)
+        return self.value_network_class(
+            self.observation_space, self.action_space, extractor, extractor.features_dim, self.net_arch
+        ).to(self.device)
 
     # -- the lookahead ------------------------------------------------------------------------
     def lookahead(self, obs: PyTorchObs) -> Dict[str, th.Tensor]:
@@ -153,24 +159,26 @@ class ValuePolicy(BasePolicy):
         dt = c.time_step
         speed = self.action_speed.to(robot.dtype)[None, :]  # [1, A]
         angle = self.action_angle.to(robot.dtype)[None, :]
-        theta = robot[:, 8:9]
+        theta = robot[:, ROBOT.theta, None]
         if c.kinematics == "holonomic":
             direction, new_theta = angle.expand(b, -1), theta.expand(b, n_a)
         else:  # turn first, then move along the new heading (wrapped like the simulator's)
             new_theta = th.remainder(theta + angle, 2 * np.pi)
             direction = new_theta
         vel = th.stack([speed * th.cos(direction), speed * th.sin(direction)], dim=2)  # [b, A, 2]
-        pos = robot[:, None, 0:2] + vel * dt
-        rest = robot[:, None, 4:8].expand(b, n_a, 4)  # radius, gx, gy, v_pref
-        robot_next = th.cat([pos, vel, rest, new_theta[..., None]], dim=2)  # [b, A, 9]
+        # s'_a: the robot moved by action a; every other field (radius, goal, v_pref) carries over.
+        robot_next = robot[:, None].expand(b, n_a, robot.shape[1]).clone()  # [b, A, 9]
+        robot_next[..., ROBOT.pos] = robot[:, None, ROBOT.pos] + vel * dt
+        robot_next[..., ROBOT.vel] = vel
+        robot_next[..., ROBOT.theta] = new_theta
         reward, event = self._rewards(obs, vel)
         h, f = humans_next.shape[1:]
         next_obs = {
-            "robot": robot_next.reshape(b * n_a, 9),
+            "robot": robot_next.reshape(b * n_a, robot.shape[1]),
             "humans": humans_next[:, None].expand(b, n_a, h, f).reshape(b * n_a, h, f),
             "humans_mask": mask[:, None].expand(b, n_a, h).reshape(b * n_a, h),
         }
-        discount = th.pow(th.as_tensor(self.gamma, dtype=robot.dtype), dt * robot[:, 7:8])
+        discount = th.pow(th.as_tensor(self.gamma, dtype=robot.dtype), dt * robot[:, ROBOT.v_pref, None])
         terminal = (event == EVENT_COLLISION) | (event == EVENT_SUCCESS)
         return {"next_obs": next_obs, "reward": reward, "terminal": terminal, "discount": discount}
 
@@ -181,13 +189,21 @@ class ValuePolicy(BasePolicy):
         humans = obs["humans"].detach().cpu().double().numpy()
         mask = obs["humans_mask"].detach().cpu().numpy() > 0.5
         if c.collision_check == "exact":
-            check_vel = obs["humans_next"].detach().cpu().double().numpy()[..., 2:4]
+            check_vel = obs["humans_next"].detach().cpu().double().numpy()[..., HUMAN.vel]
         else:
-            check_vel = humans[..., 2:4]
+            check_vel = humans[..., HUMAN.vel]
         v = vel.detach().cpu().double().numpy()
         reward, event, _ = step_reward(
-            c, np.zeros(v.shape[:2]), robot[:, None, 0:2], v, robot[:, None, 5:7], robot[:, None, 4],
-            humans[:, None, :, 0:2], check_vel[:, None], humans[:, None, :, 4], mask[:, None],
+            c,
+            np.zeros(v.shape[:2]),
+            robot[:, None, ROBOT.pos],
+            v,
+            robot[:, None, ROBOT.goal],
+            robot[:, None, ROBOT.radius],
+            humans[:, None, :, HUMAN.pos],
+            check_vel[:, None],
+            humans[:, None, :, HUMAN.radius],
+            mask[:, None],
         )
         dev = vel.device
         return th.as_tensor(reward, dtype=vel.dtype, device=dev), th.as_tensor(event, device=dev)
@@ -200,10 +216,12 @@ class ValuePolicy(BasePolicy):
         """
         b = obs["robot"].shape[0]
         if b > LOOKAHEAD_CHUNK:
-            return th.cat([
-                self._q_values({k: v[i:i + LOOKAHEAD_CHUNK] for k, v in obs.items()}, target)
-                for i in range(0, b, LOOKAHEAD_CHUNK)
-            ])
+            return th.cat(
+                [
+                    self._q_values({k: v[i : i + LOOKAHEAD_CHUNK] for k, v in obs.items()}, target)
+                    for i in range(0, b, LOOKAHEAD_CHUNK)
+                ]
+            )
         return self._q_values(obs, target)
 
     def _q_values(self, obs: PyTorchObs, target: bool) -> th.Tensor:
@@ -253,8 +271,12 @@ class ValuePolicy(BasePolicy):
             humans, robot = np.shape(observation["humans"]), np.shape(observation["robot"])
         except KeyError:
             return False
-        return (robot[-1:] == space["robot"].shape and humans[-1:] == space["humans"].shape[-1:]
-                and len(humans) >= 2 and humans[-2] != space["humans"].shape[0])
+        return (
+            robot[-1:] == space["robot"].shape
+            and humans[-1:] == space["humans"].shape[-1:]
+            and len(humans) >= 2
+            and humans[-2] != space["humans"].shape[0]
+        )
 
     @property
     def attention_weights(self) -> Optional[th.Tensor]:

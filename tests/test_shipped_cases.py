@@ -1,0 +1,86 @@
+"""The shipped models and the ORCA rows give exactly the committed per-case outcomes.
+
+``tests/data/shipped_cases.json`` holds, for every shipped model and the ORCA robot of both
+settings, the event, step count and discounted reward of each of the 500 reference test cases.
+A refactoring must leave all of them unchanged: the fast test checks the first
+:data:`FAST_CASES` cases of every model (CI), the slow one all 500. Regenerate the file (only
+after a deliberate, documented change of behaviour) with::
+
+    python tests/test_shipped_cases.py --write
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+DATA = Path(__file__).resolve().parent / "data" / "shipped_cases.json"
+FAST_CASES = 40
+SETTINGS = {"invisible": "CrowdNav/CircleCrossing-v0", "visible": "CrowdNav/CircleCrossingVisible-v0"}
+ORCA_SAFETY = {"invisible": 0.0, "visible": 0.1}
+
+
+def entries():
+    """``(name, setting)`` of every model the file covers: the shipped ones and ``orca``."""
+    from sb3_crowd.models import shipped_models
+
+    names = [(name, name.rsplit("-", 1)[1]) for name in shipped_models()]
+    return names + [(f"orca-{s}", s) for s in SETTINGS]
+
+
+def outcomes(name: str, setting: str, episodes: int):
+    """``{"event": [...], "steps": [...], "reward": [...]}`` of the first ``episodes`` test cases."""
+    from sb3_crowd.evaluation import evaluate
+
+    overrides = {}
+    if name.startswith("orca-"):
+        from sb3_crowd.baselines import ORCAPolicy
+
+        policy = ORCAPolicy(safety_space=ORCA_SAFETY[setting])
+        overrides["action_type"] = "velocity"
+    else:
+        from sb3_crowd.models import load_model
+
+        policy = load_model(name)
+    m = evaluate(policy, SETTINGS[setting], episodes, progress=False, **overrides)
+    recs = m["records"]
+    return {
+        "event": [r["event"] for r in recs],
+        "steps": [r["steps"] for r in recs],
+        "reward": [r["discounted_reward"] for r in recs],
+    }
+
+
+def _check(episodes: int) -> None:
+    expected = json.loads(DATA.read_text())
+    names = entries()
+    assert sorted(n for n, _ in names) == sorted(expected), "the file does not cover exactly the shipped models"
+    for name, setting in names:
+        got = outcomes(name, setting, episodes)
+        want = {k: v[:episodes] for k, v in expected[name].items()}
+        for key in ("event", "steps"):
+            diff = [i for i, (a, b) in enumerate(zip(got[key], want[key])) if a != b]
+            assert not diff, f"{name}: {key} changed on test cases {diff[:10]}"
+        for i, (a, b) in enumerate(zip(got["reward"], want["reward"])):
+            assert a == pytest.approx(b, abs=1e-9), f"{name}: discounted reward of test case {i} changed"
+
+
+def test_shipped_models_first_cases_unchanged():
+    _check(FAST_CASES)
+
+
+@pytest.mark.slow
+def test_shipped_models_all_500_cases_unchanged():
+    _check(500)
+
+
+if __name__ == "__main__":
+    if "--write" not in sys.argv:
+        sys.exit("usage: python tests/test_shipped_cases.py --write")
+    table = {name: outcomes(name, setting, 500) for name, setting in entries()}
+    DATA.parent.mkdir(parents=True, exist_ok=True)
+    DATA.write_text(json.dumps(table, separators=(",", ":")) + "\n")
+    print(f"wrote {DATA} ({len(table)} models x 500 cases)")
