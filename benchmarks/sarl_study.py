@@ -24,8 +24,9 @@ import os
 import sys
 import time
 
-ENV_IDS = {"invisible": "CrowdNav/CircleCrossing-v0", "visible": "CrowdNav/CircleCrossingVisible-v0"}
-#: Issue targets on the 500 test cases (the paper's SARL rows).
+from sb3_crowd.reproduce import SETTINGS
+
+#: Targets on the 500 test cases (the paper's SARL rows).
 TARGETS = {
     "invisible": dict(
         success_rate=(">=", 0.99), collision_rate=("<=", 0.01), nav_time=("<=", 10.55), reward=(">=", 0.338)
@@ -61,7 +62,7 @@ def cached_eval(cache: dict, cache_path: str, model_path: str, env_id: str, **ov
 def study_seed(setting: str, seed: int, root: str, overrides: dict, threads: int = 1) -> dict:
     from sb3_crowd.training import train
 
-    env_id = ENV_IDS[setting]
+    env_id = SETTINGS[setting]
     out = os.path.join(root, f"{setting}_s{seed}")
     summary_path = os.path.join(out, "summary.json")
     if not os.path.exists(summary_path):  # written when a run ends; a killed run resumes
@@ -151,13 +152,13 @@ def write_report(
     path = os.path.join(results_dir, name)
     with open(path + ".json", "w") as f:
         json.dump(
-            dict(setting=setting, env=ENV_IDS[setting], targets=TARGETS[setting], command=command, seeds=rows),
+            dict(setting=setting, env=SETTINGS[setting], targets=TARGETS[setting], command=command, seeds=rows),
             f,
             indent=1,
         )
     head = "| seed | model | success | collision | time (s) | discomfort | reward | wall-clock (s) |\n|---|---|---|---|---|---|---|---|"
     lines = [
-        f"# SARL, {setting} setting ({ENV_IDS[setting]}), 500 reference test cases",
+        f"# SARL, {setting} setting ({SETTINGS[setting]}), 500 reference test cases",
         "",
         f"Command: `{command}`",
         "",
@@ -226,7 +227,7 @@ def plot_curves(rows: list, setting: str, path: str) -> None:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--setting", choices=sorted(ENV_IDS), default="invisible")
+    parser.add_argument("--setting", choices=sorted(SETTINGS), default="invisible")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--root", default="runs/study")
     parser.add_argument("--results", default="results")

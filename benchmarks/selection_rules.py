@@ -24,7 +24,7 @@ import os
 import sys
 
 # sarl_study.py sits next to this script, so it is importable when the script runs
-from sarl_study import ENV_IDS, cached_eval, meets
+from sarl_study import SETTINGS, cached_eval, meets
 
 from sb3_crowd.callbacks import selection_score
 
@@ -64,10 +64,10 @@ def replay(history: list, rule) -> list:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", nargs="+", required=True, help="run directories (with validation.jsonl, snapshots)")
-    parser.add_argument("--setting", choices=sorted(ENV_IDS), default="invisible")
+    parser.add_argument("--setting", choices=sorted(SETTINGS), default="invisible")
     parser.add_argument("--results", default="results")
     args = parser.parse_args(argv)
-    env_id = ENV_IDS[args.setting]
+    env_id = SETTINGS[args.setting]
 
     runs = {}
     for run in args.runs:

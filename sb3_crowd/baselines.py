@@ -8,7 +8,7 @@ import numpy as np
 
 from crowd_sim.config import CrowdNavConfig
 from crowd_sim.fields import HUMAN, ROBOT
-from crowd_sim.humans.orca import orca_velocities, preferred_velocities
+from crowd_sim.humans.orca import orca_settings, orca_velocities, preferred_velocities
 
 
 class ORCAPolicy:
@@ -60,17 +60,6 @@ class ORCAPolicy:
         speeds[:, 1:] = c.human_v_pref
         sees = np.zeros((n, H + 1, H + 1), dtype=bool)
         sees[:, 0, 1:] = mask
-        new = orca_velocities(
-            pos,
-            vel,
-            pref,
-            radii,
-            speeds,
-            time_horizon=c.orca_time_horizon,
-            dt=c.time_step,
-            neighbor_dist=c.orca_neighbor_dist,
-            max_neighbors=c.orca_max_neighbors,
-            sees=sees,
-        )
+        new = orca_velocities(pos, vel, pref, radii, speeds, sees=sees, **orca_settings(c))
         action = new[:, 0].astype(np.float32)
         return (action[0] if single else action), None

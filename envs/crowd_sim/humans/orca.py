@@ -676,6 +676,17 @@ def _orca_velocities_info(
 # --------------------------------------------------------------------------
 # The ORCA human model
 # --------------------------------------------------------------------------
+def orca_settings(config: "CrowdNavConfig") -> dict:
+    """The ORCA settings of a config as keyword arguments of :func:`orca_velocities` (time horizon,
+    time step, neighbour distance and count): the humans and the ORCA robot use the same ones."""
+    return dict(
+        time_horizon=config.orca_time_horizon,
+        dt=config.time_step,
+        neighbor_dist=config.orca_neighbor_dist,
+        max_neighbors=config.orca_max_neighbors,
+    )
+
+
 def preferred_velocities(position: np.ndarray, goal: np.ndarray) -> np.ndarray:
     """ORCA preferred velocity ``[..., 2]`` (m/s): toward the goal, scaled to length 1 when longer.
 
@@ -729,18 +740,7 @@ def human_orca_velocities(
     sees[:, R:, R:] &= ~np.eye(H, dtype=bool)
     if c.robot_visible:
         sees[:, R:, :R] = human_mask[:, :, None] & robot_mask[:, None, :]
-    new = orca_velocities(
-        pos,
-        vel,
-        pref,
-        radii,
-        speeds,
-        time_horizon=c.orca_time_horizon,
-        dt=c.time_step,
-        neighbor_dist=c.orca_neighbor_dist,
-        max_neighbors=c.orca_max_neighbors,
-        sees=sees,
-    )
+    new = orca_velocities(pos, vel, pref, radii, speeds, sees=sees, **orca_settings(c))
     return np.where(human_mask[..., None], new[:, R:], 0.0)
 
 
