@@ -28,10 +28,21 @@ def _import_simulator():
     ) from error
 
 
-_import_simulator()
-from sb3_crowd.dvl import DVL, CADRLPolicy, LMSARLPolicy, LSTMRLPolicy, SARLPolicy, ValuePolicy  # noqa: E402
-from sb3_crowd.extractors import CADRLExtractor, LMSARLExtractor, LSTMRLExtractor, SARLExtractor  # noqa: E402
-from sb3_crowd.methods import Method, get_method, methods, register_method  # noqa: E402 (registers the paper's methods)
+def _torch_installed() -> bool:
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+# A robot that runs an exported policy has numpy and onnxruntime only: without torch the package
+# imports empty, so that `sb3_crowd.deploy` (which needs neither torch nor the simulator) loads.
+if _torch_installed():
+    _import_simulator()
+    from sb3_crowd.dvl import DVL, CADRLPolicy, LMSARLPolicy, LSTMRLPolicy, SARLPolicy, ValuePolicy  # noqa: E402
+    from sb3_crowd.extractors import CADRLExtractor, LMSARLExtractor, LSTMRLExtractor, SARLExtractor  # noqa: E402
+    from sb3_crowd.methods import Method, get_method, methods, register_method  # noqa: E402 (registers the paper's methods)
 
 __all__ = [
     "DVL",

@@ -63,12 +63,18 @@ class ValidationCallback(BaseCallback):
     :func:`selection_score`: success rate + reward) to ``<save_dir>/model.zip``; ``best`` is that
     point (``None`` before the first validation). Validation uses the val split only, never the
     test cases.
+
+    ``eval_freq`` ``None``, 0 or negative (rl-zoo3's "no evaluation"): no periodic validation, only
+    one when training ends, so ``model.zip`` is the final model. Resuming (a ``validation.jsonl``
+    in ``save_dir``) keeps the curve: no step already validated is validated again, and the clock
+    continues from the model's ``wall_clock["run"]`` (the run's seconds when its checkpoint was
+    saved, see :func:`sb3_crowd.training.train`) or else from the curve's last point.
     """
 
     def __init__(
         self,
         env_id: Any,
-        eval_freq: int = 20_000,
+        eval_freq: Optional[int] = 20_000,
         n_cases: int = 300,
         save_dir: Optional[str] = None,
         snapshots: bool = False,
@@ -78,7 +84,7 @@ class ValidationCallback(BaseCallback):
         super().__init__(verbose)
         self.snapshots = snapshots
         self.env_id = env_id
-        self.eval_freq = int(eval_freq)
+        self.eval_freq = int(eval_freq) if eval_freq is not None and eval_freq > 0 else 0  # 0: off
         self.n_cases = int(n_cases)
         self.save_dir = save_dir
         self.env_overrides = env_overrides
@@ -98,21 +104,27 @@ class ValidationCallback(BaseCallback):
                 if self.history:
                     self.best = max(self.history, key=selection_score)
                     self.best_score = selection_score(self.best)
-        self._start = time.perf_counter() - (self.history[-1]["wall_clock"] if self.history else 0.0)
-        self._cpu_start = time.process_time() - (self.history[-1].get("cpu_time", 0.0) if self.history else 0.0)
-        self._last_eval = self.num_timesteps
+        last = self.history[-1] if self.history else {}
+        clock = getattr(self.model, "wall_clock", None)
+        clock = clock if isinstance(clock, dict) else {}
+        self._start = time.perf_counter() - clock.get("run", last.get("wall_clock", 0.0))
+        self._cpu_start = time.process_time() - clock.get("run_cpu", last.get("cpu_time", 0.0))
+        # BaseCallback only reads the model's step count in on_step: a resumed model starts ahead
+        self.num_timesteps = int(self.model.num_timesteps)
+        # a step validated before a kill (after the checkpoint resumed from) is not validated again
+        self._last_eval = max(self.num_timesteps, int(last.get("timesteps", 0)))
 
     def _on_training_start(self) -> None:
-        if not self.history:
+        if not self.history and self.eval_freq:
             self.validate()  # the curve's first point: after imitation, before RL
 
     def _on_step(self) -> bool:
-        if self.num_timesteps - self._last_eval >= self.eval_freq:
+        if self.eval_freq and self.num_timesteps - self._last_eval >= self.eval_freq:
             self.validate()
         return True
 
     def _on_training_end(self) -> None:
-        if self.num_timesteps > self._last_eval:
+        if self.num_timesteps > self._last_eval or not self.history:
             self.validate()
 
     def validate(self) -> Dict[str, Any]:

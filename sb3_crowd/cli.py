@@ -4,7 +4,9 @@
     sb3-crowd eval --model runs/sarl/model.zip --env CrowdNav/CircleCrossing-v0 --episodes 500
     sb3-crowd eval --model orca [--safety-space 0.1] --env CrowdNav/CircleCrossing-v0 \\
         --episodes 500 --json out.json
+    sb3-crowd report --model sarl-invisible --model orca --env CrowdNav/CircleCrossing-v0 --out report
     sb3-crowd reproduce --setting both --use-shipped --out results
+    sb3-crowd export --model sarl-invisible --out policy.onnx
 """
 
 from __future__ import annotations
@@ -12,15 +14,20 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from typing import List, Optional
+from typing import Any, List, Optional
 
 from sb3_crowd.paper import TEST_EPISODES
 
 #: Model names that mean a built-in baseline rather than a model file.
 BASELINES = ("orca",)
 MODEL_HELP = (
-    "a saved model: a path (it contains a separator or ends in .zip), the name of a shipped "
-    "model (e.g. sarl-invisible), or 'orca' for the ORCA baseline"
+    "a saved model: a path (it contains a separator or ends in .zip: ./sarl.zip, runs/sarl/model.zip), "
+    "the name of a shipped model (e.g. sarl-invisible: a bare name only ever means a shipped model, "
+    "never a file in the working directory), or 'orca' for the ORCA baseline"
+)
+TRUST_HELP = (
+    "unpickle the model file(s) in full, as Stable-Baselines3 does (a file can run code that way: only "
+    "for files you trust); by default a file may only name the classes of sb3_crowd.models.safe_globals()"
 )
 
 
@@ -54,6 +61,12 @@ def _add_eval(sub) -> None:
     p.add_argument("--human-num", type=int, default=None, help="number of humans (default: the env's)")
     p.add_argument("--json", dest="json_path", help="write the result row as JSON here")
     p.add_argument("--records", help="write every metric and per-episode records as JSON here")
+    p.add_argument(
+        "--episodes-out",
+        metavar="FILE",
+        help="write one row per episode (case, event, every metric) as .csv or .parquet (needs pyarrow)",
+    )
+    p.add_argument("--trust-model-file", action="store_true", help=TRUST_HELP)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_eval)
 
@@ -84,6 +97,14 @@ def _env_overrides(args: argparse.Namespace) -> dict:
 def _cmd_eval(args: argparse.Namespace) -> int:
     from sb3_crowd.evaluation import TABLE_HEADER, evaluate, format_row, write_json
 
+    if args.episodes_out:
+        from sb3_crowd.evaluation import EpisodesDependencyError, check_episodes_path
+
+        try:
+            check_episodes_path(args.episodes_out)  # before the evaluation runs
+        except EpisodesDependencyError as exc:
+            print(f"sb3-crowd eval: error: {exc}", file=sys.stderr)
+            return 2
     overrides = _env_overrides(args)
     if _baseline(args) == "orca":
         from sb3_crowd.baselines import ORCAPolicy
@@ -92,10 +113,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         overrides["action_type"] = "velocity"
         name = "ORCA" + (f" (safety {args.safety_space:g} m)" if args.safety_space else "")
     else:
-        from sb3_crowd.models import load_model
+        from sb3_crowd.evaluation import env_config
+        from sb3_crowd.models import check_model_env, load_model
 
-        policy = load_model(args.model)
+        policy = load_model(args.model, trusted=args.trust_model_file)
         name = args.model
+        check_model_env(policy, env_config(args.env, **overrides), name=name)
     metrics = evaluate(
         policy,
         args.env,
@@ -108,10 +131,89 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     print(f"{args.env}: {args.episodes} {args.split} cases")
     print(TABLE_HEADER)
     print(format_row(name, metrics))
+    from sb3_crowd.evaluation import format_intervals
+
+    print(format_intervals(metrics))
     if args.json_path:
         write_json(metrics, args.json_path)
     if args.records:
         write_json(metrics, args.records, full=True)
+    if args.episodes_out:
+        from sb3_crowd.evaluation import write_episodes
+
+        write_episodes(metrics, args.episodes_out)
+        print(f"wrote {args.episodes_out} ({metrics['episodes']} episodes)")
+    return 0
+
+
+def _add_report(sub) -> None:
+    p = sub.add_parser(
+        "report",
+        help="an HTML report comparing policies: metrics with intervals, distributions, outcomes, worst cases",
+        description="Evaluate each --model on the same reference cases and write DIR/index.html (one "
+        "self-contained page) with its PNGs: every metric with its 95% interval, each metric's "
+        "distribution per model, the outcome of every case, the worst cases' trajectories and one "
+        "animation. --model orca is the ORCA baseline; LABEL=SPEC names a model.",
+    )
+    p.add_argument("--model", action="append", required=True, metavar="SPEC", help=MODEL_HELP + "; repeat it")
+    p.add_argument("--env", default="CrowdNav/CircleCrossing-v0", help="registered env id")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory (index.html and its images)")
+    p.add_argument("--episodes", type=int, default=TEST_EPISODES, help="number of reference cases")
+    p.add_argument("--split", default="test", choices=["test", "val", "train"])
+    p.add_argument("--first-case", type=int, default=0)
+    p.add_argument("--worst", type=int, default=3, help="worst cases drawn per model (default 3)")
+    p.add_argument("--no-animation", action="store_true", help="skip the animation of the worst case")
+    p.add_argument("--safety-space", type=float, default=0.0, help="ORCA robot: extra virtual radius in m")
+    p.add_argument(
+        "--lookahead",
+        choices=["true", "linear"],
+        default=None,
+        help="what humans_next holds (learned policies): true next states or linear",
+    )
+    p.add_argument("--human-num", type=int, default=None, help="number of humans (default: the env's)")
+    p.add_argument("--trust-model-file", action="store_true", help=TRUST_HELP)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_report)
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from sb3_crowd.models import trusting
+
+    with trusting(args.trust_model_file):
+        return _report(args)
+
+
+def _report(args: argparse.Namespace) -> int:
+    from sb3_crowd.report import make_report
+
+    argv = ["report"]
+    for m in args.model:
+        argv += ["--model", m]
+    argv += ["--env", args.env, "--out", args.out]
+    if args.episodes != TEST_EPISODES:
+        argv += ["--episodes", str(args.episodes)]
+    result = make_report(
+        args.model,
+        args.env,
+        args.out,
+        args.episodes,
+        split=args.split,
+        first_case=args.first_case,
+        worst=args.worst,
+        animation=not args.no_animation,
+        safety_space=args.safety_space,
+        progress=not args.no_progress,
+        command="sb3-crowd " + " ".join(argv),
+        **_env_overrides(args),
+    )
+    from sb3_crowd.evaluation import TABLE_HEADER, format_intervals, format_row
+
+    print(TABLE_HEADER)
+    for run in result["runs"]:
+        print(format_row(run.label, run.metrics))
+    for run in result["runs"]:
+        print(f"{run.label}: {format_intervals({**run.metrics, **run.intervals})}")
+    print(f"wrote {result['page']} ({len(result['images'])} images)")
     return 0
 
 
@@ -119,7 +221,10 @@ def _add_train(sub) -> None:
     p = sub.add_parser("train", help="train a policy (imitation + deep V-learning), resumable")
     p.add_argument("--algo", default="dvl", choices=["dvl"])
     p.add_argument(
-        "--policy", default="sarl", help=f"the method (a DVL value policy of sb3_crowd.methods): {_method_names()}"
+        "--policy",
+        default=None,
+        help=f"the method (a DVL value policy of sb3_crowd.methods): {_method_names()}; default: the one "
+        "whose policy the config's entry names (policy: SARLPolicy is sarl), sarl if it names none",
     )
     p.add_argument("--env", default="CrowdNav/CircleCrossing-v0", help="registered env id")
     p.add_argument("--out", required=True, help="run directory: model.zip, logs, checkpoints")
@@ -140,10 +245,20 @@ def _add_train(sub) -> None:
         help="override hyperparameters, e.g. il_episodes=500 batch_size=128",
     )
     p.add_argument(
-        "--val-freq", type=float, default=None, help="validate every N env steps (default: n_timesteps / 16)"
+        "--val-freq",
+        type=float,
+        default=None,
+        help="validate every N env steps (default: n_timesteps / 16); 0 or negative: no periodic "
+        "validation, one at the end of training (model.zip is then the final model)",
     )
     p.add_argument("--val-cases", type=int, default=500, help="validation cases for model selection")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start afresh in an --out that holds a run (deletes the run's files); without it, an --out "
+        "holding a run resumes it, and only with the same settings",
+    )
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--verbose", type=int, default=1)
     p.set_defaults(func=_cmd_train)
@@ -170,6 +285,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         threads=args.threads,
         progress_bar=not args.no_progress,
         verbose=args.verbose,
+        overwrite=args.overwrite,
     )
     print(json.dumps({k: v for k, v in summary.items() if k != "history"}, indent=2))
     return 0
@@ -232,33 +348,50 @@ def _add_render(sub) -> None:
     )
     p.add_argument("--fps", type=float, default=None, help="animation frames per second (default: real time)")
     p.add_argument("--size", type=int, default=None, help="animation frame size in px (gif 400, mp4 480)")
+    p.add_argument("--trust-model-file", action="store_true", help=TRUST_HELP)
     p.set_defaults(func=_cmd_render)
 
 
+def _check_render_models(args: argparse.Namespace, overrides: dict, baseline: Optional[str]) -> None:
+    """Every model of ``--model``/``--compare`` against the env (``check_model_env``), before drawing."""
+    from sb3_crowd.evaluation import env_config
+    from sb3_crowd.models import check_model_env
+    from sb3_crowd.visualize import resolve_policy
+
+    specs = args.compare or ([] if baseline else [args.model])
+    for text in specs:
+        spec = resolve_policy(text)
+        if spec.kind == "model":
+            check_model_env(spec.policy, env_config(args.env, **{**overrides, **spec.overrides}), name=text)
+
+
 def _cmd_render(args: argparse.Namespace) -> int:
+    from sb3_crowd.models import trusting
     from sb3_crowd.visualize import VideoDependencyError, render_to_file
 
     overrides = _env_overrides(args)
     try:
         baseline = _baseline(args)
         model = None if baseline else args.model
-        result = render_to_file(
-            args.out,
-            model=model,
-            policy=baseline,
-            compare=args.compare,
-            env=args.env,
-            case=args.case,
-            split=args.split,
-            value_map=args.value_map,
-            attention=args.attention,
-            safety_space=args.safety_space,
-            every=args.every,
-            label_every=args.label_every,
-            fps=args.fps,
-            size=args.size,
-            **overrides,
-        )
+        with trusting(args.trust_model_file):
+            _check_render_models(args, overrides, baseline)
+            result = render_to_file(
+                args.out,
+                model=model,
+                policy=baseline,
+                compare=args.compare,
+                env=args.env,
+                case=args.case,
+                split=args.split,
+                value_map=args.value_map,
+                attention=args.attention,
+                safety_space=args.safety_space,
+                every=args.every,
+                label_every=args.label_every,
+                fps=args.fps,
+                size=args.size,
+                **overrides,
+            )
     except VideoDependencyError as exc:
         print(f"sb3-crowd render: error: {exc}", file=sys.stderr)
         return 2
@@ -387,15 +520,170 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- argument checks, before any work -------------------------------------------------------------
+#: Output files of each subcommand (argument dest -> its flag); their directories are created.
+OUTPUT_FILES = {
+    "eval": {"json_path": "--json", "records": "--records", "episodes_out": "--episodes-out"},
+    "render": {"out": "--out"},
+    "plot-training": {"out": "--out"},
+    "export": {"out": "--out"},
+}
+#: Output directories of each subcommand (argument dest -> its flag).
+OUTPUT_DIRS = {"train": {"out": "--out"}, "reproduce": {"out": "--out", "runs": "--runs"}, "report": {"out": "--out"}}
+
+
+def _number(flag: str, value: Any, low: Optional[float] = None, *, integer: bool = False, above: bool = False):
+    """``value`` as a finite number (an integer with ``integer``) >= ``low`` (> with ``above``)."""
+    import math
+
+    if not math.isfinite(value):
+        raise ValueError(f"{flag} must be a finite number, got {value!r}")
+    if integer and value != int(value):
+        raise ValueError(f"{flag} must be a whole number, got {value!r}")
+    if low is not None and (value <= low if above else value < low):
+        raise ValueError(f"{flag} must be {'>' if above else '>='} {low:g}, got {value!r}")
+    return value
+
+
+def check_output_file(path: str, flag: str) -> None:
+    """An output file the command can write: not a directory, its directory creatable (created
+    now) and writable. A ``ValueError`` naming the flag otherwise."""
+    import os
+
+    if os.path.isdir(path):
+        raise ValueError(f"{flag} {path}: is a directory; give a file name")
+    parent = os.path.dirname(os.path.abspath(path))
+    _check_creatable(parent, flag, path)
+    os.makedirs(parent, exist_ok=True)
+    existed = os.path.exists(path)
+    try:
+        open(path, "a").close()  # touches nothing of an existing file; proves it can be written
+    except OSError as exc:
+        raise ValueError(f"{flag} {path}: cannot be written ({exc.strerror or exc})") from None
+    if not existed:
+        os.remove(path)
+
+
+def check_output_dir(path: str, flag: str) -> None:
+    """An output directory the command can create (or write into): a ``ValueError`` naming the
+    flag for a file in its place, a file among its parents or an unwritable place."""
+    import os
+
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise ValueError(f"{flag} {path}: is a file, not a directory")
+    _check_creatable(os.path.abspath(path), flag, path)
+
+
+def _check_creatable(directory: str, flag: str, path: str) -> None:
+    """``directory`` exists and is writable, or its nearest existing parent is a writable directory."""
+    import os
+    import tempfile
+
+    existing = directory
+    while not os.path.exists(existing):
+        existing = os.path.dirname(existing)
+    if not os.path.isdir(existing):
+        raise ValueError(f"{flag} {path}: {existing} is a file, not a directory")
+    try:
+        tempfile.TemporaryFile(dir=existing).close()
+    except OSError as exc:
+        raise ValueError(f"{flag} {path}: cannot write in {existing} ({exc.strerror or exc})") from None
+
+
+def check_args(args: argparse.Namespace) -> None:
+    """Check the parsed arguments of any subcommand before it starts work: numbers in range, case
+    numbers within their split, output files and directories writable. One ``ValueError`` (the
+    CLI's one-line error, exit code 2) for the first problem."""
+    from crowd_sim.config import SPLIT_SIZE
+
+    def get(name: str) -> Any:
+        return getattr(args, name, None)
+
+    split = get("split") or "test"
+    size = SPLIT_SIZE.get(split, SPLIT_SIZE["test"])
+    if get("episodes") is not None:
+        _number("--episodes", args.episodes, 1, integer=True)
+        first = get("first_case") or 0
+        _number("--first-case", first, 0, integer=True)
+        if first + args.episodes > size:
+            raise ValueError(
+                f"--episodes {args.episodes} from --first-case {first} needs cases up to {first + args.episodes - 1}, "
+                f"but the {split} split has {size} (0 to {size - 1})"
+            )
+    if get("case") is not None and not 0 <= args.case < size:
+        raise ValueError(f"--case: unknown case {args.case}: split {split!r} has cases 0..{size - 1}")
+    for name, flag, low, integer, above in (
+        ("human_num", "--human-num", 0, True, False),
+        ("safety_space", "--safety-space", 0, False, False),
+        ("timesteps", "--timesteps", 1, True, False),
+        ("n_envs", "--n-envs", 1, True, False),
+        ("val_freq", "--val-freq", None, False, False),
+        ("threads", "--threads", 1, True, False),
+        ("seed", "--seed", 0, True, False),
+        ("every", "--every", 0, False, True),
+        ("label_every", "--label-every", 0, False, False),
+        ("fps", "--fps", 0, False, True),
+        ("size", "--size", 1, True, False),
+        ("value_map", "--value-map", 0, True, False),
+        ("worst", "--worst", 0, True, False),
+    ):
+        if get(name) is not None:
+            _number(flag, get(name), low, integer=integer, above=above)
+    if get("val_cases") is not None and not 1 <= args.val_cases <= SPLIT_SIZE["val"]:
+        raise ValueError(
+            f"--val-cases must be in [1, {SPLIT_SIZE['val']}] (the val split's cases), got {args.val_cases}"
+        )
+    for seed in get("seeds") or []:
+        _number("--seeds", seed, 0, integer=True)
+    if get("seed") is not None and args.seed >= 2**32:
+        raise ValueError(f"--seed must be < 2**32, got {args.seed}")
+    if args.command == "reproduce" and args.source != "train":
+        outputs = {"out": "--out"}  # --runs is only written with --train
+    else:
+        outputs = OUTPUT_DIRS.get(args.command, {})
+    for name, flag in outputs.items():
+        if get(name):
+            check_output_dir(get(name), flag)
+    for name, flag in OUTPUT_FILES.get(args.command, {}).items():
+        if get(name):
+            check_output_file(get(name), flag)
+
+
+def _add_export(sub) -> None:
+    p = sub.add_parser(
+        "export",
+        help="write a DVL value policy as an ONNX file for sb3_crowd.deploy.Controller (docs/deploy.md)",
+        description="Export a value policy (SARL, LM-SARL, LSTM-RL, CADRL) with its one-step lookahead "
+        '(constant-velocity humans, lookahead="linear") and reward inside the graph; inputs robot, '
+        "humans, humans_mask; outputs q_values, action; metadata: action table, time step, config.",
+    )
+    p.add_argument("--model", required=True, help="a saved DVL model: a path or the name of a shipped model")
+    p.add_argument("--out", required=True, help="the ONNX file to write (e.g. policy.onnx)")
+    p.add_argument("--opset", type=int, default=None, help="ONNX opset (default: sb3_crowd.export.EXPORT_OPSET)")
+    p.add_argument("--trust-model-file", action="store_true", help=TRUST_HELP)
+    p.set_defaults(func=_cmd_export)
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from sb3_crowd.export import EXPORT_OPSET, export_onnx
+
+    opset = EXPORT_OPSET if args.opset is None else args.opset
+    path = export_onnx(args.model, args.out, opset=opset, trusted=args.trust_model_file or None)
+    print(f"wrote {path} (opset {opset}; inputs robot, humans, humans_mask; outputs q_values, action)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-crowd", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     _add_train(sub)
     _add_eval(sub)
+    _add_report(sub)
     _add_render(sub)
     _add_plot_training(sub)
     _add_zoo(sub)
     _add_reproduce(sub)
+    _add_export(sub)
     return parser
 
 
@@ -403,9 +691,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        check_args(args)  # every argument and output path, before any work
         return int(args.func(args) or 0)
-    except (ValueError, TypeError, FileNotFoundError) as exc:
-        print(f"sb3-crowd {args.command}: error: {exc}", file=sys.stderr)
+    except (ValueError, TypeError, OSError) as exc:  # OSError: unwritable, missing, not a directory ...
+        message = " ".join(str(exc).splitlines())
+        print(f"sb3-crowd {args.command}: error: {message}", file=sys.stderr)
         return 2
 
 

@@ -15,9 +15,10 @@ from __future__ import annotations
 import importlib
 import importlib.resources
 import inspect
+import math
 import numbers
 import os
-from typing import Any, Dict, Optional
+from typing import Any, Callable, Dict, Mapping, Optional, Union
 
 import yaml
 
@@ -31,6 +32,78 @@ ALGORITHMS = {
     "dqn": "stable_baselines3:DQN",
     "sac": "stable_baselines3:SAC",
 }
+
+_INF = float("inf")
+#: The accepted range of each hyperparameter (of any algorithm of :data:`ALGORITHMS` that has it),
+#: as ``(low, high, low_included, high_included)``: values outside it would train "successfully"
+#: and mean nothing (``gamma: 5``, ``buffer_size: 0``) or fail mid-training (``batch_size: -4``).
+#: Every number must also be finite. ``gradient_steps`` also accepts SB3's -1 (as many gradient
+#: steps as env steps in the rollout).
+RANGES = {
+    "gamma": (0.0, 1.0, True, True),
+    "tau": (0.0, 1.0, False, True),
+    "averaging_tau": (0.0, 1.0, False, True),
+    "learning_rate": (0.0, _INF, False, False),
+    "il_learning_rate": (0.0, _INF, False, False),
+    "buffer_size": (1, _INF, True, False),
+    "batch_size": (1, _INF, True, False),
+    "il_batch_size": (1, _INF, True, False),
+    "learning_starts": (0, _INF, True, False),
+    "train_freq": (1, _INF, True, False),
+    "gradient_steps": (1, _INF, True, False),
+    "target_update_interval": (1, _INF, True, False),
+    "exploration_fraction": (0.0, 1.0, False, True),
+    "exploration_initial_eps": (0.0, 1.0, True, True),
+    "exploration_final_eps": (0.0, 1.0, True, True),
+    "max_grad_norm": (0.0, _INF, False, False),
+    "il_episodes": (0, _INF, True, False),
+    "il_epochs": (0, _INF, True, False),
+    "il_safety_space": (0.0, _INF, True, False),
+    "n_steps": (1, _INF, True, False),
+    "n_epochs": (1, _INF, True, False),
+    "gae_lambda": (0.0, 1.0, True, True),
+    "clip_range": (0.0, _INF, False, False),
+    "ent_coef": (0.0, _INF, True, False),
+    "vf_coef": (0.0, _INF, True, False),
+    "stats_window_size": (1, _INF, True, False),
+    "seed": (0, 2**32 - 1, True, True),
+}
+
+#: Keys whose value may be a string (a schedule, or SAC's ``ent_coef: 'auto'``), checked elsewhere.
+_STRINGS_OK = ("learning_rate", "clip_range", "clip_range_vf", "ent_coef")
+
+
+def _range_text(low: float, high: float, low_in: bool, high_in: bool) -> str:
+    if high == _INF:
+        return f"{'>=' if low_in else '>'} {low:g}"
+    return f"in {'[' if low_in else '('}{low:g}, {high:g}{']' if high_in else ')'}"
+
+
+def check_ranges(params: Mapping[str, Any], where: Union[str, Callable[[str], str]]) -> None:
+    """Check the values of ``params`` whose names are in :data:`RANGES`: a ``ValueError``
+    ``"<where> must be in [0, 1], got 5"`` (``TypeError`` for a value that is not a number).
+
+    ``where``: a prefix (``"DVL: gamma"`` is made of ``"DVL"``) or a function of the key giving
+    the message's start. Schedules (callables, rl-zoo3 strings such as ``'lin_1e-3'``, read by
+    :func:`parse_schedule`), SAC's ``ent_coef: 'auto'`` and ``None`` are left alone; ``train_freq``
+    may be ``(n, unit)``.
+    """
+    for key, value in params.items():
+        if key not in RANGES or value is None or callable(value) or (isinstance(value, str) and key in _STRINGS_OK):
+            continue
+        label = where(key) if callable(where) else f"{where}: {key}"
+        if key == "train_freq" and isinstance(value, (tuple, list)) and value:
+            value = value[0]
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise TypeError(f"{label} must be a number, got {value!r}")
+        if not math.isfinite(float(value)):
+            raise ValueError(f"{label} must be finite, got {value!r}")
+        if key == "gradient_steps" and value == -1:
+            continue
+        low, high, low_in, high_in = RANGES[key]
+        if value < low or value > high or (value == low and not low_in) or (value == high and not high_in):
+            extra = " (or -1: one per env step)" if key == "gradient_steps" else ""
+            raise ValueError(f"{label} must be {_range_text(*RANGES[key])}{extra}, got {value!r}")
 
 
 def algorithm_class(algo: str) -> type:
@@ -52,6 +125,8 @@ def config_path(algo: str, config: Optional[str] = None, method: Optional[str] =
 
     if config is not None and os.path.isfile(config):
         return config
+    if config is not None and (os.sep in config or config.endswith((".yml", ".yaml"))):
+        raise FileNotFoundError(f"no hyperparameter file {config!r}")
     base = algo if config in (None, "fast") else f"{algo}_{config}"
     names = ([f"{base}_{method}.yml"] if method not in (None, BASE_METHOD) else []) + [f"{base}.yml"]
     files = importlib.resources.files("sb3_crowd.zoo_configs")
@@ -116,16 +191,36 @@ def load_entry(
     return params
 
 
+def entry_method(algo: str, env_id: str, config: Optional[str] = None) -> str:
+    """The DVL method whose policy the config's entry names (``policy: 'LMSARLPolicy'`` gives
+    ``"lm_sarl"``), or the base method (SARL) when the entry names none; a ``ValueError`` naming
+    the file when the policy is not a method's."""
+    from sb3_crowd.methods import BASE_METHOD, methods
+
+    path = config_path(algo, config)
+    name = read_entry(path, env_id).get("policy")
+    if name is None:
+        return BASE_METHOD
+    for method in methods().values():
+        if method.policy.__name__ == name:
+            return method.name
+    policies = ", ".join(f"{m.policy.__name__} ({m.name})" for m in methods().values())
+    raise ValueError(
+        f"{path}: policy {name!r} is not the policy of a method (available: {policies}); name the method with --policy"
+    )
+
+
 def parse_schedule(name: str, value: str):
     """rl-zoo3's schedule strings: ``"lin_0.001"`` decays linearly from 0.001 to 0 over training."""
     from stable_baselines3.common.utils import LinearSchedule
 
-    if value.startswith("lin_"):
-        return LinearSchedule(float(value[4:]), 0.0, 1.0)
     try:
-        return float(value)
+        start = float(value[4:] if value.startswith("lin_") else value)
     except ValueError:
         raise ValueError(f"{name}: expected a number or 'lin_<number>', got {value!r}") from None
+    if not (math.isfinite(start) and start > 0):
+        raise ValueError(f"{name}: the schedule's value must be a finite number > 0, got {value!r}")
+    return LinearSchedule(start, 0.0, 1.0) if value.startswith("lin_") else start
 
 
 def parse_policy_kwargs(text: str, path_hint: str) -> Dict[str, Any]:
@@ -174,9 +269,11 @@ def validate_entry(
     overrides: Optional[Dict[str, Any]] = None,
     algo: str = "dvl",
 ) -> Dict[str, Any]:
-    """Check the names and types of an entry: one clear ``ValueError`` naming the file and the key.
+    """Check the names, types and ranges of an entry: one clear ``ValueError`` naming the file
+    and the key.
 
-    Names are checked against the constructor of ``algo``'s class. Returns the entry with YAML's
+    Names are checked against the constructor of ``algo``'s class, values against
+    :data:`RANGES` (finite numbers; ``gamma`` in [0, 1], ``buffer_size`` >= 1, ...). Returns the entry with YAML's
     number quirks normalised (``1e-3`` is a string in YAML 1.1, ``!!float 1e5`` a float where an
     int is meant); ``env_kwargs`` are checked against the env's config fields.
     """
@@ -198,6 +295,8 @@ def validate_entry(
                 pass
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
             raise ValueError(f"{where(key)} must be a number, got {value!r}")
+        if not math.isfinite(float(value)):
+            raise ValueError(f"{where(key)} must be finite, got {value!r}")
         return float(value)
 
     def as_int(key: str, value: Any) -> int:
@@ -253,4 +352,8 @@ def validate_entry(
                 raise ValueError(f"{where(key)} must be a string, got {value!r}")
             elif key in ("replay_buffer_kwargs",) and not isinstance(value, dict):
                 raise ValueError(f"{where(key)} must be a mapping, got {value!r}")
+    try:
+        check_ranges(out, where)
+    except TypeError as exc:  # a YAML value of the wrong kind: one ValueError, as above
+        raise ValueError(str(exc)) from None
     return out

@@ -1,28 +1,38 @@
-"""Shipped and saved models: find them by name or path, load them with clear errors.
+"""Shipped and saved models: find them by name or path, load them safely, check them against an env.
 
 Models trained by this project ship inside the package (``sb3_crowd/pretrained/*.zip``), so
-``load_model("sarl-invisible")`` works after ``pip install``.
+``load_model("sarl-invisible")`` works after ``pip install``. A bare name (no path separator, not
+ending in ``.zip``) only ever means a shipped model; anything else is a path
+(:func:`resolve_model_path`), so a file in the working directory cannot take a shipped name.
 
 SB3 model files carry pickled Python objects (the ``data`` entry's ``:serialized:`` values), and
-unpickling can run any code the file's author chose: load only files from sources you trust
-(docs/robustness.md). The shipped models, and any file with ``trusted=False``, are loaded without
-handing those objects to pickle/cloudpickle: every pickled entry is passed to SB3 as a
-``custom_objects`` value, rebuilt by a restricted unpickler that can only reference the classes of
-:func:`safe_globals` (spaces, schedules, the registered methods' policies and extractors,
-optimisers: no functions that run code), or
-dropped when it is run-time state of the training env. SB3 reads the weights with
-``torch.load(weights_only=True)``.
+unpickling can run any code the file's author chose (docs/robustness.md). :func:`load_model`
+therefore never hands them to pickle/cloudpickle unless asked to (``trusted=True``): every pickled
+entry is passed to SB3 as a ``custom_objects`` value, rebuilt by a restricted unpickler that can
+only reference the classes of :func:`safe_globals` (spaces, schedules, the registered methods'
+policies and extractors, optimisers: no functions that run code), or dropped when it is run-time
+state of the training env. SB3 reads the weights with ``torch.load(weights_only=True)``. Every
+file this project writes (``model.zip``, ``checkpoint.zip``, snapshots, the shipped models) loads
+that way.
+
+:func:`check_model_env` compares what a model was trained with (action set, time step,
+kinematics) with an env's settings; :func:`sb3_crowd.evaluation.evaluate` and the CLI call it.
 """
 
 from __future__ import annotations
 
 import base64
+import contextlib
+import contextvars
 import io
 import json
+import os
 import pickle
 import zipfile
 from pathlib import Path
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, Iterator, List, Optional, Sequence
+
+import numpy as np
 
 PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
 
@@ -32,18 +42,40 @@ def shipped_models() -> List[str]:
     return sorted(p.stem for p in PRETRAINED_DIR.glob("*.zip"))
 
 
+def is_path(name_or_path: str | os.PathLike) -> bool:
+    """Whether a model argument is a path: a ``Path``, or a string with a path separator or ending
+    in ``.zip``. Anything else is the name of a shipped model."""
+    if isinstance(name_or_path, os.PathLike):
+        return True
+    text = str(name_or_path)
+    seps = {"/", os.sep} | ({os.altsep} if os.altsep else set())
+    return any(sep in text for sep in seps) or text.endswith(".zip")
+
+
 def resolve_model_path(name_or_path: str | Path) -> Path:
-    """A model file's path from a path or the name of a shipped model."""
+    """A model file's path from a path or the name of a shipped model.
+
+    A bare name (``sarl-invisible``: no separator, no ``.zip``) is only looked up among the
+    shipped models, never in the working directory (``./sarl-invisible.zip`` is a path). A path
+    is the file itself, or with ``.zip`` appended when it has no ``.zip`` ending (as SB3's
+    ``save`` writes it); it is never rewritten otherwise (``rs/model.v2`` is not ``rs/model.zip``).
+    """
+    if not is_path(name_or_path):
+        shipped = PRETRAINED_DIR / f"{name_or_path}.zip"
+        if shipped.is_file():
+            return shipped
+        raise FileNotFoundError(
+            f"no model file {str(name_or_path)!r}: a bare name only means a shipped model, and none has that "
+            f"name (shipped: {shipped_models()}); a model file is given by its path (with a directory or "
+            f"ending in .zip, e.g. ./{name_or_path}.zip)"
+        )
     p = Path(name_or_path)
-    for candidate in (p, p.with_suffix(".zip") if p.suffix != ".zip" else p):
+    candidates = [p] if str(p).endswith(".zip") else [p, Path(str(p) + ".zip")]
+    for candidate in candidates:
         if candidate.is_file():
             return candidate
-    shipped = PRETRAINED_DIR / f"{p.stem}.zip"
-    if p.parent == Path(".") and shipped.is_file():
-        return shipped
-    raise FileNotFoundError(
-        f"no model file {str(name_or_path)!r} and no shipped model of that name (shipped: {shipped_models()})"
-    )
+    what = " (a directory)" if p.is_dir() else ""
+    raise FileNotFoundError(f"no model file {str(name_or_path)!r}{what}")
 
 
 #: What a safely loaded model file may reference from its pickled entries besides the classes of
@@ -61,10 +93,20 @@ SAFE_GLOBALS = frozenset(
         ("stable_baselines3.common.utils", "LinearSchedule"),
         ("stable_baselines3.common.utils", "FloatSchedule"),
         ("stable_baselines3.common.utils", "ConstantSchedule"),
+        ("rl_zoo3.utils", "SimpleLinearSchedule"),  # 'lin_<x>' of rl-zoo3's configs: a float times progress
         ("stable_baselines3.common.type_aliases", "TrainFreq"),
         ("stable_baselines3.common.type_aliases", "TrainFrequencyUnit"),
         ("stable_baselines3.common.buffers", "ReplayBuffer"),
         ("stable_baselines3.common.buffers", "DictReplayBuffer"),
+        ("stable_baselines3.common.buffers", "RolloutBuffer"),
+        ("stable_baselines3.common.buffers", "DictRolloutBuffer"),
+        # SB3's own policies of the algorithms zoo_configs/ ships (PPO, A2C, DQN, SAC)
+        ("stable_baselines3.common.policies", "ActorCriticPolicy"),
+        ("stable_baselines3.common.policies", "MultiInputActorCriticPolicy"),
+        ("stable_baselines3.dqn.policies", "DQNPolicy"),
+        ("stable_baselines3.dqn.policies", "MultiInputPolicy"),
+        ("stable_baselines3.sac.policies", "SACPolicy"),
+        ("stable_baselines3.sac.policies", "MultiInputPolicy"),
         ("gymnasium.spaces.box", "Box"),
         ("gymnasium.spaces.dict", "Dict"),
         ("gymnasium.spaces.discrete", "Discrete"),
@@ -123,15 +165,23 @@ def _read_data(path: str | Path) -> Dict[str, Any]:
     return data
 
 
-def safe_custom_objects(path: str | Path) -> Dict[str, Any]:
-    """SB3 ``custom_objects`` for every pickled entry of a model file's ``data``, built without
-    unrestricted unpickling (see :func:`safe_globals`); a ``ValueError`` names the file and the
-    entry that cannot be rebuilt that way."""
+#: How to opt in to unrestricted loading, for the refusal message.
+TRUST_HINT = (
+    "unpickling it could run code from the file; only for a file you trust: "
+    "--trust-model-file on the command line, load_model(..., trusted=True) in Python"
+)
+
+
+def safe_custom_objects(path: str | Path, skip: Sequence[str] = ()) -> Dict[str, Any]:
+    """SB3 ``custom_objects`` for every pickled entry of a model file's ``data`` but those in
+    ``skip`` (which the caller replaces: SB3 then never reads them), built without unrestricted
+    unpickling (see :func:`safe_globals`); a ``ValueError`` names the file, the entry that cannot
+    be rebuilt that way and why, and how to opt in to unpickling it."""
     data = _read_data(path)
     allowed = safe_globals()
     objects: Dict[str, Any] = {}
     for key, item in data.items():
-        if not (isinstance(item, dict) and ":serialized:" in item):
+        if not (isinstance(item, dict) and ":serialized:" in item) or key in skip:
             continue
         if key in RUNTIME_STATE_KEYS:
             objects[key] = None
@@ -140,11 +190,23 @@ def safe_custom_objects(path: str | Path) -> Dict[str, Any]:
             raw = base64.b64decode(str(item[":serialized:"]).encode())
             objects[key] = _RestrictedUnpickler(io.BytesIO(raw), allowed).load()
         except Exception as exc:  # UnpicklingError, a corrupted payload, ...
-            raise ValueError(
-                f"{path}: pickled entry {key!r} cannot be loaded safely ({exc}); "
-                f"load_model(..., trusted=True) unpickles it, do that only for a file you trust"
-            ) from None
+            raise ValueError(f"{path}: pickled entry {key!r} cannot be loaded safely ({exc}): {TRUST_HINT}") from None
     return objects
+
+
+#: The ``trusted`` of :func:`load_model` calls that give none (``False`` outside :func:`trusting`).
+_TRUSTED: contextvars.ContextVar[bool] = contextvars.ContextVar("sb3_crowd_trusted_model_files", default=False)
+
+
+@contextlib.contextmanager
+def trusting(trusted: bool = True) -> Iterator[None]:
+    """Within the block, :func:`load_model` calls without ``trusted`` use ``trusted`` (for code
+    that loads models through other functions, e.g. ``sb3-crowd render --trust-model-file``)."""
+    token = _TRUSTED.set(bool(trusted))
+    try:
+        yield
+    finally:
+        _TRUSTED.reset(token)
 
 
 def is_shipped(path: str | Path) -> bool:
@@ -158,14 +220,34 @@ def is_shipped(path: str | Path) -> bool:
 def load_model(name_or_path: str | Path, env: Any = None, *, trusted: Optional[bool] = None, **kwargs: Any):
     """Load a saved DVL model (path or shipped name); one clear ``ValueError`` for a bad file.
 
-    ``trusted``: ``None`` (default) loads the shipped models safely (no unrestricted unpickling,
-    see :func:`safe_custom_objects`) and other files as SB3 does (unpickling their objects: only
-    for files you trust); ``False`` loads any file safely; ``True`` always unpickles.
-    Further keyword arguments go to ``DVL.load`` (``custom_objects`` given there win).
+    By default no pickled object of the file is unpickled (:func:`safe_custom_objects`): a file
+    that names anything outside :func:`safe_globals` is refused with a ``ValueError`` saying which
+    entry and why. ``trusted=True`` unpickles the file as SB3 does (it can run code: only for
+    files you trust). ``trusted=None`` (default) means ``False``, or what an enclosing
+    :func:`trusting` block says. Further keyword arguments go to ``DVL.load`` (``custom_objects``
+    given there win).
     """
     from sb3_crowd.dvl import DVL
 
+    if trusted is None:
+        trusted = _TRUSTED.get()
     path = resolve_model_path(name_or_path)
+    data = check_archive(path)
+    if "il_episodes" not in data:  # DVL's own settings: absent from other algorithms' files
+        policy = data.get("policy_class", {})
+        origin = (
+            f" (its policy comes from {policy['__module__']})"
+            if isinstance(policy, dict) and "__module__" in policy
+            else ""
+        )
+        raise ValueError(f"{path}: not a DVL model: saved by another algorithm{origin}")
+    return load_sb3(DVL, path, env=env, trusted=trusted, **kwargs)
+
+
+def check_archive(path: str | Path) -> Dict[str, Any]:
+    """The ``data`` JSON of the SB3 model file ``path`` after checking the archive is whole; a
+    ``ValueError`` that starts with the path says what is wrong (nothing is unpickled here)."""
+    path = Path(path)
     if not zipfile.is_zipfile(path):
         raise ValueError(f"{path}: not a model file (not a zip archive; truncated or corrupted?)")
     try:
@@ -186,20 +268,21 @@ def load_model(name_or_path: str | Path, env: Any = None, *, trusted: Optional[b
         raise ValueError(f"{path}: corrupted model archive (bad entry {bad!r})")
     if "data" not in names or "policy.pth" not in names:
         raise ValueError(f"{path}: not a Stable-Baselines3 model (missing 'data' or 'policy.pth'; has {sorted(names)})")
-    data = _read_data(path)
-    if "il_episodes" not in data:  # DVL's own settings: absent from other algorithms' files
-        policy = data.get("policy_class", {})
-        origin = (
-            f" (its policy comes from {policy['__module__']})"
-            if isinstance(policy, dict) and "__module__" in policy
-            else ""
-        )
-        raise ValueError(f"{path}: not a DVL model: saved by another algorithm{origin}")
-    safe = (not trusted) if trusted is not None else is_shipped(path)
-    if safe:
-        kwargs["custom_objects"] = {**safe_custom_objects(path), **(kwargs.get("custom_objects") or {})}
+    return _read_data(path)
+
+
+def load_sb3(algo_class: type, path: str | Path, *, trusted: Optional[bool] = None, **kwargs: Any):
+    """``algo_class.load(path, **kwargs)`` (any SB3 algorithm), restricted as :func:`load_model`
+    unless ``trusted``; errors are one ``ValueError`` starting with the path."""
+    if trusted is None:
+        trusted = _TRUSTED.get()
+    check_archive(path)
+    if not trusted:
+        given = dict(kwargs.get("custom_objects") or {})
+        kwargs["custom_objects"] = {**safe_custom_objects(path, skip=tuple(given)), **given}
+    name = getattr(algo_class, "__name__", "model")
     try:
-        return DVL.load(path, env=env, **kwargs)
+        return algo_class.load(path, **kwargs)
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from exc
     except Exception as exc:  # unpickling or state-dict errors of a foreign model
@@ -210,4 +293,84 @@ def load_model(name_or_path: str | Path, env: Any = None, *, trusted: Optional[b
             raise ValueError(
                 f"{path}: corrupted model archive: its weights are not a readable torch file ({why})"
             ) from exc
-        raise ValueError(f"{path}: cannot load as a DVL model ({type(exc).__name__}: {first})") from exc
+        raise ValueError(f"{path}: cannot load as a {name} model ({type(exc).__name__}: {first})") from exc
+
+
+# -- a model against an env --------------------------------------------------------------------------
+#: The env settings a model's actions mean something only under (the action table is built from
+#: the last four, the lookahead steps by ``time_step``): an env must have the model's.
+ACTION_FIELDS = ("action_type", "kinematics", "time_step", "speed_samples", "rotation_samples", "robot_v_pref")
+_UNITS = {"time_step": " s", "robot_v_pref": " m/s"}
+
+
+def model_crowd_config(policy: Any):
+    """The :class:`crowd_sim.config.CrowdNavConfig` a model was trained with (DVL models and value
+    policies save it in ``policy_kwargs["crowd_config"]``), or ``None`` for other policies."""
+    from crowd_sim.config import CrowdNavConfig
+
+    for obj in (policy, getattr(policy, "policy", None)):
+        config = getattr(obj, "crowd_config", None) if obj is not None else None
+        if isinstance(config, CrowdNavConfig):
+            return config
+    return None
+
+
+def _describe(config, keys) -> List[str]:
+    parts = []
+    for key in keys:
+        value = config.n_actions if key == "n_actions" else getattr(config, key)
+        if key == "n_actions":
+            parts.append(f"{value} actions")
+        elif key == "action_type":
+            parts.append(f"{value} actions")
+        elif key == "kinematics":
+            parts.append(f"{value} kinematics")
+        else:
+            parts.append(f"{key} {value:g}{_UNITS.get(key, '')}")
+    return parts
+
+
+def check_model_env(policy: Any, env_config: Any, name: Optional[str] = None) -> None:
+    """Raise a ``ValueError`` spelling out every difference between what ``policy`` was trained
+    with and the env ``env_config`` (a :class:`~crowd_sim.config.CrowdNavConfig`) in the settings
+    its actions depend on (:data:`ACTION_FIELDS`: the action table and its kinematics, the time
+    step), e.g. "the model was trained with 49 actions, time_step 0.5 s; the env has 81 actions,
+    time_step 0.25 s". Other settings (``robot_visible``, ``human_num``, ``lookahead``, the
+    reward's discomfort factor, ...) may differ: that is a cross-evaluation. Policies without a
+    saved crowd config are checked on their action space only; ORCA and other policies without
+    either pass.
+    """
+    from gymnasium import spaces
+
+    from crowd_sim.world import action_table
+
+    prefix = f"{name}: " if name else ""
+    model = model_crowd_config(policy)
+    if model is None:
+        space = getattr(policy, "action_space", None)
+        if isinstance(space, spaces.Discrete):
+            if env_config.action_type != "discrete":
+                raise ValueError(
+                    f"{prefix}the model takes Discrete({space.n}) actions; the env has {env_config.action_type} actions"
+                )
+            if space.n != env_config.n_actions:
+                raise ValueError(
+                    f"{prefix}the model was trained with {space.n} actions; the env has {env_config.n_actions} actions"
+                )
+        elif isinstance(space, spaces.Box) and env_config.action_type == "discrete":
+            raise ValueError(f"{prefix}the model takes continuous actions {space}; the env has discrete actions")
+        return
+    keys = [k for k in ACTION_FIELDS if getattr(model, k) != getattr(env_config, k)]
+    if model.action_type == env_config.action_type == "discrete":
+        if model.n_actions != env_config.n_actions:
+            keys.insert(0, "n_actions")
+        elif not keys and not np.array_equal(action_table(model), action_table(env_config)):
+            raise ValueError(f"{prefix}the model's action table differs from the env's")
+    if not keys:
+        return
+    fix = ", ".join(f"{k}={getattr(model, k)!r}" for k in keys if k != "n_actions")  # what to pass
+    raise ValueError(
+        f"{prefix}the model was trained with {', '.join(_describe(model, keys))}; "
+        f"the env has {', '.join(_describe(env_config, keys))}. Its actions only mean what they did in "
+        f"training on an env with the same action set, time step and kinematics (env kwargs {fix})"
+    )

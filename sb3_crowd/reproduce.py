@@ -12,7 +12,8 @@ on the validation cases), then evaluated with :func:`sb3_crowd.evaluation.evalua
 
 - ``table_invisible.md``, ``table_visible.md``: the paper's layout, ours beside the paper's number
   and the difference, whether each row is within the tolerance (:data:`TOLERANCE`), and the training
-  wall-clock;
+  wall-clock; with one seed per method, a second table of each cell's 95% interval over the cases
+  (:func:`sb3_crowd.evaluation.intervals`; several seeds: mean ± std over seeds instead);
 - ``results.json``: ``{setting: {method: {success_rate, collision_rate, timeout_rate, nav_time,
   discomfort_freq, reward}}}`` (the mean over seeds when several were trained);
 - ``results.csv`` (one line per setting, method and seed) and ``figures/reproduce_<metric>.png``
@@ -231,7 +232,9 @@ def evaluate_method(
         policy = load_model(model_path)
     start = time.perf_counter()
     m = evaluate(policy, SETTINGS[setting], episodes, progress=progress, **overrides)
-    return {k: m[k] for k in METRICS} | {"episodes": m["episodes"], "eval_seconds": time.perf_counter() - start}
+    seconds = time.perf_counter() - start
+    cis = evaluation.intervals(m, METRICS)  # "<key>_ci": the 95% interval over the cases
+    return {k: m[k] for k in METRICS} | cis | {"episodes": m["episodes"], "eval_seconds": seconds}
 
 
 def mean_row(rows: List[Dict[str, Any]]) -> Dict[str, Any]:
@@ -300,7 +303,7 @@ def reproduce(
                     extra.setdefault(s, {}).setdefault(v, {}).setdefault(method, []).append(metrics | model)
             results[s][method] = dict(mean=mean_row(rows), seeds=rows)
             if progress:
-                print(f"{s} {label(method)}: {_brief(results[s][method]['mean'])}", flush=True)
+                print(f"{s} {label(method)}: {_brief(_shown(results[s][method]))}", flush=True)
     command = _command(setting, episodes, source, seeds, methods, variants)
     write_outputs(results, out, command, episodes, time.perf_counter() - started)
     if extra:
@@ -309,8 +312,37 @@ def reproduce(
 
 
 def _brief(m: Dict[str, Any]) -> str:
-    """The headline metrics on one line: "success 0.990, collision 0.010, time 10.55, reward 0.338"."""
-    return ", ".join(f"{metric.label} {metric.format(m[k])}" for k, metric in _metrics(HEADLINE_KEYS))
+    """The headline metrics on one line: "success 0.990, collision 0.010, time 10.55, reward 0.338",
+    each followed by its 95% interval when ``m`` has it ("success 0.990 [0.977, 0.996], ...")."""
+    return ", ".join(
+        f"{metric.label} {metric.format(m[k])}"
+        + (f" {evaluation.format_interval(metric, m[f'{k}_ci'])}" if f"{k}_ci" in m else "")
+        for k, metric in _metrics(HEADLINE_KEYS)
+    )
+
+
+def _shown(entry: Dict[str, Any]) -> Dict[str, Any]:
+    """What to print of a method: its one seed's row with the intervals over the cases, or with
+    several seeds the mean over them (the tables give the spread of seeds)."""
+    return entry["seeds"][0] if len(entry["seeds"]) == 1 else entry["mean"]
+
+
+def _interval_lines(by_method: Dict[str, Any], cols: List[tuple], episodes: int) -> List[str]:
+    """A compact table of each cell's 95% interval over the cases, for single-seed results
+    (several seeds: the main table's ± std over seeds is the spread instead)."""
+    rows = [(m, e["seeds"][0]) for m, e in by_method.items() if len(e["seeds"]) == 1]
+    if len(rows) != len(by_method) or not all(f"{k}_ci" in r for _, r in rows for k, _, _ in cols):
+        return []
+    lines = [
+        f"95% intervals over the {episodes} cases (Wilson for rates, BCa bootstrap for means; docs/evaluation.md):",
+        "",
+        "| method (95% interval) | " + " | ".join(c[1] for c in cols) + " |",
+        "|---|" + "---|" * len(cols),
+    ]
+    for m, r in rows:
+        cells = [evaluation.format_interval(evaluation.METRICS[k], r[f"{k}_ci"]) for k, _, _ in cols]
+        lines.append(f"| {label(m)} | " + " | ".join(cells) + " |")
+    return lines + [""]
 
 
 def _metrics(keys) -> List[tuple]:
@@ -454,6 +486,7 @@ def write_outputs(results: Dict[str, Any], out: str, command: str, episodes: int
                 "see docs/differences.md.",
                 "",
             ]
+        lines += _interval_lines(by_method, cols, episodes)
         with open(os.path.join(out, f"table_{s}.md"), "w") as f:
             f.write("\n".join(lines))
     plot_bars(results, os.path.join(out, "figures"))

@@ -29,6 +29,26 @@ def rss_mb() -> float:
         return 0.0
 
 
+def open_files() -> int:
+    """Number of this process's open file descriptors (Linux /proc; 0 elsewhere)."""
+    try:
+        return len(os.listdir("/proc/self/fd"))
+    except OSError:
+        return 0
+
+
+def disk_mb(folder: str) -> float:
+    """Total size in MB of the files under ``folder``."""
+    total = 0
+    for root, _dirs, files in os.walk(folder):
+        for name in files:
+            try:
+                total += os.path.getsize(os.path.join(root, name))
+            except OSError:
+                pass
+    return total / 2**20
+
+
 def buffer_nbytes(buffer) -> int:
     """Bytes of the replay buffer's arrays (its fixed size)."""
     import numpy as np
@@ -60,7 +80,8 @@ def soak(
     whichever comes first); returns the summary (also written as JSON to ``out``).
 
     The summary has the per-round ``samples`` (seconds, timesteps, ``rss_mb``, ``buffer_rows``,
-    ``buffer_full``, ``live_objects``, ``val_success``), the RSS first/last/max, the buffer's fixed
+    ``buffer_full``, ``live_objects``, ``open_files``, ``checkpoint_disk_mb``, ``val_success``),
+    the RSS, open files and checkpoint disk use first/last/max, the buffer's fixed
     size (``buffer_fixed_mb``) and, once the buffer has been full for two rounds or more,
     ``rss_growth_after_full_mb``, ``objects_growth_after_full``, ``rss_slope_mb_per_hour`` and
     ``rounds_after_full``. Single-threaded (``torch.set_num_threads(1)``).
@@ -113,14 +134,20 @@ def soak(
             buffer_rows=int(model.replay_buffer.size()),
             buffer_full=bool(model.replay_buffer.full),
             live_objects=len(gc.get_objects()),
+            open_files=open_files(),
+            checkpoint_disk_mb=disk_mb(workdir),
             val_success=metrics["success_rate"],
         )
         samples.append(point)
+        if out:  # kept after each round: a kill loses none of it
+            from sb3_crowd.callbacks import write_json_atomic
+
+            write_json_atomic(out, dict(env=env_id, partial=True, samples=samples), indent=2)
         if verbose:
             print(
                 f"[{point['seconds']:7.0f} s] round {rounds:4d} steps {point['timesteps']:8d} rss {point['rss_mb']:7.1f} MB "
                 f"buffer {point['buffer_rows']}/{capacity_rows} rows objects {point['live_objects']} "
-                f"val success {point['val_success']:.2f}",
+                f"files {point['open_files']} disk {point['checkpoint_disk_mb']:.1f} MB val success {point['val_success']:.2f}",
                 flush=True,
             )
     env.close()
@@ -140,6 +167,12 @@ def soak(
         rss_first_mb=samples[0]["rss_mb"] if samples else None,
         rss_last_mb=samples[-1]["rss_mb"] if samples else None,
         rss_max_mb=max((p["rss_mb"] for p in samples), default=None),
+        open_files_first=samples[0]["open_files"] if samples else None,
+        open_files_last=samples[-1]["open_files"] if samples else None,
+        open_files_max=max((p["open_files"] for p in samples), default=None),
+        checkpoint_disk_mb_first=samples[0]["checkpoint_disk_mb"] if samples else None,
+        checkpoint_disk_mb_last=samples[-1]["checkpoint_disk_mb"] if samples else None,
+        checkpoint_disk_mb_max=max((p["checkpoint_disk_mb"] for p in samples), default=None),
         samples=samples,
     )
     if len(full) >= 2:

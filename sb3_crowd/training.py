@@ -16,9 +16,16 @@ writes into the run directory:
 from __future__ import annotations
 
 import json
+import math
+import numbers
 import os
 import time
+import warnings
 from typing import TYPE_CHECKING, Any, Dict, Optional
+
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_crowd.callbacks import CHECKPOINT, REPLAY_BUFFER
 
 if TYPE_CHECKING:
     from sb3_crowd.budget import Budget
@@ -39,7 +46,6 @@ _MOVED = {
 
 def __getattr__(name: str):
     import importlib
-    import warnings
 
     if name in _MOVED:
         module, new = _MOVED[name]
@@ -70,7 +76,7 @@ def validation_env_kwargs(env_kwargs: Dict[str, Any]) -> Dict[str, Any]:
 
 def train(
     algo: str = "dvl",
-    policy: str = "sarl",
+    policy: Optional[str] = None,
     env_id: str = "CrowdNav/CircleCrossing-v0",
     out: str = "runs/sarl",
     *,
@@ -85,8 +91,20 @@ def train(
     verbose: int = 1,
     callbacks: Optional[list] = None,
     budget: Optional[float | Budget] = None,
+    overwrite: bool = False,
 ) -> Dict[str, Any]:
     """Train (or resume) a run in ``out``; returns the summary written to ``summary.json``.
+
+    ``policy``: the method (:mod:`sb3_crowd.methods`); ``None``: the one whose policy the config's
+    entry names (``policy: 'SARLPolicy'``), SARL if it names none. ``val_freq``: validate every
+    that many env steps (default ``n_timesteps / 16``); 0 or negative: no periodic validation,
+    one when training ends (``model.zip`` is then the final model). ``val_cases``: validation
+    cases (1 to 1,000).
+
+    An ``out`` that holds a run resumes it only with the same settings (algo, method, env and its
+    kwargs, seed, every hyperparameter, ``val_cases``): otherwise a ``ValueError`` names the
+    differences, and ``overwrite=True`` deletes the run's files (:data:`RUN_FILES`, nothing
+    else) and starts afresh. Every argument is checked before anything is written.
 
     ``callbacks``: more SB3 callbacks for ``learn()``, after the run's own. ``budget``: stop
     ``learn()`` after that many seconds of training (wall-clock, validation excluded), or a
@@ -94,6 +112,10 @@ def train(
     budget); validation then runs at equally spaced times over the budget instead of every
     ``val_freq`` steps, and ``budget.json`` records how the budget was spent. The recipe's
     ``n_timesteps`` still caps the run.
+
+    ``summary.json``'s ``wall_clock_s`` is the training seconds that led to the final model: a run
+    resumed after a kill counts the seconds up to the checkpoint it resumed from (kept in the
+    checkpoint) plus its own; the work lost after that checkpoint is not counted.
     """
     import torch as th
     from stable_baselines3.common.logger import configure
@@ -107,17 +129,29 @@ def train(
         write_json_atomic,
     )
     from sb3_crowd.dvl import DVL
-    from sb3_crowd.hyperparams import config_path, load_entry, parse_policy_kwargs, parse_schedule, validate_entry
+    from sb3_crowd.hyperparams import (
+        config_path,
+        entry_method,
+        load_entry,
+        parse_policy_kwargs,
+        parse_schedule,
+        validate_entry,
+    )
     from sb3_crowd.methods import get_method, methods
     from sb3_crowd.vec_env import make_crowd_vec_env
 
     if algo != "dvl":
         raise ValueError(f"unknown algo {algo!r} (available: dvl)")
+    if policy is None:
+        policy = entry_method(algo, env_id, config)
     if policy not in methods():
         raise ValueError(f"unknown policy {policy!r} for dvl (available: {', '.join(methods())})")
     get_method(policy)
-    if threads:
-        th.set_num_threads(int(threads))
+    _check_run_arguments(out, seed, val_freq, val_cases, threads, overrides)
+    if budget is not None:
+        from sb3_crowd.budget import Budget
+
+        budget = Budget.of(budget)  # checks it
     params = load_entry(algo, env_id, config, overrides, method=policy)
     params = validate_entry(params, config_path(algo, config, policy), env_id, overrides, algo=algo)
     n_timesteps = int(float(params.pop("n_timesteps")))
@@ -130,47 +164,72 @@ def train(
     for key in ("learning_rate",):
         if isinstance(params.get(key), str):
             params[key] = parse_schedule(key, params[key])
-    os.makedirs(out, exist_ok=True)
-    with open(os.path.join(out, "hyperparameters.json"), "w") as f:
-        json.dump(
-            dict(
-                algo=algo,
-                policy=policy_name,
-                env=env_id,
-                seed=seed,
-                n_timesteps=n_timesteps,
-                n_envs=n_envs,
-                config=config_path(algo, config, policy),
-                env_kwargs=env_kwargs,
-                policy_kwargs=policy_kwargs,
-                **params,
-            ),
-            f,
-            indent=2,
-            default=str,
+    default_freq = max(n_timesteps // VALIDATIONS_PER_RUN, n_envs)
+    eval_freq = default_freq if val_freq is None else max(int(val_freq), 0)  # 0: no periodic validation
+    checkpoint_freq = eval_freq or default_freq  # a checkpoint after each validation
+    settings = _json(
+        dict(
+            algo=algo,
+            policy=policy_name,
+            env=env_id,
+            seed=seed,
+            n_timesteps=n_timesteps,
+            n_envs=n_envs,
+            config=config_path(algo, config, policy),
+            env_kwargs=env_kwargs,
+            policy_kwargs=policy_kwargs,
+            **params,
+            val_freq=eval_freq,
+            val_cases=int(val_cases),
         )
+    )
+    from crowd_sim.env import env_config
+
+    if os.path.isdir(out):
+        recover_checkpoint(out)  # finish or discard a checkpoint save that a kill interrupted
+    if overwrite:
+        clear_run(out)
+    else:
+        old = check_resume(out, settings, _checkpoint_view(settings, params, env_config(env_id, **env_kwargs)))
+        if old and "extended_from" in old:
+            settings["extended_from"] = old["extended_from"]
+        if old and old.get("n_timesteps", n_timesteps) < n_timesteps:
+            settings["extended_from"] = [*old.get("extended_from", []), old["n_timesteps"]]
+            if verbose:
+                print(f"extending {out} from {old['n_timesteps']} to {n_timesteps} env steps")
+    if threads:
+        th.set_num_threads(int(threads))
+    os.makedirs(out, exist_ok=True)
+    write_json_atomic(os.path.join(out, "hyperparameters.json"), settings, indent=2)
 
     env = VecMonitor(make_crowd_vec_env(env_id, n_envs=n_envs, seed=seed, **env_kwargs))
-    checkpoint = os.path.join(out, "checkpoint.zip")
-    buffer_path = os.path.join(out, "replay_buffer.pkl")
-    recover_checkpoint(out)  # finish or discard a checkpoint save that a kill interrupted
+    checkpoint = os.path.join(out, CHECKPOINT)
+    buffer_path = os.path.join(out, REPLAY_BUFFER)
     resumed = os.path.exists(checkpoint)
+    summary_path = os.path.join(out, "summary.json")
+    previous = _read_summary(summary_path) if resumed else {}
     if resumed:
-        model = DVL.load(checkpoint, env=env, device="cpu")
+        model = _load_checkpoint(DVL, checkpoint, env)
         if os.path.exists(buffer_path):
-            model.load_replay_buffer(buffer_path)
+            _load_replay_buffer(model, buffer_path)
+        else:
+            warnings.warn(
+                f"{out}: {REPLAY_BUFFER} is missing: resuming with an empty replay buffer (the "
+                "demonstrations and past transitions are lost; the run will differ from an "
+                "uninterrupted one). Start afresh with --overwrite to avoid this.",
+                stacklevel=2,
+            )
         if verbose:
             print(f"resuming {out} at {model.num_timesteps} steps")
     else:
         model = DVL(policy_name, env, policy_kwargs=policy_kwargs, seed=seed, verbose=0, device="cpu", **params)
     model.set_logger(configure(os.path.join(out, "logs"), ["csv", "tensorboard"] + (["stdout"] if verbose > 1 else [])))
-    val_freq = int(val_freq) if val_freq else max(n_timesteps // VALIDATIONS_PER_RUN, n_envs)
     from sb3_crowd.budget import BudgetCallback
 
-    callbacks = [
+    validation = (
         ValidationCallback(
             env_id,
-            eval_freq=val_freq,
+            eval_freq=eval_freq,
             n_cases=val_cases,
             save_dir=out,
             snapshots=snapshots,
@@ -186,28 +245,31 @@ def train(
             snapshots=snapshots,
             verbose=verbose,
             **validation_env_kwargs(env_kwargs),
-        ),
-        AtomicCheckpointCallback(out, save_freq=val_freq),
-        *(callbacks or []),
-    ]
-    start = time.perf_counter()
+        )
+    )
+    clock = RunClock(*_clock_base(model, previous, out) if resumed else (0.0, 0.0))
+    checkpoints = AtomicCheckpointCallback(out, save_freq=checkpoint_freq)
     remaining = max(n_timesteps - model.num_timesteps, 0)
     if remaining > 0 or not resumed:
-        model.learn(remaining, callback=callbacks, progress_bar=progress_bar, reset_num_timesteps=not resumed)
-        callbacks[1].save()
+        # the clock is before the checkpoint callback: each checkpoint holds the run's seconds
+        model.learn(
+            remaining,
+            callback=[validation, clock, checkpoints, *(callbacks or [])],
+            progress_bar=progress_bar,
+            reset_num_timesteps=not resumed,
+        )
+        clock.update(model)
+        checkpoints.save()
     else:  # killed after its last checkpoint: nothing to train, read the curve back for the summary
-        callbacks[0].init_callback(model)
-    seconds = time.perf_counter() - start
-    history = callbacks[0].history
-    summary_path = os.path.join(out, "summary.json")
-    previous = _read_summary(summary_path) if resumed else {}
+        validation.init_callback(model)
+    history = validation.history
     summary = {
         "env": env_id,
         "policy": policy_name,
         "seed": seed,
         "timesteps": int(model.num_timesteps),
         "episodes": int(model._episode_num),
-        "wall_clock_s": previous.get("wall_clock_s", 0.0) + seconds,
+        "wall_clock_s": clock.seconds()[0],
         "pretrain_s": model.wall_clock["pretrain"] or previous.get("pretrain_s", 0.0),
         "selected": max(history, key=selection_score) if history else None,
         "model": os.path.join(out, "model.zip"),
@@ -216,6 +278,305 @@ def train(
     write_json_atomic(summary_path, summary, indent=2)  # a kill never truncates it
     env.close()
     return summary
+
+
+#: What ``train()`` writes into a run directory: ``overwrite=True`` deletes these and nothing else.
+RUN_FILES = (
+    "checkpoint.zip",
+    "replay_buffer.pkl",
+    "model.zip",
+    "validation.jsonl",
+    "summary.json",
+    "hyperparameters.json",
+    "budget.json",
+    "checkpoint.tmp.zip",
+    "replay_buffer.tmp.pkl",
+    "model.tmp.zip",
+    "summary.json.tmp",
+    "validation.jsonl.tmp",
+    "hyperparameters.json.tmp",
+)
+#: The directories ``train()`` writes into a run directory (deleted with it, never counted as a run).
+RUN_DIRS = ("logs", "snapshots")
+#: Settings a resume may change: the config file's path (its values are compared) and the
+#: validation cadence (a curve with another spacing is still one curve).
+NOT_COMPARED = ("config", "val_freq", "extended_from")
+#: DVL settings a checkpoint holds as plain JSON, compared before resuming it.
+CHECKPOINT_KEYS = (
+    "seed",
+    "n_envs",
+    "buffer_size",
+    "batch_size",
+    "learning_starts",
+    "tau",
+    "gamma",
+    "gradient_steps",
+    "target_update_interval",
+    "exploration_fraction",
+    "exploration_initial_eps",
+    "exploration_final_eps",
+    "max_grad_norm",
+    "averaging_tau",
+    "il_episodes",
+    "il_epochs",
+    "il_learning_rate",
+    "il_batch_size",
+    "il_safety_space",
+)
+
+
+def _json(obj: Any) -> Any:
+    """``obj`` as it reads back from JSON (schedules as their repr), to compare with a file."""
+    return json.loads(json.dumps(obj, default=str))
+
+
+def _check_run_arguments(out, seed, val_freq, val_cases, threads, overrides) -> None:
+    """The arguments of :func:`train` that no config checks: one ``ValueError``/``TypeError`` each."""
+    from crowd_sim.config import SPLIT_SIZE
+
+    def integer(name: str, value: Any) -> int:
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            raise TypeError(f"{name} must be an integer, got {value!r}")
+        return int(value)
+
+    if not isinstance(out, (str, os.PathLike)) or not str(out):
+        raise TypeError(f"out must be a directory path, got {out!r}")
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise ValueError(f"out {str(out)!r} is a file, not a run directory")
+    if not 0 <= integer("seed", seed) < 2**32:
+        raise ValueError(f"seed must be in [0, 2**32), got {seed}")
+    if not 1 <= integer("val_cases", val_cases) <= SPLIT_SIZE["val"]:
+        raise ValueError(
+            f"val_cases must be in [1, {SPLIT_SIZE['val']}] (the validation split's cases), got {val_cases}"
+        )
+    if threads is not None and integer("threads", threads) < 1:
+        raise ValueError(f"threads must be >= 1 (or None: torch's default), got {threads}")
+    if val_freq is not None:
+        if isinstance(val_freq, bool) or not isinstance(val_freq, numbers.Real) or not math.isfinite(val_freq):
+            raise ValueError(f"val_freq must be a finite number of env steps, got {val_freq!r}")
+        if 0 < val_freq < 1:
+            raise ValueError(f"val_freq must be >= 1 env step, or <= 0 for no periodic validation, got {val_freq!r}")
+    if overrides is not None and not isinstance(overrides, dict):
+        raise TypeError(f"overrides must be a dict of hyperparameters, got {overrides!r}")
+
+
+def _checkpoint_view(settings: Dict[str, Any], params: Dict[str, Any], env_cfg) -> Dict[str, Any]:
+    """The new run's values of what a checkpoint records (see :func:`checkpoint_settings`)."""
+    import inspect
+
+    from stable_baselines3.common.utils import LinearSchedule
+
+    from sb3_crowd.dvl import DVL
+
+    defaults = inspect.signature(DVL.__init__).parameters
+    view = {k: settings.get(k, defaults[k].default if k in defaults else None) for k in CHECKPOINT_KEYS}
+    view.update(n_timesteps=settings["n_timesteps"], optimizer=settings.get("optimizer", defaults["optimizer"].default))
+    lr = params.get("learning_rate", defaults["learning_rate"].default)
+    view["learning_rate"] = (
+        dict(start=lr.start, end=lr.end, end_fraction=lr.end_fraction) if isinstance(lr, LinearSchedule) else lr
+    )
+    view["env config"] = env_cfg.to_dict()
+    return _json(view)
+
+
+def checkpoint_settings(path: str) -> Dict[str, Any]:
+    """The settings ``checkpoint.zip`` records as plain JSON, read without unpickling anything:
+    :data:`CHECKPOINT_KEYS`, ``n_timesteps``, ``optimizer``, ``learning_rate`` (a number, or a
+    linear schedule's ``start``/``end``/``end_fraction``) and ``"env config"`` (the world the
+    policy's lookahead simulates: every field of :class:`crowd_sim.config.CrowdNavConfig`)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            data = json.loads(zf.read("data"))
+    except (OSError, zipfile.BadZipFile, KeyError, ValueError) as exc:
+        raise ValueError(
+            f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc}); delete the run with --overwrite"
+        ) from None
+    out = {k: data[k] for k in CHECKPOINT_KEYS if k in data and not isinstance(data[k], dict)}
+    if "_total_timesteps" in data:
+        out["n_timesteps"] = data["_total_timesteps"]
+    if "optimizer_name" in data:
+        out["optimizer"] = data["optimizer_name"]
+    lr = data.get("learning_rate")
+    if isinstance(lr, dict):
+        lr = {k: lr[k] for k in ("start", "end", "end_fraction") if k in lr} or None
+    if lr is not None:
+        out["learning_rate"] = lr
+    crowd = data.get("policy_kwargs", {}).get("crowd_config") if isinstance(data.get("policy_kwargs"), dict) else None
+    if isinstance(crowd, dict):
+        out["env config"] = crowd
+    return out
+
+
+def _differences(old: Dict[str, Any], new: Dict[str, Any], skip: tuple = ()) -> list:
+    """``"key: OLD in the run, NEW asked"`` for every key whose values differ (an ``env config``
+    dict is compared field by field); keys only one side has are compared only if ``old`` has them."""
+    out = []
+    for key in old:
+        if key in skip or key in NOT_COMPARED:
+            continue
+        a, b = old[key], new.get(key, "(not set)")
+        if key == "env config" and isinstance(a, dict) and isinstance(b, dict):
+            out += [f"env field {k}: {a.get(k)!r} in the run, {b.get(k)!r} asked" for k in b if a.get(k) != b.get(k)]
+        elif a != b:
+            out.append(f"{key}: {a!r} in the run, {b!r} asked")
+    out += [
+        f"{key}: not in the run, {new[key]!r} asked" for key in new if key not in old and key not in skip + NOT_COMPARED
+    ]
+    return out
+
+
+def check_resume(
+    out: str, settings: Dict[str, Any], checkpoint_view: Optional[Dict[str, Any]] = None
+) -> Optional[Dict[str, Any]]:
+    """Refuse to resume a run directory made with other settings: a ``ValueError`` naming every
+    difference between ``settings`` (as :func:`train` writes them to ``hyperparameters.json``) and
+    the run's ``hyperparameters.json``, and, when given ``checkpoint_view`` (the new run's values
+    of :func:`checkpoint_settings`), the checkpoint's own record. Returns the run's
+    ``hyperparameters.json`` (``None`` when ``out`` holds no run or has none).
+
+    One change is allowed: a larger ``n_timesteps`` extends the run (its schedules then continue
+    over the new total; :func:`train` records the earlier totals as ``extended_from``).
+    """
+    if not os.path.isdir(out):
+        return None
+    present = [name for name in RUN_FILES if os.path.exists(os.path.join(out, name))]
+    if not present:
+        return None
+    hyper = os.path.join(out, "hyperparameters.json")
+    differences = []
+    old = None
+    asked_steps = settings["n_timesteps"]
+    settings = dict(settings)
+    if os.path.exists(hyper):
+        try:
+            with open(hyper) as f:
+                old = json.load(f)
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"{hyper}: not readable ({exc}); start afresh with --overwrite") from None
+        if isinstance(old.get("n_timesteps"), int) and old["n_timesteps"] < settings["n_timesteps"]:
+            settings["n_timesteps"] = old["n_timesteps"]  # extending the run
+        # keys older runs did not record: not compared
+        differences += _differences(old, settings, skip=tuple(k for k in ("val_cases",) if k not in old))
+    checkpoint = os.path.join(out, CHECKPOINT)
+    if checkpoint_view is not None and os.path.exists(checkpoint):
+        recorded = checkpoint_settings(checkpoint)
+        if recorded.get("n_timesteps", 0) <= asked_steps:  # the same total, or one the run was extended from
+            recorded.pop("n_timesteps", None)
+        seen = {d.split(":")[0] for d in differences}
+        if seen & {"env", "env_kwargs"}:  # the env's own difference is already named
+            seen |= {f"env field {k}" for k in checkpoint_view.get("env config", {})}
+        differences += [
+            f"{CHECKPOINT} {d}"
+            for d in _differences(recorded, {k: checkpoint_view[k] for k in recorded if k in checkpoint_view})
+            if d.split(":")[0] not in seen
+        ]
+    elif not os.path.exists(hyper):
+        raise ValueError(
+            f"{out} holds run files ({', '.join(present)}) but no hyperparameters.json to tell which "
+            "settings made them: start afresh with --overwrite (overwrite=True), or choose another --out"
+        )
+    if differences:
+        raise ValueError(
+            f"{out} holds a run with other settings ({'; '.join(differences)}): resuming it would continue "
+            "its checkpoint under the new names. Rerun with the run's settings to resume it, start afresh "
+            "with --overwrite (overwrite=True; deletes the run's files), or choose another --out"
+        )
+    return old
+
+
+def clear_run(out: str) -> list:
+    """Delete what :func:`train` writes into ``out`` (:data:`RUN_FILES`, and :data:`RUN_DIRS` when
+    ``out`` holds a run), nothing else; returns the names deleted."""
+    import shutil
+
+    if not os.path.isdir(out) or not any(os.path.exists(os.path.join(out, n)) for n in RUN_FILES):
+        return []
+    removed = []
+    for name in (*RUN_FILES, *RUN_DIRS):
+        path = os.path.join(out, name)
+        if os.path.isdir(path) and not os.path.islink(path):
+            shutil.rmtree(path)
+        elif os.path.lexists(path):
+            os.remove(path)
+        else:
+            continue
+        removed.append(name)
+    return removed
+
+
+def _load_checkpoint(cls, path: str, env):
+    from sb3_crowd.models import load_sb3
+
+    try:  # the restricted loader: a run folder is a file a user may have been handed too
+        return load_sb3(cls, path, env=env, device="cpu")
+    except ValueError as exc:  # load_sb3's one line, which names the file
+        raise ValueError(f"cannot resume: {exc}; start afresh with --overwrite") from exc
+    except Exception as exc:  # any failure to rebuild the model: one line naming the file
+        raise ValueError(
+            f"{path}: cannot resume from it ({type(exc).__name__}: {exc}); start afresh with --overwrite"
+        ) from exc
+
+
+def _load_replay_buffer(model, path: str) -> None:
+    try:
+        model.load_replay_buffer(path)
+    except Exception as exc:  # a corrupt pickle raises many kinds (UnpicklingError, EOFError, ...)
+        raise ValueError(
+            f"{path}: not a readable replay buffer ({type(exc).__name__}: {exc}); delete it to resume with "
+            "an empty buffer, or start afresh with --overwrite"
+        ) from exc
+    rows = model.replay_buffer.buffer_size
+    if model.replay_buffer.n_envs != model.n_envs or rows != max(model.buffer_size // model.n_envs, 1):
+        raise ValueError(
+            f"{path}: a replay buffer of {rows} rows x {model.replay_buffer.n_envs} worlds, not the "
+            f"checkpoint's {max(model.buffer_size // model.n_envs, 1)} x {model.n_envs}; start afresh with --overwrite"
+        )
+
+
+class RunClock(BaseCallback):
+    """The run's training seconds, wall-clock and CPU, across resumes: ``base`` (the seconds of
+    earlier sessions, up to the checkpoint resumed from) plus this session's. Before each
+    checkpoint (it must come before :class:`~sb3_crowd.callbacks.AtomicCheckpointCallback` in the
+    callback list) it writes them to the model's ``wall_clock["run"]`` and ``["run_cpu"]``, which
+    the checkpoint saves."""
+
+    def __init__(self, base_wall: float = 0.0, base_cpu: float = 0.0):
+        super().__init__()
+        self.base = (float(base_wall), float(base_cpu))
+        self.start = (time.perf_counter(), time.process_time())
+
+    def seconds(self) -> tuple:
+        """(wall, cpu) seconds of the run so far."""
+        return (
+            self.base[0] + time.perf_counter() - self.start[0],
+            self.base[1] + time.process_time() - self.start[1],
+        )
+
+    def update(self, model) -> None:
+        model.wall_clock["run"], model.wall_clock["run_cpu"] = self.seconds()
+
+    def _on_rollout_start(self) -> None:
+        self.update(self.model)
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def _clock_base(model, previous: Dict[str, Any], out: str) -> tuple:
+    """The run's (wall, cpu) seconds up to the checkpoint ``model`` was loaded from: recorded in it,
+    or, for a checkpoint written before it recorded them, the last summary's or the curve's."""
+    clock = getattr(model, "wall_clock", {})
+    if "run" in clock:
+        return clock["run"], clock.get("run_cpu", 0.0)
+    if "wall_clock_s" in previous:
+        return previous["wall_clock_s"], 0.0
+    from sb3_crowd.callbacks import _read_jsonl
+
+    path = os.path.join(out, "validation.jsonl")
+    points = [p for p in (_read_jsonl(path) if os.path.exists(path) else []) if p["timesteps"] <= model.num_timesteps]
+    return (points[-1]["wall_clock"], points[-1].get("cpu_time", 0.0)) if points else (0.0, 0.0)
 
 
 def _read_summary(path: str) -> Dict[str, Any]:

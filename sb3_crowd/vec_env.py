@@ -82,8 +82,9 @@ def make_crowd_vec_env(
     **overrides: Any,
 ) -> CrowdNavSB3VecEnv:
     """A batched SB3 VecEnv of ``n_envs`` worlds of a registered id (or a config)."""
-    from crowd_sim.env import env_config
+    from crowd_sim.env import check_num_envs, env_config
 
+    n_envs = check_num_envs(n_envs, "n_envs")
     venv = CrowdNavSB3VecEnv(CrowdNavVectorEnv(num_envs=n_envs, config=env_config(env, **overrides)))
     if seed is not None:
         venv.seed(seed)

@@ -493,6 +493,8 @@ def load_training_log(logdir: Union[str, Path]) -> Dict[str, Any]:
     logdir = Path(logdir)
     if logdir.is_file() and logdir.suffix == ".jsonl":
         return _from_jsonl(logdir)
+    if logdir.is_file():
+        raise ValueError(f"{logdir}: a file, not a run directory (or a validation .jsonl file)")
     if not logdir.is_dir():
         raise FileNotFoundError(f"no run directory {str(logdir)!r}")
     if (logdir / "validation.jsonl").is_file():
@@ -581,7 +583,8 @@ def plot_training(
     """Each :data:`CURVE_KEYS` metric (validation success, collision, time, reward) against env steps
     (top) and wall-clock (bottom).
 
-    Several run directories are overlaid (one colour each). Returns the loaded curves.
+    Several run directories are overlaid (one colour each). Returns the loaded curves. A
+    ``ValueError`` for a log without a single validation point (no empty figure is written).
     """
     _check_ext(path, FIGURE_EXTS, "training-curve figure")
     if isinstance(logdirs, (str, Path)):
@@ -592,6 +595,12 @@ def plot_training(
     curves = [load_training_log(d) for d in logdirs]
     names = list(labels) if labels else [Path(d).name or str(d) for d in logdirs]
     keys = tuple(CURVE_KEYS)
+    for c in curves:  # an empty figure would look like a plot of nothing learned
+        if not any((np.isfinite(c["timesteps"]) & np.isfinite(c[k])).any() for k in keys):
+            raise ValueError(
+                f"{c['source']}: no validation metrics to plot ({len(c['timesteps'])} records, none with "
+                f"env steps and one of {', '.join(keys)})"
+            )
     fig = new_figure(3.25 * len(keys), 5.6, dpi)
     axes = fig.subplots(2, len(keys), squeeze=False)
     for c, name in zip(curves, names):

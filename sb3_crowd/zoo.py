@@ -58,6 +58,25 @@ YAML notes
   replays a run with its training ``env_kwargs``, so add ``--env-kwargs human_num:5`` to watch
   it among five humans.
 
+A log folder is data: ``enjoy`` loads it without running its code
+-----------------------------------------------------------------
+rl-zoo3's ``enjoy`` reads a log folder's ``config.yml`` and ``args.yml`` with
+``yaml.UnsafeLoader`` (a YAML tag can call any Python function) and unpickles the model file.
+The bridge runs it with both made safe (:func:`safe_enjoy`; ``--trust-model-file`` restores
+rl-zoo3's own loading, for folders you trust):
+
+- both YAML files are read with :class:`ZooYAMLLoader`: safe YAML plus the two Python tags
+  rl-zoo3 itself writes (``OrderedDict``, tuples); any other Python tag is refused;
+- the model is loaded through :func:`sb3_crowd.models.load_sb3` (no unrestricted unpickling, see
+  docs/robustness.md) for every algorithm;
+- a ``config.yml`` whose settings rl-zoo3 turns into code is refused: ``env_wrapper``,
+  ``vec_env_wrapper`` and ``callback`` (classes it imports and calls), and ``normalize`` (a
+  Python expression it ``eval``-s, with ``VecNormalize`` statistics it unpickles from
+  ``vecnormalize.pkl``).
+
+What remains code: ``train``'s ``policy_kwargs`` (and other) strings in the YAML and the
+``--hyperparams`` values, which rl-zoo3 ``eval``-s itself: a training config is code.
+
 Known rl-zoo3 pitfalls
 ----------------------
 - ``enjoy`` and ``--optimize`` need ``requests`` and ``pandas`` (and ``optuna``; PostgreSQL
@@ -79,6 +98,7 @@ Known rl-zoo3 pitfalls
 
 from __future__ import annotations
 
+import contextlib
 import importlib.resources
 import os
 import random
@@ -499,10 +519,154 @@ def ensure_study(storage: str, study_name: str, attempts: int = 6) -> None:
             time.sleep(0.2 * (attempt + 1) + random.random() * 0.3)
 
 
+# ------------------------------------------------------------------ enjoy: a log folder is data
+
+TRUST_FLAG = "--trust-model-file"
+#: ``config.yml`` keys that rl-zoo3's enjoy turns into code: classes it imports and calls, and
+#: ``normalize`` (``eval``-ed; its statistics are unpickled from ``vecnormalize.pkl``).
+CODE_KEYS = ("env_wrapper", "vec_env_wrapper", "callback", "normalize")
+
+
+class UntrustedLogFolder(ValueError):
+    """A log folder (YAML or model file) that ``enjoy`` would have to run code to read."""
+
+
+def _refusal(what: str) -> str:
+    return (
+        f"{what}; rl-zoo3 would run code to read it. Only for a log folder you trust: "
+        f"sb3-crowd zoo enjoy ... {TRUST_FLAG}"
+    )
+
+
+def _construct_ordered_dict(loader, node):
+    """``!!python/object/apply:collections.OrderedDict [[[key, value], ...]]``, as yaml.dump writes it."""
+    import yaml
+
+    if isinstance(node, yaml.SequenceNode):
+        args = loader.construct_sequence(node, deep=True)
+    elif isinstance(node, yaml.MappingNode):
+        value = loader.construct_mapping(node, deep=True)
+        if set(value) - {"args"}:
+            raise UntrustedLogFolder(_refusal(f"{node.start_mark.name}: an OrderedDict tag with {sorted(value)}"))
+        args = value.get("args", [])
+    else:
+        args = []
+    if len(args) > 1 or not all(
+        isinstance(pair, (list, tuple)) and len(pair) == 2 for pair in (args[0] if args else [])
+    ):
+        raise UntrustedLogFolder(_refusal(f"{node.start_mark.name}: an OrderedDict tag that is not a list of pairs"))
+    return OrderedDict((k, v) for k, v in (args[0] if args else []))
+
+
+def _zoo_yaml_loader():
+    import yaml
+
+    class ZooYAMLLoader(yaml.SafeLoader):
+        """Safe YAML plus what rl-zoo3 writes into a log folder (``OrderedDict``, tuples); any
+        other tag (``!!python/object/apply:os.system``, ...) raises :class:`UntrustedLogFolder`."""
+
+        def construct_undefined(self, node):
+            raise UntrustedLogFolder(
+                _refusal(
+                    f"{node.start_mark.name}: YAML tag {node.tag!r} (line {node.start_mark.line + 1}) names Python code"
+                )
+            )
+
+    ZooYAMLLoader.add_constructor(
+        "tag:yaml.org,2002:python/object/apply:collections.OrderedDict", _construct_ordered_dict
+    )
+    ZooYAMLLoader.add_constructor(
+        "tag:yaml.org,2002:python/tuple", lambda loader, node: tuple(loader.construct_sequence(node, deep=True))
+    )
+    ZooYAMLLoader.add_constructor(None, ZooYAMLLoader.construct_undefined)
+    return ZooYAMLLoader
+
+
+class _SafeYAML:
+    """Stands in for the ``yaml`` module inside rl-zoo3: ``yaml.UnsafeLoader`` is the safe loader."""
+
+    def __init__(self, loader):
+        import yaml
+
+        self._yaml, self.UnsafeLoader = yaml, loader
+
+    def __getattr__(self, name: str):
+        return getattr(self._yaml, name)
+
+
+def check_saved_hyperparams(stats_path: str, loader=None) -> None:
+    """Refuse a log folder's ``config.yml`` that names code (:data:`CODE_KEYS`) or Python tags."""
+    import yaml
+
+    path = os.path.join(stats_path, "config.yml")
+    if not os.path.isfile(path):
+        return
+    with open(path) as f:
+        hyperparams = yaml.load(f, Loader=loader or _zoo_yaml_loader())
+    hyperparams = hyperparams if isinstance(hyperparams, dict) else {}
+    named = [k for k in CODE_KEYS if hyperparams.get(k)]
+    if named:
+        raise UntrustedLogFolder(_refusal(f"{path}: sets {', '.join(named)}"))
+
+
+def _safe_algo(cls):
+    """``cls`` whose ``load`` goes through :func:`sb3_crowd.models.load_sb3` (restricted unpickling)."""
+    from sb3_crowd.models import load_sb3
+
+    class Safe(cls):
+        @classmethod
+        def load(klass, path, *args, **kwargs):
+            try:
+                return load_sb3(cls, path, *args, trusted=False, **kwargs)
+            except ValueError as exc:
+                raise UntrustedLogFolder(str(exc)) from None
+
+    Safe.__name__, Safe.__qualname__, Safe.__module__ = cls.__name__, cls.__qualname__, cls.__module__
+    return Safe
+
+
+@contextlib.contextmanager
+def safe_enjoy():
+    """Within the block, rl-zoo3's ``enjoy`` reads YAML with :class:`ZooYAMLLoader`, refuses a
+    ``config.yml`` with :data:`CODE_KEYS` and loads models without unrestricted unpickling."""
+    import rl_zoo3.enjoy as enjoy_module
+    import rl_zoo3.utils as zoo_utils
+
+    loader = _zoo_yaml_loader()
+    original_get = enjoy_module.get_saved_hyperparams
+
+    def get_saved_hyperparams(stats_path, *args, **kwargs):
+        check_saved_hyperparams(stats_path, loader)
+        return original_get(stats_path, *args, **kwargs)
+
+    algos = dict(zoo_utils.ALGOS)
+    saved = {m: m.yaml for m in (enjoy_module, zoo_utils)}
+    try:
+        for module in saved:
+            module.yaml = _SafeYAML(loader)
+        enjoy_module.get_saved_hyperparams = get_saved_hyperparams
+        zoo_utils.ALGOS.update({k: _safe_algo(v) for k, v in algos.items()})  # the dict enjoy imported
+        yield
+    finally:
+        for module, original in saved.items():
+            module.yaml = original
+        enjoy_module.get_saved_hyperparams = original_get
+        zoo_utils.ALGOS.update(algos)
+
+
 def run(command: str, argv: Sequence[str]) -> int:
-    """Run rl-zoo3's ``train`` or ``enjoy`` with ``argv`` (as on its command line)."""
+    """Run rl-zoo3's ``train`` or ``enjoy`` with ``argv`` (as on its command line).
+
+    ``enjoy`` runs inside :func:`safe_enjoy` unless ``argv`` has ``--trust-model-file``.
+    """
     if command not in ("train", "enjoy"):
         raise ValueError(f"unknown zoo command {command!r} (available: train, enjoy)")
+    argv = list(argv)
+    trusted = TRUST_FLAG in argv
+    argv = [a for a in argv if a != TRUST_FLAG]
+    if trusted and command != "enjoy":
+        print(f"sb3_crowd.zoo: error: {TRUST_FLAG} is an enjoy option", file=sys.stderr)
+        return 2
     try:
         full = build_argv(command, argv)
     except ValueError as exc:
@@ -526,10 +690,15 @@ def run(command: str, argv: Sequence[str]) -> int:
         from rl_zoo3.enjoy import enjoy as entry
     saved = sys.argv
     sys.argv = [f"rl_zoo3.{command}", *full]
+    guard = safe_enjoy() if command == "enjoy" and not trusted else contextlib.nullcontext()
     try:
-        entry()
+        with guard:
+            entry()
     except SystemExit as exc:  # argparse errors and -h
         return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+    except UntrustedLogFolder as exc:
+        print(f"sb3_crowd.zoo: error: {exc}", file=sys.stderr)
+        return 2
     finally:
         sys.argv = saved
     return 0

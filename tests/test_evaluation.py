@@ -10,7 +10,7 @@ import pytest
 import crowd_sim  # noqa: F401
 from crowd_sim.env import CrowdNavEnv
 from sb3_crowd.baselines import ORCAPolicy
-from sb3_crowd.evaluation import ROW_KEYS, EpisodeRecord, evaluate, summarize
+from sb3_crowd.evaluation import RESULT_KEYS, ROW_KEYS, EpisodeRecord, evaluate, intervals, summarize
 from sb3_crowd.paper import GAMMA
 
 INVISIBLE = "CrowdNav/CircleCrossing-v0"
@@ -243,17 +243,12 @@ def test_cli_eval_orca_writes_the_json_row(tmp_path, capsys):
     rc = main(["eval", "--model", "orca", "--episodes", "20", "--json", str(out), "--no-progress"])
     assert rc == 0
     data = json.loads(out.read_text())
-    assert set(data) == {
-        "success_rate",
-        "collision_rate",
-        "timeout_rate",
-        "nav_time",
-        "discomfort_freq",
-        "reward",
-        "episodes",
-    }
+    # the paper's columns and the episode count, then the trajectory metrics and the intervals
+    assert set(RESULT_KEYS) | {"episodes"} <= set(data)
+    assert all(f"{k}_ci" in data for k in RESULT_KEYS if data[k] is not None)
     assert data["episodes"] == 20
     expected = evaluate(ORCAPolicy(), INVISIBLE, 20, action_type="velocity", progress=False)
+    expected |= intervals(expected)  # the CLI adds the 95% intervals to evaluate()'s row
     for k in data:
         assert data[k] == pytest.approx(expected[k]), k
     stdout = capsys.readouterr().out

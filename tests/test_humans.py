@@ -114,13 +114,13 @@ def test_the_default_human_model_is_orca():
 
 
 def test_an_unknown_human_model_names_the_field_and_the_choices():
-    with pytest.raises(ValueError, match=r"human_model must be one of \['orca'\], got 'social'"):
+    with pytest.raises(ValueError, match=r"human_model must be one of \['orca', 'social_force'\], got 'social'"):
         CrowdNavConfig(human_model="social")
-    with pytest.raises(ValueError, match=r"human_model.*\['orca'\]"):
+    with pytest.raises(ValueError, match=r"human_model.*\['orca', 'social_force'\]"):
         gym.make("CrowdNav/CircleCrossing-v0", human_model="social")
-    with pytest.raises(ValueError, match=r"human_model.*\['orca'\]"):
+    with pytest.raises(ValueError, match=r"human_model.*\['orca', 'social_force'\]"):
         parallel_env(n_robots=2, human_model="social")
-    with pytest.raises(ValueError, match=r"unknown human_model 'social'; available: \['orca'\]"):
+    with pytest.raises(ValueError, match=r"unknown human_model 'social'; available: \['orca', 'social_force'\]"):
         make_human_model("social")
     with pytest.raises(TypeError, match="human_model must be a str"):
         CrowdNavConfig(human_model=ORCAHumans)
@@ -132,7 +132,7 @@ def test_register_human_model_checks_its_arguments(models):
     with pytest.raises(TypeError, match="non-empty str"):
         register_human_model("", StandStill)
     assert "bad" not in HUMAN_MODELS
-    assert available_human_models() == ("orca", "still", "straight", "wrong_shape")
+    assert available_human_models() == ("orca", "social_force", "still", "straight", "wrong_shape")
     assert StandStill.name == "still"
     with pytest.raises(TypeError):
         HumanModel()  # abstract: velocities must be implemented

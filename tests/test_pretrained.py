@@ -2,10 +2,10 @@
 
 import pytest
 
-from sb3_crowd.evaluation import evaluate
+from sb3_crowd.evaluation import RESULT_KEYS, evaluate
 from sb3_crowd.models import load_model, resolve_model_path, shipped_models
 
-# Issue targets ("at least the paper, on every column").
+# Targets ("at least the paper, on every column").
 TARGETS = {
     "sarl-invisible": (
         "CrowdNav/CircleCrossing-v0",
@@ -40,15 +40,9 @@ def test_eval_cli_accepts_a_shipped_name(tmp_path, capsys):
     out = tmp_path / "row.json"
     assert main(["eval", "--model", "sarl-invisible", "--episodes", "10", "--json", str(out), "--no-progress"]) == 0
     row = json.loads(out.read_text())
-    assert set(row) == {
-        "success_rate",
-        "collision_rate",
-        "timeout_rate",
-        "nav_time",
-        "discomfort_freq",
-        "reward",
-        "episodes",
-    }
+    # the paper's columns and the episode count, then the trajectory metrics and the intervals
+    assert set(RESULT_KEYS) | {"episodes"} <= set(row)
+    assert all(f"{k}_ci" in row for k in RESULT_KEYS if row[k] is not None)
     assert row["episodes"] == 10
 
 
@@ -93,3 +87,23 @@ def test_results_json_is_what_the_shipped_models_give():
             ours = evaluate_method(setting, method, path, 500, progress=False)
             for key, value in row.items():
                 assert ours[key] == pytest.approx(value, abs=1e-9), (name, key)
+
+
+# -- a crowd of zero: every shipped model reaches its goal alone -------------------------------------
+def _empty_world_success(name: str, episodes: int) -> float:
+    from sb3_crowd.reproduce import SETTINGS
+
+    setting = name.rsplit("-", 1)[1]
+    return evaluate(load_model(name), SETTINGS[setting], episodes, progress=False, human_num=0)["success_rate"]
+
+
+@pytest.mark.parametrize("name", shipped_models())
+def test_every_shipped_model_reaches_its_goal_in_an_empty_world(name):
+    """The first 20 test cases without humans (all 500: the slow test below)."""
+    assert _empty_world_success(name, 20) >= 0.99
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", shipped_models())
+def test_every_shipped_model_reaches_its_goal_in_an_empty_world_on_all_500_cases(name):
+    assert _empty_world_success(name, 500) >= 0.99

@@ -720,6 +720,9 @@ def test_soak_rounds_record_memory_and_the_growth_after_the_buffer_filled(tmp_pa
     assert s["buffer_rows"] == 50 and s["buffer_fixed_mb"] > 0
     assert all(p["buffer_full"] and p["buffer_rows"] == 50 for p in s["samples"])  # 50 rows of 2 worlds per round
     assert all(p["rss_mb"] > 0 and p["live_objects"] > 0 for p in s["samples"])
+    # the checkpoint (model + replay buffer) is on disk, and the files it opened were closed
+    assert all(p["checkpoint_disk_mb"] > 0 and p["open_files"] > 0 for p in s["samples"])
+    assert s["open_files_last"] == s["open_files_first"]
     assert s["rounds_after_full"] == 2 and s["rss_at_full_mb"] == s["samples"][1]["rss_mb"]
     assert s["rss_growth_after_full_mb"] == s["samples"][2]["rss_mb"] - s["samples"][1]["rss_mb"]
     assert json.loads(out.read_text())["rounds"] == 3

@@ -29,6 +29,33 @@ SPLIT_SEED_OFFSET = {"val": 0, "test": 1000, "train": 2000}
 #: before the next split's seeds start; the paper evaluates on the first 500 test cases).
 SPLIT_SIZE = {"val": 1000, "test": 1000, "train": 2**32 - 1 - 2000}
 
+#: Bound of every observation entry (m, m/s, rad): the observation space is a float32 Box
+#: [-OBSERVATION_BOUND, OBSERVATION_BOUND] (crowd_sim.env).
+OBSERVATION_BOUND = 1e4
+#: Largest accepted value of each kind of field, far beyond any crowd-navigation setting, so that
+#: every state, observation and reward stays finite (``robot_v_pref=1e300`` would be inf in
+#: float32): lengths in m, speeds in m/s, times in s, reward magnitudes.
+MAX_LENGTH = 1000.0
+MAX_SPEED = 100.0
+MAX_TIME = 1e4
+MAX_REWARD = 1e6
+#: The fields each bound applies to.
+LENGTH_FIELDS = (
+    "circle_radius",
+    "square_width",
+    "human_radius",
+    "robot_radius",
+    "discomfort_dist",
+    "orca_neighbor_dist",
+    "orca_radius_margin",
+    "human_safety_space",
+)
+SPEED_FIELDS = ("human_v_pref", "robot_v_pref")
+TIME_FIELDS = ("time_step", "time_limit", "orca_time_horizon")
+REWARD_FIELDS = ("success_reward", "collision_penalty", "discomfort_penalty_factor")
+#: Randomised humans draw their v_pref from U(0.5, 1.5) m/s (``randomize_attributes``).
+RANDOMIZED_MAX_V_PREF = 1.5
+
 
 @dataclass(frozen=True)
 class CrowdNavConfig:
@@ -61,8 +88,9 @@ class CrowdNavConfig:
             the step, as the authors' code does) or ``"exact"`` (their applied velocities).
     Humans
         human_model: the model that moves the humans, a name registered in
-            :mod:`crowd_sim.humans` (``"orca"``, the default: RVO2's ORCA, as in the paper; add
-            models with ``crowd_sim.humans.register_human_model``). See docs/settings.md.
+            :mod:`crowd_sim.humans` (``"orca"``, the default: RVO2's ORCA, as in the paper;
+            ``"social_force"``: PySocialForce's social force model; add models with
+            ``crowd_sim.humans.register_human_model``). See docs/settings.md.
         orca_neighbor_dist (10 m), orca_max_neighbors (10), orca_time_horizon (5 s),
         orca_radius_margin (0.01 m added to every radius), human_safety_space (0 m): the ORCA
             model's settings (the margin is also the ORCA robot baseline's).
@@ -173,6 +201,25 @@ class CrowdNavConfig:
         for name in ("speed_samples", "rotation_samples", "orca_max_neighbors"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for names, bound, unit in (
+            (LENGTH_FIELDS, MAX_LENGTH, " m"),
+            (SPEED_FIELDS, MAX_SPEED, " m/s"),
+            (TIME_FIELDS, MAX_TIME, " s"),
+            (REWARD_FIELDS, MAX_REWARD, " in magnitude"),
+        ):
+            for name in names:
+                if abs(getattr(self, name)) > bound:
+                    raise ValueError(f"{name} must be at most {bound:g}{unit}, got {getattr(self, name)!r}")
+        # Agents move at most at their preferred speed until the timeout: the farthest point any
+        # of them can reach must stay inside the observation space.
+        speed = max(self.robot_v_pref, RANDOMIZED_MAX_V_PREF if self.randomize_attributes else self.human_v_pref)
+        reach = max(self.circle_radius, self.square_width) + speed * self.time_limit
+        if reach > OBSERVATION_BOUND:
+            raise ValueError(
+                f"agents could move {reach:g} m from the centre (scene size {max(self.circle_radius, self.square_width):g} m "
+                f"+ speed {speed:g} m/s x time_limit {self.time_limit:g} s), beyond the observation bound "
+                f"{OBSERVATION_BOUND:g} m: use a lower speed or time_limit"
+            )
 
     # -- derived quantities -----------------------------------------------------------------
     @property
@@ -187,6 +234,7 @@ class CrowdNavConfig:
 
     def replace(self, **changes: Any) -> "CrowdNavConfig":
         """A copy with some fields changed (validated again)."""
+        _check_names(changes)
         if "human_num" in changes and "max_humans" not in changes and self.max_humans == self._default_max_humans():
             changes["max_humans"] = None  # it followed human_num: let it follow the new value
         return dataclasses.replace(self, **changes)
@@ -194,10 +242,7 @@ class CrowdNavConfig:
     @classmethod
     def from_kwargs(cls, **kwargs: Any) -> "CrowdNavConfig":
         """Build from env kwargs, with a clear error for an unknown field."""
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(kwargs) - names)
-        if unknown:
-            raise TypeError(f"unknown CrowdNav config field(s) {unknown}; valid fields: {sorted(names)}")
+        _check_names(kwargs)
         return cls(**kwargs)
 
     def to_dict(self) -> dict:
@@ -236,6 +281,13 @@ _FIELD_TYPES = {
     "human_model": str,
     "case_split": str,
 }
+
+
+def _check_names(kwargs: dict) -> None:
+    names = {f.name for f in fields(CrowdNavConfig)}
+    unknown = sorted(set(kwargs) - names)
+    if unknown:
+        raise TypeError(f"unknown CrowdNav config field(s) {unknown}; valid fields: {sorted(names)}")
 
 
 def _choice(name: str, value: str, options: tuple) -> None:

@@ -15,12 +15,12 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from crowd_sim.config import SPLIT_SIZE, SPLITS, CrowdNavConfig
+from crowd_sim.config import OBSERVATION_BOUND, SPLIT_SIZE, SPLITS, CrowdNavConfig
 from crowd_sim.fields import HUMAN, ROBOT
 from crowd_sim.scenarios import HumanSpec, reference_rng, sample_humans
 from crowd_sim.world import EVENT_NAMES, CrowdWorld
 
-_BIG = np.float32(1e4)
+_BIG = np.float32(OBSERVATION_BOUND)
 
 
 def make_spaces(config: CrowdNavConfig) -> Tuple[spaces.Dict, spaces.Space]:
@@ -95,7 +95,21 @@ def resolve_config(
         raise ValueError(f"render_mode must be one of {list(render_modes)}, got {render_mode!r}")
     if config is None:
         return CrowdNavConfig.from_kwargs(**kwargs)
+    if not isinstance(config, CrowdNavConfig):
+        raise TypeError(
+            f"config must be a crowd_sim.config.CrowdNavConfig (or None), got {config!r}; "
+            "pass the config's fields as keyword arguments instead"
+        )
     return config.replace(**kwargs) if kwargs else config
+
+
+def check_num_envs(num_envs: Any, name: str = "num_envs") -> int:
+    """``num_envs`` as an int >= 1; a ``TypeError``/``ValueError`` naming it otherwise (2.5 is not 2)."""
+    if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
+        raise TypeError(f"{name} must be an int, got {num_envs!r}")
+    if num_envs < 1:
+        raise ValueError(f"{name} must be >= 1, got {num_envs}")
+    return int(num_envs)
 
 
 def check_actions(config: CrowdNavConfig, action_space: spaces.Space, actions: np.ndarray, batched: bool) -> np.ndarray:
@@ -279,7 +293,7 @@ class CrowdNavVectorEnv(VectorEnv):
         self.autoreset = bool(autoreset)
         if not self.autoreset:
             self.metadata = dict(self.metadata, autoreset_mode=AutoresetMode.DISABLED)
-        self.num_envs = int(num_envs)
+        self.num_envs = check_num_envs(num_envs)
         self.world = CrowdWorld(config, self.num_envs)
         self.render_mode = render_mode
         self.single_observation_space, self.single_action_space = make_spaces(config)
@@ -304,7 +318,10 @@ class CrowdNavVectorEnv(VectorEnv):
             raise ValueError("the vector env takes 'cases' (one per world), not 'case'")
         self._split = options.get("split", self.config.case_split)
         if cases is not None:
-            cases = [int(c) for c in np.asarray(cases).reshape(-1)]
+            array = np.asarray(cases)
+            if array.dtype.kind not in "iu":  # as the single env's 'case': 1.7 or "3" is not a case number
+                raise TypeError(f"reset option 'cases' must be ints (one per world), got {cases!r}")
+            cases = [int(c) for c in array.reshape(-1)]
             if len(cases) != self.num_envs:
                 raise ValueError(f"got {len(cases)} cases for {self.num_envs} worlds")
             if self._split is None:

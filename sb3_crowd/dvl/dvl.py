@@ -19,12 +19,22 @@ from torch.nn import functional as F
 
 from crowd_sim.config import CrowdNavConfig
 from sb3_crowd.dvl.policies import MultiInputPolicy, ValuePolicy
+from sb3_crowd.hyperparams import check_ranges
 from sb3_crowd.paper import GAMMA
 
 SelfDVL = TypeVar("SelfDVL", bound="DVL")
 
 #: Optimisers by name: the paper says Adam; the authors' code uses SGD with momentum 0.9.
 OPTIMIZERS = {"adam": (th.optim.Adam, {}), "sgd": (th.optim.SGD, {"momentum": 0.9})}
+
+
+def _check_finite(observation: Any) -> None:
+    """A ``ValueError`` naming the entry of an observation (dict of arrays) that holds NaN or inf."""
+    items = observation.items() if isinstance(observation, dict) else [("observation", observation)]
+    for key, value in items:
+        array = np.asarray(value)
+        if array.dtype.kind in "fc" and not np.isfinite(array).all():
+            raise ValueError(f"observation entry {key!r} contains NaN or inf: DVL cannot act on it")
 
 
 class DVL(OffPolicyAlgorithm):
@@ -113,13 +123,34 @@ class DVL(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        if averaging_tau is not None and not 0.0 < float(averaging_tau) <= 1.0:
-            raise ValueError(f"averaging_tau must be in (0, 1] or None, got {averaging_tau}")
         if optimizer not in OPTIMIZERS:
             raise ValueError(f"optimizer must be one of {sorted(OPTIMIZERS)}, got {optimizer!r}")
-        for name, value in (("il_episodes", il_episodes), ("il_epochs", il_epochs)):
-            if int(value) < 0:
-                raise ValueError(f"{name} must be >= 0, got {value}")
+        check_ranges(
+            dict(
+                learning_rate=learning_rate,
+                buffer_size=buffer_size,
+                learning_starts=learning_starts,
+                batch_size=batch_size,
+                tau=tau,
+                gamma=gamma,
+                train_freq=train_freq,
+                gradient_steps=gradient_steps,
+                target_update_interval=target_update_interval,
+                exploration_fraction=exploration_fraction,
+                exploration_initial_eps=exploration_initial_eps,
+                exploration_final_eps=exploration_final_eps,
+                max_grad_norm=max_grad_norm,
+                averaging_tau=averaging_tau,
+                il_episodes=il_episodes,
+                il_epochs=il_epochs,
+                il_learning_rate=il_learning_rate,
+                il_batch_size=il_batch_size,
+                il_safety_space=il_safety_space,
+                stats_window_size=stats_window_size,
+                seed=seed,
+            ),
+            "DVL",
+        )
         super().__init__(
             policy,
             env,
@@ -218,7 +249,12 @@ class DVL(OffPolicyAlgorithm):
 
     # -- acting -------------------------------------------------------------------------------
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = False):
-        """Greedy lookahead action; with ``deterministic=False``, ε-greedy per observation."""
+        """Greedy lookahead action; with ``deterministic=False``, ε-greedy per observation.
+
+        A ``ValueError`` for an observation with NaN or inf: the lookahead's values would all be
+        NaN, and their argmax (action 0, stop) would look like a decision.
+        """
+        _check_finite(observation)
         action, state = self.policy.predict(observation, state, episode_start, deterministic)
         if not deterministic and self.exploration_rate > 0:
             action = np.array(action, copy=True)

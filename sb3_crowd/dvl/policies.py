@@ -10,6 +10,14 @@ simulator's own reward function (:func:`crowd_sim.world.step_reward`), and
     a* = argmax_a  R(s, a) + γ^{dt·v_pref} V(s'_a),
 
 all 81 actions of all observations evaluated in one batched forward pass.
+
+**A crowd of zero.** The value networks only ever see observations with humans while they
+train, so what they give for an observation without any (``humans_mask`` all 0) is arbitrary (a
+robot alone would walk away from its goal on it). For such an observation V is not learned but
+exact (:func:`empty_crowd_value`): with nobody to avoid, the best the robot can do under the
+paper's reward is to go straight to its goal at v_pref, so V(s) is the success reward discounted
+by the time that takes (docs/robustness.md, "A crowd of zero"). Observations with at least one
+human are evaluated exactly as before.
 """
 
 from __future__ import annotations
@@ -35,8 +43,43 @@ PLANNING_DIMS = (150, 100, 100)
 LOOKAHEAD_CHUNK = 32
 
 
+def empty_crowd_value(robot: th.Tensor, config: CrowdNavConfig, gamma: float) -> th.Tensor:
+    """The exact value V(s) ``[batch]`` of robots ``[batch, 9]`` (``obs["robot"]``) alone in the world.
+
+    Under the paper's reward (docs/settings.md "Reward") a robot without humans around only
+    collects the success reward, so its value is that reward discounted by the time t to reach
+    the goal at v_pref, with the discount of DVL, γ^{t·v_pref} (γ^{Δt·v_pref} per step):
+
+        V(s) = success_reward · γ^{v_pref·t},   t = (d_g − r)₊ / v_pref + t_turn,
+
+    i.e. γ to the power of the distance left to cover, (d_g − r)₊ (m; the episode succeeds once
+    the robot is within its radius r of the goal). A unicycle robot must first turn towards the
+    goal: t_turn = Δt · (|φ| − ω)₊ / ω for a heading error φ and a largest rotation per step ω
+    (the action table's, π/4). This is the continuous-time value of the straight path; the
+    discrete one rounds the step count, γ^{v_pref·Δt·⌊(d_g − r)/(v_pref·Δt)⌋}, which is
+    larger by less than one step's discount γ^{Δt·v_pref} and piecewise constant, so it would tie
+    every action that arrives in the same number of steps; the continuous one orders the actions
+    of a one-step lookahead strictly by the distance (and heading) they leave.
+    """
+    dx = robot[:, ROBOT.gx] - robot[:, ROBOT.px]
+    dy = robot[:, ROBOT.gy] - robot[:, ROBOT.py]
+    left = (th.sqrt(dx * dx + dy * dy) - robot[:, ROBOT.radius]).clamp(min=0.0)  # m
+    if config.kinematics != "holonomic":
+        table = action_table(config)
+        omega = float(np.abs(table[1:, 1]).max()) if len(table) > 1 else 0.0
+        if omega > 0:
+            heading = th.remainder(robot[:, ROBOT.theta] - th.atan2(dy, dx) + np.pi, 2 * np.pi) - np.pi
+            turn_steps = ((heading.abs() - omega).clamp(min=0.0) / omega) * config.time_step
+            left = left + robot[:, ROBOT.v_pref] * turn_steps  # the distance v_pref covers while turning
+    return config.success_reward * th.pow(th.as_tensor(float(gamma), dtype=robot.dtype, device=robot.device), left)
+
+
 class ValueNetwork(BaseModel):
-    """V(s): features extractor → planning module f_v → one value per observation ``[batch]``."""
+    """V(s): features extractor → planning module f_v → one value per observation ``[batch]``.
+
+    With ``crowd_config`` and ``gamma`` given (as :class:`ValuePolicy` does), an observation without
+    any human gets :func:`empty_crowd_value` instead of f_v's output.
+    """
 
     def __init__(
         self,
@@ -46,15 +89,30 @@ class ValueNetwork(BaseModel):
         features_dim: int,
         net_arch: Sequence[int] = PLANNING_DIMS,
         normalize_images: bool = False,
+        crowd_config: Optional[CrowdNavConfig] = None,
+        gamma: Optional[float] = None,
     ):
         super().__init__(
             observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
         )
         self.net_arch = list(net_arch)
         self.planning = mlp(features_dim, [*self.net_arch, 1])  # f_v
+        self.crowd_config = crowd_config
+        self.gamma = gamma
 
     def forward(self, obs: PyTorchObs) -> th.Tensor:
-        return self.planning(self.extract_features(obs, self.features_extractor)).squeeze(-1)
+        value = self.planning(self.extract_features(obs, self.features_extractor)).squeeze(-1)
+        return self.with_empty_crowds(obs, value)
+
+    def with_empty_crowds(self, obs: PyTorchObs, value: th.Tensor) -> th.Tensor:
+        """``value`` ``[batch]`` with the rows of observations without humans set to
+        :func:`empty_crowd_value` (unchanged without a crowd config)."""
+        if self.crowd_config is None or self.gamma is None:
+            return value
+        present = (obs["humans_mask"] > 0.5).any(dim=1)
+        if bool(present.all()):
+            return value
+        return th.where(present, value, empty_crowd_value(obs["robot"], self.crowd_config, self.gamma).to(value.dtype))
 
 
 class MaximinValueNetwork(ValueNetwork):
@@ -65,8 +123,12 @@ class MaximinValueNetwork(ValueNetwork):
         values = self.planning(states).squeeze(-1)  # [batch, humans]
         mask = obs["humans_mask"] > 0.5
         values = th.where(mask, values, th.full_like(values, float("inf")))
+        if values.shape[1] == 0:  # no human slot at all
+            return self.with_empty_crowds(obs, values.new_zeros(values.shape[0]))
         value = values.min(dim=1).values
-        return th.where(mask.any(dim=1), value, self.planning(th.zeros_like(states[:, 0])).squeeze(-1))
+        if self.crowd_config is None or self.gamma is None:
+            return th.where(mask.any(dim=1), value, self.planning(th.zeros_like(states[:, 0])).squeeze(-1))
+        return self.with_empty_crowds(obs, value)
 
 
 class ValuePolicy(BasePolicy):
@@ -146,7 +208,13 @@ class ValuePolicy(BasePolicy):
     def make_value_net(self) -> ValueNetwork:
         extractor = self.make_features_extractor()
         return self.value_network_class(
-            self.observation_space, self.action_space, extractor, extractor.features_dim, self.net_arch
+            self.observation_space,
+            self.action_space,
+            extractor,
+            extractor.features_dim,
+            self.net_arch,
+            crowd_config=self.crowd_config,
+            gamma=self.gamma,
         ).to(self.device)
 
     # -- the lookahead ------------------------------------------------------------------------

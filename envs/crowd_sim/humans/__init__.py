@@ -21,8 +21,9 @@ The registry maps names to model classes (as CrowdNav's ``policy_factory`` and H
     register_human_model("still", StandStill)
     env = gym.make("CrowdNav/CircleCrossing-v0", human_model="still")
 
-``"orca"`` (:class:`crowd_sim.humans.orca.ORCAHumans`, the paper's humans) is the default; the
-settings are listed in docs/settings.md.
+``"orca"`` (:class:`crowd_sim.humans.orca.ORCAHumans`, the paper's humans) is the default;
+``"social_force"`` (:class:`crowd_sim.humans.social_force.SocialForceHumans`) moves them with
+PySocialForce's social force model. The settings are listed in docs/settings.md.
 """
 
 from __future__ import annotations
@@ -129,3 +130,4 @@ def make_human_model(name: str = DEFAULT_HUMAN_MODEL) -> HumanModel:
 
 # The built-in models register themselves on import.
 from crowd_sim.humans import orca as _orca  # noqa: E402,F401
+from crowd_sim.humans import social_force as _social_force  # noqa: E402,F401

@@ -1,0 +1,335 @@
+"""Deployment: one decision with onnxruntime against torch, and the export's parity checks.
+
+Speed (default): one decision for one robot among 5 humans (the state of test case 0), side by
+side in one run, one thread each: onnxruntime on the exported graph (``session.run``, batch 1),
+the :class:`sb3_crowd.deploy.Controller`'s whole ``act`` (velocity estimation and checks
+included), and the torch model's ``predict`` (SB3's, one observation dict). Rounds alternate
+between the three so they see the same machine load; medians over rounds. Writes
+``results/deploy_benchmark.md`` (and ``.json``) with what else ran on the machine.
+
+    python benchmarks/bench_deploy.py [--model sarl-invisible] [--rounds 7] [--calls 200]
+
+Parity (``--parity``): every shipped model exported, its ONNX actions against ``DVL.predict``
+with ``lookahead="linear"`` on every state of the 500 test cases
+(:func:`sb3_crowd.export.action_parity`), and the position-only controller's closed loop on
+the same cases (:func:`sb3_crowd.export.closed_loop_evaluate`). Writes
+``results/deploy_parity.md`` (and ``.json``).
+
+    python benchmarks/bench_deploy.py --parity [--episodes 500] [--models sarl-invisible ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+ENVS = {"invisible": "CrowdNav/CircleCrossing-v0", "visible": "CrowdNav/CircleCrossingVisible-v0"}
+
+
+def machine_load() -> dict:
+    """Load averages and the other processes using the CPU now (command names shortened)."""
+    load = os.getloadavg()
+    rows = []
+    try:
+        out = subprocess.run(["ps", "-eo", "pid,pcpu,args", "--sort=-pcpu"], capture_output=True, text=True).stdout
+        for line in out.splitlines()[1:]:
+            pid, cpu, args = line.strip().split(None, 2)
+            if int(pid) != os.getpid() and float(cpu) >= 5.0 and not args.startswith("ps "):
+                rows.append(f"{float(cpu):.0f}% {args[:110]}")
+    except (OSError, ValueError):
+        pass
+    return {"loadavg": [round(x, 2) for x in load], "cores": os.cpu_count(), "busy_processes": rows[:8]}
+
+
+def versions() -> dict:
+    import numpy
+    import onnx
+    import onnxruntime
+    import torch
+
+    return {
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "onnx": onnx.__version__,
+        "onnxruntime": onnxruntime.__version__,
+        "numpy": numpy.__version__,
+        "cpu": platform.processor() or platform.machine(),
+    }
+
+
+def export_quietly(model: str, out: Path) -> Path:
+    from sb3_crowd.export import export_onnx
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return export_onnx(model, out)
+
+
+def speed(args) -> int:
+    import numpy as np
+    import torch as th
+
+    from crowd_sim.env import CrowdNavVectorEnv, env_config
+    from sb3_crowd.deploy import Controller
+    from sb3_crowd.export import inference_session, session_q_values
+    from sb3_crowd.models import load_model
+
+    th.set_num_threads(1)
+    setting = args.model.rsplit("-", 1)[-1]
+    env = ENVS.get(setting, ENVS["invisible"])
+    model = load_model(args.model)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        path = export_quietly(args.model, Path(tmp) / "policy.onnx")
+        export_seconds = time.perf_counter() - t0
+        session = inference_session(path, threads=1)
+        controller = Controller.from_onnx(path, threads=1)
+        config = env_config(env, lookahead="linear")
+        venv = CrowdNavVectorEnv(num_envs=1, config=config, autoreset=False)
+        batch, _ = venv.reset(options={"split": "test", "cases": [0]})
+        obs = {k: v[0] for k, v in batch.items()}  # one observation, unbatched, for predict
+        w = venv.world
+        present = np.flatnonzero(w.human_mask[0])
+        humans = len(present)
+        state = dict(
+            robot_pose=(w.robot_pos[0, 0], w.robot_pos[0, 1], w.robot_theta[0]),
+            robot_velocity=w.robot_vel[0],
+            goal=w.robot_goal[0],
+            humans_xy=w.human_pos[0, present],
+            humans_radius=w.human_radius[0, present],
+        )
+        a_torch = int(model.predict(obs, deterministic=True)[0])
+        a_onnx = int(session_q_values(session, batch)[1][0])
+        clock = [0.0]
+
+        def run_controller():
+            clock[0] += 0.25
+            controller.act(t=clock[0], **state)
+
+        variants = {
+            "onnxruntime session.run": lambda: session_q_values(session, batch),
+            "Controller.act (onnxruntime + tracking)": run_controller,
+            "torch DVL.predict": lambda: model.predict(obs, deterministic=True),
+        }
+        load_before = machine_load()
+        times = {name: [] for name in variants}
+        for fn in variants.values():  # warm-up
+            for _ in range(20):
+                fn()
+        for _ in range(args.rounds):
+            for name, fn in variants.items():
+                start = time.perf_counter()
+                for _ in range(args.calls):
+                    fn()
+                times[name].append((time.perf_counter() - start) / args.calls * 1e3)
+        load_after = machine_load()
+    median = {name: statistics.median(v) for name, v in times.items()}
+    torch_ms = median["torch DVL.predict"]
+    command = "python benchmarks/bench_deploy.py " + " ".join(sys.argv[1:])
+    result = {
+        "command": command.strip(),
+        "model": args.model,
+        "humans": humans,
+        "threads": 1,
+        "rounds": args.rounds,
+        "calls_per_round": args.calls,
+        "median_ms": median,
+        "all_ms": times,
+        "ratio_to_torch": {name: m / torch_ms for name, m in median.items()},
+        "same_action": a_torch == a_onnx,
+        "export_seconds": export_seconds,
+        "machine_before": load_before,
+        "machine_after": load_after,
+        "versions": versions(),
+    }
+    for name, m in median.items():
+        print(f"{name:45s} {m:8.3f} ms  ratio to torch {m / torch_ms:.2f}")
+    out = ROOT / "results" / "deploy_benchmark"
+    out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
+    lines = [
+        "# One decision: onnxruntime against torch",
+        "",
+        f"Command: `{result['command']}` (model `{args.model}`, test case 0's first state: {humans} humans, "
+        f"one thread each (torch `set_num_threads(1)`, onnxruntime `intra_op_num_threads=1`); median over "
+        f"{args.rounds} alternating rounds of {args.calls} calls).",
+        "",
+        "| what | one decision | ratio to torch |",
+        "|---|---|---|",
+    ]
+    for name, m in median.items():
+        lines.append(f"| {name} | {m:.3f} ms | {m / torch_ms:.2f} |")
+    lines += [
+        "",
+        f"Both chose the same action on this state: {result['same_action']}. Export took "
+        f"{export_seconds:.0f} s (torch.export and the ONNX translation).",
+        "",
+        "## The machine during the run",
+        "",
+        f"{load_before['cores']} cores shared with other engineers' work: other test suites and "
+        "trainings were running, so the absolute times are inflated and noisy; the ratio compares "
+        "variants measured in alternating rounds under the same load. Load average (1, 5, 15 min) "
+        f"before: {load_before['loadavg']}, after: {load_after['loadavg']}. Other processes above 5% "
+        "CPU at the start:",
+        "",
+        *[f"- `{row}`" for row in load_before["busy_processes"] or ["none"]],
+        "",
+        "and at the end:",
+        "",
+        *[f"- `{row}`" for row in load_after["busy_processes"] or ["none"]],
+        "",
+        f"Versions: {', '.join(f'{k} {v}' for k, v in result['versions'].items())}.",
+        "",
+    ]
+    out.with_suffix(".md").write_text("\n".join(lines))
+    print(f"wrote {out}.md and .json")
+    return 0
+
+
+def _command() -> str:
+    return ("python benchmarks/bench_deploy.py " + " ".join(sys.argv[1:])).strip()
+
+
+def parity(args) -> int:
+    import torch as th
+
+    from sb3_crowd.export import action_parity, closed_loop_evaluate
+    from sb3_crowd.models import shipped_models
+
+    th.set_num_threads(1)
+    names = args.models or shipped_models()
+    rows = []
+    load_before = machine_load()
+    out = Path(args.out)
+    if args.combine:  # the rows of earlier runs (e.g. two processes, one per core), in model order
+        for part in args.combine:
+            rows.extend(json.loads(Path(part).read_text())["rows"])
+        order = {name: i for i, name in enumerate(shipped_models())}
+        rows.sort(key=lambda r: order.get(r["model"], len(order)))
+        names = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in names:
+            env = ENVS[name.rsplit("-", 1)[1]]
+            start = time.perf_counter()
+            path = export_quietly(name, Path(tmp) / f"{name}.onnx")
+            p = action_parity(name, path, env, args.episodes)
+            loop = closed_loop_evaluate(path, env, args.episodes)
+            row = {
+                "model": name,
+                "env": env,
+                "states": p["states"],
+                "equal": p["equal"],
+                "share": p["share"],
+                "mismatches": p["mismatches"],
+                "torch_linear": {k: p["metrics"][k] for k in ("success_rate", "collision_rate", "nav_time", "reward")},
+                "controller": {k: loop[k] for k in ("success_rate", "collision_rate", "nav_time", "reward")},
+                "statuses": loop["statuses"],
+                "seconds": time.perf_counter() - start,
+            }
+            rows.append(row)
+            # kept after each model: a crash loses none
+            partial = {"command": _command(), "episodes": args.episodes, "rows": rows}
+            out.with_suffix(".json").write_text(json.dumps(partial, indent=2) + "\n")
+            print(
+                f"{name}: {row['equal']}/{row['states']} equal actions; success torch "
+                f"{row['torch_linear']['success_rate']:.3f}, controller {row['controller']['success_rate']:.3f} "
+                f"({row['seconds']:.0f} s)",
+                flush=True,
+            )
+    command = _command()
+    if args.combine:
+        command = " and ".join(json.loads(Path(p).read_text()).get("command", "?") for p in args.combine)
+    out.with_suffix(".json").write_text(
+        json.dumps({"command": command, "episodes": args.episodes, "rows": rows}, indent=2) + "\n"
+    )
+
+    def fmt(x, digits=3):
+        return "n/a" if x is None else f"{x:.{digits}f}"
+
+    lines = [
+        "# The exported policies against torch, and the position-only controller",
+        "",
+        f"Command: `{command}` ({args.episodes} test cases per model, torch on one thread).",
+        "",
+        '**Actions.** Each shipped model is exported (`sb3_crowd.export.export_onnx`) and run with torch\'s `DVL.predict` and `lookahead="linear"` '
+        "on the test cases (`sb3_crowd.export.action_parity`); on every state the torch policy visits, the "
+        "ONNX graph's action (onnxruntime) is compared with torch's.",
+        "",
+        "**Closed loop.** `sb3_crowd.export.closed_loop_evaluate`: one `sb3_crowd.deploy.Controller` per "
+        "case, given each step only the robot's pose, velocity and goal and the humans' positions and "
+        "radii, in a shuffled order; it estimates the humans' velocities itself, and its command is "
+        "the simulator's velocity action. Compared with the torch model's run with the linear lookahead "
+        "(the same evaluation as the actions' check).",
+        "",
+        "| model | states | equal actions | share | success torch (linear) | success controller | difference | "
+        "collision torch / controller | time (s) torch / controller | reward torch / controller |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        t, c = r["torch_linear"], r["controller"]
+        lines.append(
+            f"| {r['model']} | {r['states']} | {r['equal']} | {r['share']:.4f} | {fmt(t['success_rate'])} | "
+            f"{fmt(c['success_rate'])} | {c['success_rate'] - t['success_rate']:+.3f} | "
+            f"{fmt(t['collision_rate'])} / {fmt(c['collision_rate'])} | {fmt(t['nav_time'], 2)} / "
+            f"{fmt(c['nav_time'], 2)} | {fmt(t['reward'])} / {fmt(c['reward'])} |"
+        )
+    differing = [(r["model"], m) for r in rows for m in r["mismatches"]]
+    lines += ["", "## States where the actions differ", ""]
+    if not differing:
+        lines.append("None: the ONNX graph chose torch's action on every visited state.")
+    else:
+        lines += [
+            "Per state: both actions, torch's Q gap Q(a_torch) − Q(a_onnx) and onnxruntime's Q(a_onnx) − "
+            "Q(a_torch) (both tiny: near-ties that float32 rounding in a different order of operations "
+            "flips), and the largest |ΔQ| over the state's actions.",
+            "",
+            "| model | torch action | ONNX action | torch Q gap | ONNX Q gap | max abs ΔQ |",
+            "|---|---|---|---|---|---|",
+        ]
+        for name, m in differing:
+            lines.append(
+                f"| {name} | {m['torch_action']} | {m['onnx_action']} | {m['torch_q_gap']:.2e} | "
+                f"{m['onnx_q_gap']:.2e} | {m['max_abs_q_diff']:.2e} |"
+            )
+    load_after = machine_load()
+    lines += [
+        "",
+        f"The machine ({load_before['cores']} cores) was shared with other engineers' tests and trainings "
+        f"(load average before {load_before['loadavg']}, after {load_after['loadavg']}); that changes only "
+        "the run time, not the numbers.",
+        "",
+    ]
+    out.with_suffix(".md").write_text("\n".join(lines))
+    print(f"wrote {out}.md and .json")
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", default="sarl-invisible", help="speed: model path or shipped name")
+    parser.add_argument("--rounds", type=int, default=7, help="speed: alternating rounds")
+    parser.add_argument("--calls", type=int, default=200, help="speed: decisions per round and variant")
+    parser.add_argument("--parity", action="store_true", help="run the parity checks instead of the speed one")
+    parser.add_argument("--episodes", type=int, default=500, help="parity: test cases per model")
+    parser.add_argument("--models", nargs="+", default=None, help="parity: models (default: every shipped one)")
+    parser.add_argument(
+        "--out", default=str(ROOT / "results" / "deploy_parity"), help="parity: output path without suffix"
+    )
+    parser.add_argument(
+        "--combine", nargs="+", default=None, metavar="JSON", help="parity: write the report from these runs' rows"
+    )
+    args = parser.parse_args(argv)
+    return parity(args) if args.parity else speed(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,699 @@
+"""ONNX export of the DVL value policies: the one-step lookahead, the reward and V in one graph.
+
+:func:`export_onnx` writes a value policy (SARL, LM-SARL, LSTM-RL, CADRL) as an ONNX file that
+runs without torch, Stable-Baselines3 or the simulator (:class:`sb3_crowd.deploy.Controller`
+reads it with onnxruntime). The graph is the policy's ``predict`` with the deployable lookahead
+``lookahead="linear"``: the humans' next states are their current ones moved by their velocity ·
+dt (constant-velocity prediction), so it needs only what a robot's perception gives.
+
+Inputs (``batch`` and ``humans`` are dynamic axes; any number of human slots, at least 1):
+
+- ``robot`` float32 ``[batch, 9]``: :data:`crowd_sim.fields.ROBOT` = (px, py, vx, vy, radius, gx,
+  gy, v_pref, theta), world frame, m, m/s, rad;
+- ``humans`` float32 ``[batch, humans, 5]``: :data:`crowd_sim.fields.HUMAN` = (px, py, vx, vy,
+  radius) per slot, world frame;
+- ``humans_mask`` float32 ``[batch, humans]``: 1 for a present human, 0 for a padded slot.
+
+Outputs:
+
+- ``q_values`` float32 ``[batch, n_actions]``: Q(s, a) = R(s, a) + γ^{dt·v_pref} V(s'_a) of every
+  action of the discrete set (the value of an action whose reward ends the episode is its reward
+  alone, unless the policy bootstraps terminal actions);
+- ``action`` int64 ``[batch]``: argmax_a Q(s, a) (the first of equal maxima), an index into the
+  action table of the file's metadata.
+
+Inside the graph, per action a: the robot's next state s'_a (holonomic: velocity = the action's;
+unicycle: turn, then move along the new heading), the humans' next states, the reward R(s, a) of
+:func:`step_reward_torch` (a torch re-implementation of :func:`crowd_sim.world.step_reward`,
+computed in float64 as DVL computes it with numpy; tests/test_deploy.py checks that the two agree
+on random states) and the value network V on every s'_a. ONNX cannot call numpy, hence the
+re-implementation.
+
+The file's ``metadata_props`` (:data:`METADATA_KEYS`) hold what a controller needs without the
+model: the format and its version, the method, the action table (speed m/s, angle rad), the time
+step, the kinematics, γ, the input and output names, the field layouts, and the model's whole
+:class:`~crowd_sim.config.CrowdNavConfig` as JSON.
+
+Only DVL value policies export for now; a PPO, A2C, DQN or SAC model file gives a ``ValueError``
+saying so.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from pathlib import Path
+from typing import Any, Dict, Optional, Tuple
+
+import numpy as np
+import torch as th
+from torch import nn
+
+from crowd_sim.config import CrowdNavConfig
+from crowd_sim.fields import HUMAN, ROBOT
+from crowd_sim.world import EVENT_COLLISION, EVENT_DISCOMFORT, EVENT_NONE, EVENT_SUCCESS, EVENT_TIMEOUT, action_table
+from sb3_crowd.dvl.policies import MaximinValueNetwork, ValuePolicy
+from sb3_crowd.extractors import JointStateExtractor, LSTMRLExtractor, SARLExtractor
+from sb3_crowd.state import JOINT_STATE, joint_state, local_maps, self_state
+
+#: The ONNX opset the exporter writes by default (onnxruntime ≥ 1.14 runs it), and the lowest
+#: it takes (torch's exporter writes opset 18 and later).
+EXPORT_OPSET = 18
+MIN_OPSET = 18
+#: The value of the ``format`` metadata entry, and its version (``format_version``).
+FORMAT = "sb3-crowd-value-policy"
+FORMAT_VERSION = 1
+INPUT_NAMES = ("robot", "humans", "humans_mask")
+OUTPUT_NAMES = ("q_values", "action")
+#: The ``metadata_props`` keys of an exported file (every value a string; JSON where structured).
+METADATA_KEYS = (
+    "format",
+    "format_version",
+    "method",
+    "source",
+    "kinematics",
+    "time_step",
+    "gamma",
+    "bootstrap_terminal",
+    "lookahead",
+    "n_actions",
+    "action_table",
+    "robot_fields",
+    "human_fields",
+    "inputs",
+    "outputs",
+    "opset",
+    "config",
+)
+#: What :func:`export_onnx` refuses, and why (models of SB3's own algorithms).
+UNSUPPORTED_ALGORITHMS = "PPO, A2C, DQN and SAC models (SB3 actor-critic and Q-network policies) are not supported yet"
+
+
+# -- the reward, in torch -----------------------------------------------------------------------
+def segment_min_distance_torch(rel_pos: th.Tensor, rel_vel: th.Tensor, dt: float) -> th.Tensor:
+    """:func:`crowd_sim.world.segment_min_distance` in torch: ``[..., 2]`` → ``[...]`` (m)."""
+    seg = rel_vel * dt
+    seg_sq = (seg * seg).sum(-1)
+    moving = seg_sq > 0
+    safe = th.where(moving, seg_sq, th.ones_like(seg_sq))
+    u = th.clamp(-(rel_pos * seg).sum(-1) / safe, 0.0, 1.0)
+    u = th.where(moving, u, th.zeros_like(u))
+    closest = rel_pos + u[..., None] * seg
+    return th.sqrt((closest * closest).sum(-1))
+
+
+def step_reward_torch(
+    config: CrowdNavConfig,
+    time: th.Tensor,
+    robot_pos: th.Tensor,
+    robot_vel: th.Tensor,
+    robot_goal: th.Tensor,
+    robot_radius: th.Tensor,
+    human_pos: th.Tensor,
+    human_vel: th.Tensor,
+    human_radius: th.Tensor,
+    human_mask: th.Tensor,
+) -> Tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """:func:`crowd_sim.world.step_reward` in torch, same arguments, shapes and results.
+
+    ``time``, ``robot_radius``: ``[...]``; ``robot_pos``, ``robot_vel``, ``robot_goal``
+    ``[..., 2]``; ``human_pos``, ``human_vel`` ``[..., H, 2]``; ``human_radius``, ``human_mask``
+    (bool) ``[..., H]``. Returns ``(reward, event, d_min)`` ``[...]`` (event int64 codes of
+    :data:`crowd_sim.world.EVENT_NAMES`, d_min ``inf`` without a present human). Written with
+    exportable operations only (no branch on a shape), for the ONNX graph.
+    """
+    dt = config.time_step
+    rel_pos = human_pos - robot_pos[..., None, :]
+    rel_vel = human_vel - robot_vel[..., None, :]
+    dist = segment_min_distance_torch(rel_pos, rel_vel, dt) - human_radius - robot_radius[..., None]
+    inf = th.full_like(dist, math.inf)
+    dist = th.where(human_mask, dist, inf)
+    # One inf column more: the minimum over no human is inf, without a branch on H.
+    d_min = nn.functional.pad(dist, (0, 1), value=math.inf).amin(-1)
+    end_pos = robot_pos + robot_vel * dt
+    goal_dist = th.sqrt(((end_pos - robot_goal) ** 2).sum(-1))
+    timeout = time >= config.timeout_time
+    collision = d_min < 0
+    success = goal_dist < robot_radius
+    discomfort = d_min < config.discomfort_dist
+    code = th.full_like(d_min, EVENT_NONE, dtype=th.int64)
+    # np.select: the first case that holds wins, so assign in reverse order.
+    for case, value in ((discomfort, EVENT_DISCOMFORT), (success, EVENT_SUCCESS), (collision, EVENT_COLLISION)):
+        code = th.where(case, th.full_like(code, value), code)
+    event = th.where(timeout, th.full_like(code, EVENT_TIMEOUT), code)
+    close = th.where(discomfort, d_min, th.full_like(d_min, config.discomfort_dist))
+    penalty = (close - config.discomfort_dist) * config.discomfort_penalty_factor * dt
+    zero = th.zeros_like(d_min)
+    reward = th.where(
+        event == EVENT_COLLISION,
+        th.full_like(d_min, config.collision_penalty),
+        th.where(
+            event == EVENT_SUCCESS,
+            th.full_like(d_min, config.success_reward),
+            th.where(event == EVENT_DISCOMFORT, penalty, zero),
+        ),
+    )
+    return reward, event, d_min
+
+
+# -- value networks without side effects or packed sequences --------------------------------------
+class _CrowdValue(nn.Module):
+    """V(s) of a trained value network, as operations ONNX can hold: ``forward(robot [N, 9],
+    humans [N, H, 5], mask [N, H] float 0/1) -> [N]``. It shares the trained modules (no copy)."""
+
+    def __init__(self, value_net: nn.Module):
+        super().__init__()
+        # The exact value of an observation without humans, where the network has one.
+        self.empty_config = getattr(value_net, "crowd_config", None)
+        self.empty_gamma = getattr(value_net, "gamma", None)
+        self.extractor = value_net.features_extractor
+        self.planning = value_net.planning
+        self.holonomic = bool(self.extractor.holonomic)
+
+    def with_empty_crowds(self, robot: th.Tensor, mask: th.Tensor, value: th.Tensor) -> th.Tensor:
+        """``value`` ``[N]`` with rows without humans set as the policy's value network sets them
+        (its exact empty-crowd value where it has one; otherwise unchanged)."""
+        config, gamma = self.empty_config, self.empty_gamma
+        if config is None or gamma is None:
+            return value
+        from sb3_crowd.dvl.policies import empty_crowd_value
+
+        alone = empty_crowd_value(robot, config, gamma).to(value.dtype)
+        return th.where((mask > 0.5).any(dim=1), value, alone)
+
+
+class _AttentionValue(_CrowdValue):
+    """SARL and LM-SARL: :meth:`SARLExtractor.forward` without storing the attention weights."""
+
+    def forward(self, robot: th.Tensor, humans: th.Tensor, mask: th.Tensor) -> th.Tensor:
+        ex = self.extractor
+        present = mask > 0.5
+        state = joint_state(robot, humans, mask, self.holonomic)
+        if ex.local_map:
+            state = th.cat([state, local_maps(humans, mask)], dim=2)
+        e = ex.embedding(state)
+        h = ex.interaction(e)
+        m = mask[..., None].to(e.dtype)
+        mean_e = (e * m).sum(dim=1, keepdim=True) / m.sum(dim=1, keepdim=True).clamp(min=1.0)
+        scores = ex.attention_scores(e, mean_e).masked_fill(~present, float("-inf"))
+        weights = th.softmax(scores, dim=1)
+        weights = th.where(present, weights, th.zeros_like(weights))
+        crowd = (weights[..., None] * h).sum(dim=1)
+        value = self.planning(th.cat([self_state(robot, self.holonomic), crowd], dim=1)).squeeze(-1)
+        return self.with_empty_crowds(robot, mask, value)
+
+
+def _stable_descending_order(key: th.Tensor) -> th.Tensor:
+    """``argsort(key, dim=1, descending=True, stable=True)`` ``[N, H]`` by counting (O(H²)).
+
+    The ONNX exporter has no stable sort; a human's rank is the number of humans ahead of it
+    (a larger key, or an equal key in an earlier slot), and slot r of the order holds the human of
+    rank r.
+    """
+    slots = th.arange(key.shape[1], device=key.device)
+    ahead = (key[:, None, :] > key[:, :, None]) | (
+        (key[:, None, :] == key[:, :, None]) & (slots[None, :] < slots[:, None])
+    )
+    rank = ahead.sum(dim=2)  # [N, i]
+    return (rank[:, None, :] == slots[None, :, None]).to(key.dtype).argmax(dim=2)  # [N, r]: the human of rank r
+
+
+class _LSTMValue(_CrowdValue):
+    """LSTM-RL: the humans farthest first through the LSTM, read at the last present human.
+
+    :class:`LSTMRLExtractor` packs the sequences; here the padded sequence runs whole (padding is
+    sorted last, so the output at step ``n_present - 1`` is the packed run's final hidden state).
+    """
+
+    def forward(self, robot: th.Tensor, humans: th.Tensor, mask: th.Tensor) -> th.Tensor:
+        present = mask > 0.5
+        state = joint_state(robot, humans, mask, self.holonomic)
+        distance = state[..., JOINT_STATE.d_i]
+        key = th.where(present, distance, th.full_like(distance, -math.inf))
+        ordered = th.gather(state, 1, _stable_descending_order(key)[..., None].expand_as(state))
+        out, _ = self.extractor.lstm(ordered)  # [N, H, hidden]
+        last = (present.sum(dim=1).clamp(min=1) - 1)[:, None, None].expand(-1, 1, out.shape[2])
+        h = th.gather(out, 1, last).squeeze(1)
+        h = th.where(present.any(dim=1, keepdim=True), h, th.zeros_like(h))
+        value = self.planning(th.cat([self_state(robot, self.holonomic), h], dim=1)).squeeze(-1)
+        return self.with_empty_crowds(robot, mask, value)
+
+
+class _MaximinValue(_CrowdValue):
+    """CADRL: min over the present humans of the pairwise value (:class:`MaximinValueNetwork`)."""
+
+    def forward(self, robot: th.Tensor, humans: th.Tensor, mask: th.Tensor) -> th.Tensor:
+        present = mask > 0.5
+        states = joint_state(robot, humans, mask, self.holonomic)
+        values = self.planning(states).squeeze(-1)
+        values = th.where(present, values, th.full_like(values, math.inf))
+        alone = self.planning(th.zeros_like(states[:, 0])).squeeze(-1)
+        return self.with_empty_crowds(robot, mask, th.where(present.any(dim=1), values.amin(dim=1), alone))
+
+
+def exportable_value(policy: ValuePolicy) -> _CrowdValue:
+    """The exportable V(s) of ``policy``'s value network; a ``ValueError`` for an unknown kind."""
+    net = policy.value_net
+    ex = net.features_extractor
+    if isinstance(net, MaximinValueNetwork) and type(ex) is JointStateExtractor:
+        return _MaximinValue(net)
+    if (
+        type(net) is not MaximinValueNetwork
+        and isinstance(ex, SARLExtractor)
+        and type(ex).forward is SARLExtractor.forward
+    ):
+        return _AttentionValue(net)
+    if type(net) is not MaximinValueNetwork and type(ex) is LSTMRLExtractor:
+        return _LSTMValue(net)
+    raise ValueError(
+        f"cannot export a value policy with {type(net).__name__} and extractor {type(ex).__name__}: "
+        "the exporter knows SARL, LM-SARL, LSTM-RL and CADRL"
+    )
+
+
+# -- the lookahead graph ------------------------------------------------------------------------
+class LookaheadGraph(nn.Module):
+    """``forward(robot [B, 9], humans [B, H, 5], humans_mask [B, H]) -> (q_values [B, A], action [B])``.
+
+    The policy's ``q_values`` with the linear lookahead (see the module docstring), in operations
+    ONNX holds. Float32 like the policy, the reward in float64 like the policy's numpy reward.
+    """
+
+    def __init__(self, policy: ValuePolicy):
+        super().__init__()
+        c = policy.crowd_config
+        self.config = c
+        self.value = exportable_value(policy)
+        self.holonomic = c.kinematics == "holonomic"
+        self.bootstrap_terminal = bool(policy.bootstrap_terminal)
+        self.gamma = float(policy.gamma)
+        # The action set exactly as the policy holds it (float32), and for a holonomic robot the
+        # velocities as the policy computes them (float32 torch cos/sin), folded into constants.
+        speed = policy.action_speed.detach().float().cpu()[None, :]
+        angle = policy.action_angle.detach().float().cpu()[None, :]
+        self.register_buffer("speed", speed)
+        self.register_buffer("angle", angle)
+        self.register_buffer("holonomic_vel", th.stack([speed * th.cos(angle), speed * th.sin(angle)], dim=2))
+
+    def forward(self, robot: th.Tensor, humans: th.Tensor, humans_mask: th.Tensor):
+        c = self.config
+        dt = c.time_step
+        b, h, f = humans.shape
+        n_a = self.speed.shape[1]
+        present = humans_mask > 0.5
+        # humans_next: constant-velocity propagation, padded slots zero (as the env's observation).
+        hpos, hvel = humans[..., HUMAN.pos], humans[..., HUMAN.vel]
+        humans_next = th.cat([hpos + hvel * dt, hvel, humans[..., HUMAN.radius :]], dim=2)
+        humans_next = th.where(present[..., None], humans_next, th.zeros_like(humans_next))
+        # s'_a for every action a.
+        theta = robot[:, ROBOT.theta, None]  # [b, 1]
+        if self.holonomic:
+            vel = self.holonomic_vel.expand(b, n_a, 2)
+            new_theta = theta.expand(b, n_a)
+        else:
+            new_theta = th.remainder(theta + self.angle, 2 * np.pi)
+            vel = th.stack([self.speed * th.cos(new_theta), self.speed * th.sin(new_theta)], dim=2)
+        pos_next = robot[:, None, ROBOT.pos] + vel * dt  # [b, A, 2]
+        columns = {name: robot[:, None, i].expand(b, n_a) for i, name in enumerate(ROBOT.fields)}
+        columns.update(px=pos_next[..., 0], py=pos_next[..., 1], vx=vel[..., 0], vy=vel[..., 1], theta=new_theta)
+        robot_next = th.stack([columns[name] for name in ROBOT.fields], dim=2)  # [b, A, 9]
+        # R(s, a) in float64, as the policy computes it with numpy (the collision check's human
+        # velocities are the current ones: "reference" and, under the linear lookahead, "exact").
+        r64, h64 = robot.double(), humans.double()
+        reward, event, _ = step_reward_torch(
+            c,
+            th.zeros((b, n_a), dtype=th.float64),
+            r64[:, None, ROBOT.pos],
+            vel.double(),
+            r64[:, None, ROBOT.goal],
+            r64[:, None, ROBOT.radius],
+            h64[:, None, :, HUMAN.pos],
+            h64[:, None, :, HUMAN.vel],
+            h64[:, None, :, HUMAN.radius],
+            present[:, None],
+        )
+        reward = reward.to(robot.dtype)
+        terminal = (event == EVENT_COLLISION) | (event == EVENT_SUCCESS)
+        v_next = self.value(
+            robot_next.reshape(b * n_a, robot.shape[1]),
+            humans_next[:, None].expand(b, n_a, h, f).reshape(b * n_a, h, f),
+            humans_mask[:, None].expand(b, n_a, h).reshape(b * n_a, h),
+        ).reshape(b, n_a)
+        discount = th.pow(th.full_like(robot[:, :1], self.gamma), dt * robot[:, ROBOT.v_pref, None])
+        future = discount * v_next
+        if not self.bootstrap_terminal:
+            future = th.where(terminal, th.zeros_like(future), future)
+        q = reward + future
+        return q, th.argmax(q, dim=1)
+
+
+# -- loading and exporting ----------------------------------------------------------------------
+def load_value_model(model: Any, trusted: Optional[bool] = None):
+    """A DVL model from a path, a shipped name or a loaded model; a ``ValueError`` for anything
+    the exporter cannot take (another algorithm's model, a policy that is not a value policy).
+    ``trusted``: as :func:`sb3_crowd.models.load_model`'s."""
+    from sb3_crowd.models import load_model
+
+    if isinstance(model, (str, Path)):
+        try:
+            return load_model(model, trusted=trusted)
+        except ValueError as exc:
+            if "not a DVL model" in str(exc):
+                raise ValueError(f"{model}: not a DVL value policy; {UNSUPPORTED_ALGORITHMS}") from None
+            raise
+    policy = getattr(model, "policy", None)
+    if not isinstance(policy, ValuePolicy):
+        raise ValueError(
+            f"cannot export a {type(model).__name__} model: not a DVL value policy; {UNSUPPORTED_ALGORITHMS}"
+        )
+    return model
+
+
+def _method_name(policy: ValuePolicy) -> str:
+    from sb3_crowd.methods import method_of_policy
+
+    method = method_of_policy(policy)
+    return method.name if method is not None else type(policy).__name__
+
+
+def onnx_metadata(policy: ValuePolicy, source: str = "", opset: int = EXPORT_OPSET) -> Dict[str, str]:
+    """The ``metadata_props`` of an export of ``policy`` (:data:`METADATA_KEYS`, string values)."""
+    c = policy.crowd_config.replace(lookahead="linear")
+    values = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "method": _method_name(policy),
+        "source": str(source),
+        "kinematics": c.kinematics,
+        "time_step": c.time_step,
+        "gamma": float(policy.gamma),
+        "bootstrap_terminal": bool(policy.bootstrap_terminal),
+        "lookahead": "linear",
+        "n_actions": c.n_actions,
+        "action_table": action_table(c).tolist(),
+        "robot_fields": list(ROBOT.fields),
+        "human_fields": list(HUMAN.fields),
+        "inputs": {
+            "robot": "float32 [batch, 9] (robot_fields, world frame)",
+            "humans": "float32 [batch, humans, 5] (human_fields, world frame)",
+            "humans_mask": "float32 [batch, humans] (1 present, 0 padding)",
+        },
+        "outputs": {"q_values": "float32 [batch, n_actions]", "action": "int64 [batch] (index into action_table)"},
+        "opset": opset,
+        "config": c.to_dict(),
+    }
+    return {k: v if isinstance(v, str) else json.dumps(v) for k, v in values.items()}
+
+
+def _example_inputs(config: CrowdNavConfig, batch: int = 2, humans: int = 3) -> Tuple[th.Tensor, ...]:
+    """Representative inputs for tracing (sizes > 1 so no axis is specialised to 1)."""
+    g = th.Generator().manual_seed(0)
+    robot = th.zeros(batch, len(ROBOT))
+    robot[:, ROBOT.pos] = th.rand(batch, 2, generator=g)
+    robot[:, ROBOT.goal] = th.tensor([0.0, 4.0])
+    robot[:, ROBOT.radius] = config.robot_radius
+    robot[:, ROBOT.v_pref] = config.robot_v_pref
+    people = th.zeros(batch, humans, len(HUMAN))
+    people[..., HUMAN.pos] = th.rand(batch, humans, 2, generator=g) * 4 - 2
+    people[..., HUMAN.vel] = th.rand(batch, humans, 2, generator=g) - 0.5
+    people[..., HUMAN.radius] = config.human_radius
+    mask = th.ones(batch, humans)
+    mask[0, -1] = 0.0
+    return robot, people, mask
+
+
+def export_onnx(
+    model: Any, out: str | Path, *, opset: int = EXPORT_OPSET, verify: bool = True, trusted: Optional[bool] = None
+) -> Path:
+    """Write ``model`` (a DVL model, a model file path or a shipped name) as an ONNX file at ``out``.
+
+    The graph, its inputs and outputs and its metadata: see the module docstring. With ``verify``
+    (default), onnx's checker validates the file and onnxruntime's results on the tracing inputs
+    are compared with torch's. Returns the path written. Raises ``ValueError`` for a model that is
+    not a DVL value policy (PPO, A2C, DQN, SAC: not supported yet) or whose network the exporter
+    does not know, and for an opset below :data:`MIN_OPSET`. ``trusted``: how a model file is
+    loaded (:func:`sb3_crowd.models.load_model`).
+    """
+    import onnx
+
+    if isinstance(opset, bool) or not isinstance(opset, int) or opset < MIN_OPSET:
+        raise ValueError(f"opset must be an int >= {MIN_OPSET} (torch's ONNX exporter), got {opset!r}")
+    source = str(model) if isinstance(model, (str, Path)) else type(model).__name__
+    dvl = load_value_model(model, trusted=trusted)
+    policy: ValuePolicy = dvl.policy
+    policy.set_training_mode(False)
+    graph = LookaheadGraph(policy).cpu().eval()
+    inputs = _example_inputs(policy.crowd_config)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    batch, humans = th.export.Dim("batch"), th.export.Dim("humans")
+    _clear_rnn_dispatch_cache()
+    with th.no_grad(), warnings.catch_warnings():
+        # torch.export's notes on axis names and deprecated pytree classes: nothing to act on
+        warnings.filterwarnings("ignore", category=UserWarning, module=r"torch\.onnx")
+        warnings.filterwarnings("ignore", category=FutureWarning)
+        program = th.onnx.export(
+            graph,
+            inputs,
+            dynamo=True,
+            input_names=list(INPUT_NAMES),
+            output_names=list(OUTPUT_NAMES),
+            opset_version=opset,
+            dynamic_shapes=({0: batch}, {0: batch, 1: humans}, {0: batch, 1: humans}),
+            external_data=False,
+            verbose=False,
+        )
+    proto = program.model_proto
+    _check_dynamic_axes(proto)
+    for key, value in onnx_metadata(policy, source, opset).items():
+        entry = proto.metadata_props.add()
+        entry.key, entry.value = key, value
+    onnx.save_model(proto, str(out))
+    if verify:
+        try:
+            onnx.checker.check_model(str(out))
+            _verify(out, graph, inputs)
+            _verify(out, graph, _example_inputs(policy.crowd_config, batch=1, humans=5))
+        except Exception:
+            out.unlink(missing_ok=True)  # never leave a file that failed its checks
+            raise
+    return out
+
+
+def _clear_rnn_dispatch_cache() -> None:
+    """Forget torch's cached kernel choice for ``aten.lstm``.
+
+    torch's ONNX exporter swaps in a loop-based LSTM decomposition (dynamic sequence length) for
+    the capture, but the operator keeps a dispatch cache across calls: from the second export of
+    an LSTM in a process on, the cached unrolled decomposition wins and fixes the number of human
+    slots to the tracing example's. Clearing the cache makes every export like the first.
+    """
+    for op in (th.ops.aten.lstm.input, th.ops.aten.lstm.data):
+        cache = getattr(op, "_dispatch_cache", None)
+        if cache is not None:
+            cache.clear()
+
+
+def _check_dynamic_axes(proto) -> None:
+    """A ``RuntimeError`` if an input's batch or humans axis came out with a fixed size."""
+    dynamic = {"robot": 1, "humans": 2, "humans_mask": 2}  # how many leading axes are dynamic
+    for value in proto.graph.input:
+        dims = value.type.tensor_type.shape.dim
+        fixed = [i for i in range(dynamic.get(value.name, 0)) if not dims[i].dim_param]
+        if fixed:
+            raise RuntimeError(
+                f"export fixed the size of input {value.name!r} axis {fixed} ({dims}): not a usable export"
+            )
+
+
+def _verify(path: Path, graph: LookaheadGraph, inputs) -> None:
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    feed = {name: x.numpy() for name, x in zip(INPUT_NAMES, inputs)}
+    q_onnx, a_onnx = session.run(list(OUTPUT_NAMES), feed)
+    with th.no_grad():
+        q_torch, a_torch = graph(*inputs)
+    if not np.allclose(q_onnx, q_torch.numpy(), rtol=1e-4, atol=1e-5):
+        raise RuntimeError(
+            f"{path}: onnxruntime's Q values differ from torch's (max {np.abs(q_onnx - q_torch.numpy()).max()})"
+        )
+
+
+def policy_q_values(policy: ValuePolicy, obs: Dict[str, np.ndarray]) -> np.ndarray:
+    """The torch policy's Q(s, a) ``[batch, A]`` of a batch of observations (no grad)."""
+    tensors = {k: th.as_tensor(np.asarray(v), device=policy.device) for k, v in obs.items()}
+    with th.no_grad():
+        return policy.q_values(tensors).cpu().numpy()
+
+
+def session_q_values(session, obs: Dict[str, np.ndarray]) -> Tuple[np.ndarray, np.ndarray]:
+    """``(q_values, action)`` of an onnxruntime session on a batch of observation dicts."""
+    feed = {name: np.asarray(obs[name], dtype=np.float32) for name in INPUT_NAMES}
+    q, a = session.run(list(OUTPUT_NAMES), feed)
+    return q, a
+
+
+def inference_session(path: str | Path, threads: int = 1):
+    """An onnxruntime CPU session of an exported file, ``threads`` intra-op threads."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = int(threads)
+    options.inter_op_num_threads = 1
+    return ort.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
+
+
+# -- checks on the reference cases ----------------------------------------------------------------
+class _ParityRecorder:
+    """A policy for :func:`sb3_crowd.evaluation.evaluate` that acts with the torch model's
+    ``predict`` and compares the ONNX graph's action on every state it is asked about."""
+
+    def __init__(self, model, session):
+        self.model, self.session = model, session
+        self.states = 0
+        self.mismatches: list = []
+
+    def predict(self, obs, deterministic: bool = True):
+        actions, _ = self.model.predict(obs, deterministic=True)
+        actions = np.asarray(actions).reshape(-1)
+        q_onnx, a_onnx = session_q_values(self.session, obs)
+        self.states += len(actions)
+        differ = np.flatnonzero(a_onnx != actions)
+        if len(differ):
+            sub = {k: np.asarray(v)[differ] for k, v in obs.items()}
+            q_torch = policy_q_values(self.model.policy, sub)
+            for row, i in enumerate(differ):
+                a_t, a_o = int(actions[i]), int(a_onnx[i])
+                self.mismatches.append(
+                    {
+                        "torch_action": a_t,
+                        "onnx_action": a_o,
+                        "torch_q_gap": float(q_torch[row, a_t] - q_torch[row, a_o]),
+                        "onnx_q_gap": float(q_onnx[i, a_o] - q_onnx[i, a_t]),
+                        "max_abs_q_diff": float(np.abs(q_torch[row] - q_onnx[i]).max()),
+                    }
+                )
+        return actions, None
+
+
+def action_parity(
+    model: Any, onnx_path: str | Path, env: Any = "CrowdNav/CircleCrossing-v0", episodes: int = 500, **evaluate_kwargs
+) -> Dict[str, Any]:
+    """The ONNX graph against the torch policy on every state the torch policy visits.
+
+    Runs :func:`sb3_crowd.evaluation.evaluate` with ``model.predict`` (``lookahead="linear"``) on
+    ``episodes`` reference cases and, on each state, the exported file's action. Returns
+    ``states``, ``equal``, ``share`` (equal / states), ``mismatches`` (per differing state: both
+    actions, the torch Q gap ``Q_torch(a_torch) - Q_torch(a_onnx)``, the ONNX one and the largest
+    |ΔQ| of the state) and ``metrics`` (the evaluation's rows, without records).
+    """
+    from sb3_crowd.evaluation import evaluate
+
+    dvl = load_value_model(model)
+    recorder = _ParityRecorder(dvl, inference_session(onnx_path))
+    evaluate_kwargs.setdefault("progress", False)
+    metrics = evaluate(recorder, env, episodes, lookahead="linear", **evaluate_kwargs)
+    equal = recorder.states - len(recorder.mismatches)
+    return {
+        "states": recorder.states,
+        "equal": equal,
+        "share": equal / recorder.states,
+        "mismatches": recorder.mismatches,
+        "metrics": {k: v for k, v in metrics.items() if k != "records"},
+    }
+
+
+def closed_loop_evaluate(
+    onnx_path: str | Path,
+    env: Any = "CrowdNav/CircleCrossing-v0",
+    episodes: int = 500,
+    *,
+    split: str = "test",
+    first_case: int = 0,
+    shuffle: bool = True,
+    seed: int = 0,
+    controller_kwargs: Optional[Dict[str, Any]] = None,
+) -> Dict[str, Any]:
+    """:class:`sb3_crowd.deploy.Controller` driving the simulator from positions only.
+
+    Each of the ``episodes`` reference cases gets its own controller, fed every step with the
+    robot's pose, velocity and goal and the present humans' positions and radii (never their
+    velocities or next states), in an order shuffled at every step when ``shuffle`` (so it must
+    associate them itself); its command is the simulator's velocity action. Returns
+    ``success_rate``, ``collision_rate``, ``timeout_rate``, ``nav_time`` (mean time of the
+    successes, s), ``reward`` (mean discounted return), as :func:`sb3_crowd.evaluation.evaluate`
+    defines them, ``episodes``, ``statuses`` (decisions per :class:`~sb3_crowd.deploy.Decision`
+    status) and ``records`` (per case: ``case``, ``event``, ``time``, ``steps``, ``discounted_reward``).
+    """
+    from crowd_sim.env import CrowdNavVectorEnv, env_config
+    from sb3_crowd.deploy import Controller
+    from sb3_crowd.paper import GAMMA
+
+    session = inference_session(onnx_path)
+    kwargs = dict(controller_kwargs or {})
+    controllers = [Controller(session, **kwargs) for _ in range(int(episodes))]
+    config = env_config(env, action_type="velocity")
+    if config.kinematics != controllers[0].kinematics:
+        raise ValueError(
+            f"the env's kinematics {config.kinematics!r} differ from the model's {controllers[0].kinematics!r}"
+        )
+    n = len(controllers)
+    cases = np.arange(first_case, first_case + n)
+    venv = CrowdNavVectorEnv(num_envs=n, config=config, autoreset=False)
+    venv.reset(options={"split": split, "cases": cases})
+    world = venv.world
+    rng = np.random.default_rng(seed)
+    active = np.ones(n, dtype=bool)
+    ret, end_time = np.zeros(n), np.zeros(n)
+    steps = np.zeros(n, dtype=np.int64)
+    event = np.array(["none"] * n, dtype=object)
+    statuses: Dict[str, int] = {}
+    dt, v_pref = config.time_step, world.robot_v_pref.copy()
+    while active.any():
+        actions = np.zeros((n, 2))
+        for i in np.flatnonzero(active):
+            present = np.flatnonzero(world.human_mask[i])
+            if shuffle:
+                present = rng.permutation(present)
+            pose = (world.robot_pos[i, 0], world.robot_pos[i, 1], world.robot_theta[i])
+            actions[i] = controllers[i].act(
+                pose,
+                world.robot_vel[i],
+                world.robot_goal[i],
+                world.human_pos[i, present],
+                world.human_radius[i, present],
+                world.time[i],
+            )
+            status = controllers[i].last.status
+            statuses[status] = statuses.get(status, 0) + 1
+        _, reward, terminated, truncated, info = venv.step(actions)
+        a = active
+        ret[a] += reward[a] * np.power(GAMMA, steps[a] * dt * v_pref[a])
+        steps[a] += 1
+        done = a & (terminated | truncated)
+        event[done] = info["event"][done]
+        end_time[done] = info["time"][done]
+        active = a & ~done
+    venv.close()
+    success = event == "success"
+    return {
+        "success_rate": float(success.mean()),
+        "collision_rate": float((event == "collision").mean()),
+        "timeout_rate": float((event == "timeout").mean()),
+        "nav_time": float(end_time[success].mean()) if success.any() else None,
+        "reward": float(ret.mean()),
+        "episodes": n,
+        "statuses": statuses,
+        "records": [
+            {
+                "case": int(cases[i]),
+                "event": str(event[i]),
+                "time": float(end_time[i]),
+                "steps": int(steps[i]),
+                "discounted_reward": float(ret[i]),
+            }
+            for i in range(n)
+        ],
+    }
