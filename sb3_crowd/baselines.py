@@ -24,6 +24,10 @@ class ORCAPolicy:
 
     ``predict(obs)`` takes one observation dict or a batch of them (leading axis) and returns
     ``(velocity, None)``: actions for ``action_type="velocity"`` holonomic environments.
+
+    With static obstacles the robot also avoids the obstacle edges of its observation
+    (``obs["obstacles"]`` where ``obs["obstacles_mask"]``), each as a two-sided segment of the
+    ORCA kernel, with the config's ``time_horizon_obst``.
     """
 
     def __init__(self, safety_space: float = 0.0, config: Optional[CrowdNavConfig] = None):
@@ -60,6 +64,29 @@ class ORCAPolicy:
         speeds[:, 1:] = c.human_v_pref
         sees = np.zeros((n, H + 1, H + 1), dtype=bool)
         sees[:, 0, 1:] = mask
-        new = orca_velocities(pos, vel, pref, radii, speeds, sees=sees, **orca_settings(c))
+        settings = orca_settings(c)
+        if "obstacles" in observation:
+            # The kernel shares one obstacle set per call: rows that see the same edges go together.
+            edges = np.asarray(observation["obstacles"], dtype=np.float64).reshape(n, -1, 4)
+            seen = np.asarray(observation["obstacles_mask"]).reshape(n, -1) > 0.5
+            groups: Dict[bytes, list] = {}
+            for i in range(n):
+                groups.setdefault(edges[i][seen[i]].tobytes(), []).append(i)
+            new = np.empty_like(pos)
+            for rows in groups.values():
+                segments = [e.reshape(2, 2) for e in edges[rows[0]][seen[rows[0]]]]
+                new[rows] = orca_velocities(
+                    pos[rows],
+                    vel[rows],
+                    pref[rows],
+                    radii[rows],
+                    speeds[rows],
+                    sees=sees[rows],
+                    obstacles=segments,
+                    time_horizon_obst=c.time_horizon_obst,
+                    **settings,
+                )
+        else:
+            new = orca_velocities(pos, vel, pref, radii, speeds, sees=sees, **settings)
         action = new[:, 0].astype(np.float32)
         return (action[0] if single else action), None

@@ -161,7 +161,7 @@ def test_mixed_needs_five_slots():
 @pytest.mark.parametrize(
     "field, value",
     [
-        ("scenario", "corridor"),
+        ("scenario", "doorway"),
         ("kinematics", "diff_drive"),
         ("action_type", "continuous"),
         ("lookahead", "perfect"),

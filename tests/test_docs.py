@@ -571,6 +571,7 @@ def test_settings_page_defaults_are_the_config_defaults():
     default = CrowdNavConfig()
     text = read(ROOT / "docs" / "settings.md")
     body = "\n".join(b for h, b in sections(text).items() if h != "Deep V-learning")
+    body = re.sub(r"```.*?```", "", body, flags=re.S)  # examples are code, not the page's settings
     seen = set()
     for token in re.findall(r"`([^`]+)`", body):
         for part in token.split(", "):

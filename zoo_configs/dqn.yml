@@ -33,3 +33,10 @@ CrowdNav/SquareCrossingVisible-v0:
 
 CrowdNav/Mixed-v0:
   <<: *dqn
+
+# Static obstacles (docs/environments.md "Obstacles"): the policy does not read them.
+CrowdNav/CircleCrossingObstacles-v0:
+  <<: *dqn
+
+CrowdNav/Corridor-v0:
+  <<: *dqn

@@ -37,3 +37,10 @@ CrowdNav/SquareCrossingVisible-v0:
 
 CrowdNav/Mixed-v0:
   <<: *fast
+
+# Static obstacles (docs/environments.md "Obstacles"): the policy does not read them.
+CrowdNav/CircleCrossingObstacles-v0:
+  <<: *fast
+
+CrowdNav/Corridor-v0:
+  <<: *fast

@@ -42,3 +42,9 @@ CrowdNav/SquareCrossingVisible-v0:
 
 CrowdNav/Mixed-v0:
   <<: *dvl_cadrl
+
+CrowdNav/CircleCrossingObstacles-v0:
+  <<: *dvl_cadrl
+
+CrowdNav/Corridor-v0:
+  <<: *dvl_cadrl

@@ -38,3 +38,9 @@ CrowdNav/SquareCrossingVisible-v0:
 
 CrowdNav/Mixed-v0:
   <<: *dvl_lm_sarl
+
+CrowdNav/CircleCrossingObstacles-v0:
+  <<: *dvl_lm_sarl
+
+CrowdNav/Corridor-v0:
+  <<: *dvl_lm_sarl

@@ -38,3 +38,9 @@ CrowdNav/SquareCrossingVisible-v0:
 
 CrowdNav/Mixed-v0:
   <<: *dvl_lstm_rl
+
+CrowdNav/CircleCrossingObstacles-v0:
+  <<: *dvl_lstm_rl
+
+CrowdNav/Corridor-v0:
+  <<: *dvl_lstm_rl

@@ -32,3 +32,10 @@ CrowdNav/SquareCrossingVisible-v0:
 
 CrowdNav/Mixed-v0:
   <<: *ppo
+
+# Static obstacles (docs/environments.md "Obstacles"): the policy does not read them.
+CrowdNav/CircleCrossingObstacles-v0:
+  <<: *ppo
+
+CrowdNav/Corridor-v0:
+  <<: *ppo

@@ -8,6 +8,7 @@ Importing the package registers the ``CrowdNav/...`` ids with gymnasium::
     env = gym.make("CrowdNav/CircleCrossing-v0")
 """
 
+from crowd_sim import scenarios as _scenarios
 from crowd_sim.config import CrowdNavConfig
 from crowd_sim.orca import orca_velocities
 
@@ -36,6 +37,17 @@ ENV_IDS = {
     ),
     # The reference code's training mix (static and crossing crowds of 0-5 humans).
     "CrowdNav/Mixed-v0": dict(scenario="mixed", robot_visible=False, discomfort_penalty_factor=0.0),
+    # Static obstacles (docs/environments.md "Obstacles"): circle crossing around three convex
+    # obstacles inside the circle, humans blind to the robot; and a corridor walked both ways.
+    "CrowdNav/CircleCrossingObstacles-v0": dict(
+        scenario="circle_crossing",
+        robot_visible=False,
+        discomfort_penalty_factor=0.0,
+        obstacles=_scenarios.random_convex_obstacles(_scenarios.CIRCLE_OBSTACLES_SEED),
+    ),
+    "CrowdNav/Corridor-v0": dict(
+        scenario="corridor", robot_visible=True, discomfort_penalty_factor=0.5, obstacles=_scenarios.corridor_walls()
+    ),
 }
 
 

@@ -11,11 +11,11 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, fields
-from typing import Any, Optional
+from typing import Any, Optional, Tuple
 
 from crowd_sim.humans import DEFAULT_HUMAN_MODEL, available_human_models
 
-SCENARIOS = ("circle_crossing", "square_crossing", "mixed")
+SCENARIOS = ("circle_crossing", "square_crossing", "mixed", "corridor")
 KINEMATICS = ("holonomic", "unicycle")
 ACTION_TYPES = ("discrete", "velocity")
 LOOKAHEADS = ("true", "linear")
@@ -51,7 +51,7 @@ LENGTH_FIELDS = (
     "human_safety_space",
 )
 SPEED_FIELDS = ("human_v_pref", "robot_v_pref")
-TIME_FIELDS = ("time_step", "time_limit", "orca_time_horizon")
+TIME_FIELDS = ("time_step", "time_limit", "orca_time_horizon", "time_horizon_obst")
 REWARD_FIELDS = ("success_reward", "collision_penalty", "discomfort_penalty_factor")
 #: Randomised humans draw their v_pref from U(0.5, 1.5) m/s (``randomize_attributes``).
 RANDOMIZED_MAX_V_PREF = 1.5
@@ -62,8 +62,9 @@ class CrowdNavConfig:
     """Settings of a crowd-navigation world (defaults: docs/settings.md, i.e. the authors' code).
 
     World
-        scenario: ``"circle_crossing"``, ``"square_crossing"`` or ``"mixed"`` (the reference
-            code's training mix of static and crossing crowds, 0–5 humans).
+        scenario: ``"circle_crossing"``, ``"square_crossing"``, ``"mixed"`` (the reference
+            code's training mix of static and crossing crowds, 0–5 humans) or ``"corridor"``
+            (humans walking up and down the robot's path, ``CrowdNav/Corridor-v0``).
         human_num: number of humans (5 in the paper; CADRL trains with 1).
         max_humans: observation slots for humans (padding + mask); default ``human_num``
             (``max(human_num, 5)`` for ``"mixed"``).
@@ -73,6 +74,12 @@ class CrowdNavConfig:
             (the reference code's rule: 24 s for the default 25 s).
         circle_radius, square_width: scenario sizes in m.
         human_radius, human_v_pref, robot_radius, robot_v_pref: in m and m/s.
+        obstacles: static obstacles shared by every episode, a tuple of polygons, each a tuple of
+            (x, y) vertices in m in counter-clockwise order (two vertices: a two-sided segment);
+            default none. Humans avoid them (both human models), the robot colliding with one
+            ends the episode, the observation shows their edges (:mod:`crowd_sim.obstacles`).
+        max_obstacle_segments: observation slots for obstacle edges (``obs["obstacles"]``, the
+            nearest first); default: every edge of ``obstacles``.
     Robot
         kinematics: ``"holonomic"`` (velocity = action) or ``"unicycle"`` (rotate, then move).
         action_type: ``"discrete"`` (``Discrete(81)``: stop + 5 speeds × 16 headings) or
@@ -94,6 +101,7 @@ class CrowdNavConfig:
         orca_neighbor_dist (10 m), orca_max_neighbors (10), orca_time_horizon (5 s),
         orca_radius_margin (0.01 m added to every radius), human_safety_space (0 m): the ORCA
             model's settings (the margin is also the ORCA robot baseline's).
+        time_horizon_obst (5 s): RVO2's ``timeHorizonObst``, the ORCA horizon for obstacles.
     Episodes
         case_split: when set (``"train"``, ``"val"``, ``"test"``), a ``reset()`` without options
             draws the next reference case of that split (as the authors' code does) instead of
@@ -130,8 +138,14 @@ class CrowdNavConfig:
     human_safety_space: float = 0.0
     human_model: str = DEFAULT_HUMAN_MODEL
     case_split: Optional[str] = None
+    obstacles: Tuple[Tuple[Tuple[float, float], ...], ...] = ()
+    max_obstacle_segments: Optional[int] = None
+    time_horizon_obst: float = 5.0
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "obstacles", _normalize_obstacles(self.obstacles))
+        if self.max_obstacle_segments is None:
+            object.__setattr__(self, "max_obstacle_segments", _edge_count(self.obstacles))
         if self.max_humans is None:
             if isinstance(self.human_num, bool) or not _is_integral(self.human_num):
                 raise TypeError(f"human_num must be an int, got {self.human_num!r}")
@@ -148,6 +162,8 @@ class CrowdNavConfig:
             expected = _FIELD_TYPES[f.name]
             if value is None and f.name in ("case_split",):
                 continue
+            if expected is tuple:
+                continue  # obstacles: normalised and checked below
             if expected is bool:
                 if not isinstance(value, (bool,)) and not _is_np_bool(value):
                     raise TypeError(f"{f.name} must be a bool, got {value!r}")
@@ -190,6 +206,7 @@ class CrowdNavConfig:
             "robot_v_pref",
             "orca_neighbor_dist",
             "orca_time_horizon",
+            "time_horizon_obst",
         ):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -201,6 +218,7 @@ class CrowdNavConfig:
         for name in ("speed_samples", "rotation_samples", "orca_max_neighbors"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        self._validate_obstacles()
         for names, bound, unit in (
             (LENGTH_FIELDS, MAX_LENGTH, " m"),
             (SPEED_FIELDS, MAX_SPEED, " m/s"),
@@ -221,6 +239,33 @@ class CrowdNavConfig:
                 f"{OBSERVATION_BOUND:g} m: use a lower speed or time_limit"
             )
 
+    def _validate_obstacles(self) -> None:
+        if self.obstacles and self.max_obstacle_segments < 1:
+            raise ValueError(f"max_obstacle_segments must be >= 1 with obstacles, got {self.max_obstacle_segments}")
+        if self.max_obstacle_segments < 0:
+            raise ValueError(f"max_obstacle_segments must be >= 0, got {self.max_obstacle_segments}")
+        if not self.obstacles:
+            return
+        import numpy as np
+
+        # The ORCA kernel's checks: shape, finite, repeated vertex, zero area, self-intersection,
+        # clockwise order, each a one-line error naming ``obstacles[i]``.
+        from crowd_sim.humans.orca import _validate_polygon
+        from crowd_sim.obstacles import disc_overlaps
+
+        polygons = [_validate_polygon(p, q) for q, p in enumerate(self.obstacles)]
+        for q, p in enumerate(polygons):
+            if np.abs(p).max() > MAX_LENGTH:
+                raise ValueError(f"obstacles[{q}] has a vertex beyond {MAX_LENGTH:g} m from the origin")
+        # The robot's start and goal (crowd_sim.scenarios.robot_start) must be free.
+        for what, y in (("start", -self.circle_radius), ("goal", self.circle_radius)):
+            hit = disc_overlaps(np.array([[0.0, y]]), self.robot_radius, polygons)[0]
+            if hit:
+                raise ValueError(
+                    f"obstacles cover the robot's {what} (0, {y:g}) (robot_radius {self.robot_radius:g} m): "
+                    "move the obstacles or change circle_radius"
+                )
+
     # -- derived quantities -----------------------------------------------------------------
     @property
     def timeout_time(self) -> float:
@@ -237,6 +282,12 @@ class CrowdNavConfig:
         _check_names(changes)
         if "human_num" in changes and "max_humans" not in changes and self.max_humans == self._default_max_humans():
             changes["max_humans"] = None  # it followed human_num: let it follow the new value
+        if (
+            "obstacles" in changes
+            and "max_obstacle_segments" not in changes
+            and self.max_obstacle_segments == _edge_count(self.obstacles)
+        ):
+            changes["max_obstacle_segments"] = None  # it followed the obstacles: let it follow the new ones
         return dataclasses.replace(self, **changes)
 
     @classmethod
@@ -280,7 +331,38 @@ _FIELD_TYPES = {
     "human_safety_space": float,
     "human_model": str,
     "case_split": str,
+    "obstacles": tuple,
+    "max_obstacle_segments": int,
+    "time_horizon_obst": float,
 }
+
+
+def _normalize_obstacles(obstacles: Any) -> tuple:
+    """``obstacles`` as a tuple of polygons, each a tuple of ``(x, y)`` float tuples (hashable,
+    so the config stays a frozen value); the geometry is checked in ``_validate``."""
+    import numpy as np
+
+    if obstacles is None:
+        return ()
+    if isinstance(obstacles, np.ndarray) and obstacles.ndim == 2:
+        raise ValueError("obstacles must be a list of polygons [k, 2]; wrap a single polygon in a list")
+    if isinstance(obstacles, (str, bytes)) or not hasattr(obstacles, "__iter__"):
+        raise TypeError(f"obstacles must be a sequence of polygons (arrays [k, 2]), got {obstacles!r}")
+    out = []
+    for q, poly in enumerate(obstacles):
+        try:
+            a = np.array(poly, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"obstacles[{q}] must be a numeric array [k, 2] of vertices: {exc}") from None
+        if a.ndim != 2 or a.shape[1] != 2:
+            raise ValueError(f"obstacles[{q}] must have shape [k, 2] with k >= 2 vertices, got {a.shape}")
+        out.append(tuple((float(x), float(y)) for x, y in a))
+    return tuple(out)
+
+
+def _edge_count(obstacles: tuple) -> int:
+    """Number of edges of the polygons (a segment has one, a k-gon k)."""
+    return sum(1 if len(p) == 2 else len(p) for p in obstacles)
 
 
 def _check_names(kwargs: dict) -> None:

@@ -18,7 +18,7 @@ from gymnasium.vector.utils import batch_space
 from crowd_sim.config import OBSERVATION_BOUND, SPLIT_SIZE, SPLITS, CrowdNavConfig
 from crowd_sim.fields import HUMAN, ROBOT
 from crowd_sim.scenarios import HumanSpec, reference_rng, sample_humans
-from crowd_sim.world import EVENT_NAMES, CrowdWorld
+from crowd_sim.world import COLLISION_WITH_NAMES, EVENT_COLLISION, EVENT_NAMES, CrowdWorld
 
 _BIG = np.float32(OBSERVATION_BOUND)
 
@@ -34,6 +34,10 @@ def make_spaces(config: CrowdNavConfig) -> Tuple[spaces.Dict, spaces.Space]:
             "humans_next": spaces.Box(-_BIG, _BIG, (H, len(HUMAN)), np.float32),
         }
     )
+    if config.obstacles:  # only then: the spaces of worlds without obstacles stay as they were
+        M = config.max_obstacle_segments
+        obs["obstacles"] = spaces.Box(-_BIG, _BIG, (M, 4), np.float32)
+        obs["obstacles_mask"] = spaces.Box(0.0, 1.0, (M,), np.float32)
     if config.action_type == "discrete":
         act: spaces.Space = spaces.Discrete(config.n_actions)
     elif config.kinematics == "holonomic":
@@ -142,11 +146,24 @@ def check_actions(config: CrowdNavConfig, action_space: spaces.Space, actions: n
 
 
 def _info(result: Dict[str, np.ndarray], i: int) -> Dict[str, Any]:
-    return {
+    info = {
         "event": EVENT_NAMES[int(result["event"][i])],
         "min_dist": float(result["min_dist"][i]),
         "time": float(result["time"][i]),
     }
+    if result["event"][i] == EVENT_COLLISION and "collision_with" in result:
+        info["collision_with"] = COLLISION_WITH_NAMES[int(result["collision_with"][i])]
+    return info
+
+
+def _collision_infos(result: Dict[str, np.ndarray], rows: np.ndarray) -> Dict[str, np.ndarray]:
+    """The vector env's ``collision_with`` info (and its ``_collision_with`` mask) where ``rows``
+    collided; ``{}`` when none did."""
+    collided = rows & (result["event"] == EVENT_COLLISION)
+    if not collided.any():
+        return {}
+    names = np.array([COLLISION_WITH_NAMES[int(c)] if m else "" for c, m in zip(result["collision_with"], collided)])
+    return {"collision_with": names.astype(object), "_collision_with": collided}
 
 
 class CrowdNavEnv(gym.Env):
@@ -176,6 +193,9 @@ class CrowdNavEnv(gym.Env):
     ``humans_mask`` (H,): 1 for a present human, 0 for padding;
     ``humans_next`` (H, 5): the humans after this step: their true next states (from the human
     model, computed before the robot acts) or, with ``lookahead="linear"``, constant-velocity predictions.
+    With static obstacles (``obstacles``) also ``obstacles`` (M, 4): the M =
+    ``max_obstacle_segments`` obstacle edges nearest the robot, nearest first, as endpoints
+    (ax, ay, bx, by), and ``obstacles_mask`` (M,).
 
     ## Rewards
     Per step, first case that holds: timeout (t ≥ time_limit - 1) 0; collision (d_min < 0)
@@ -195,7 +215,8 @@ class CrowdNavEnv(gym.Env):
     Terminated on collision or success, truncated on timeout (after 24 s with the default
     ``time_limit=25``, the reference code's rule). ``info`` holds ``event`` (``"success"``,
     ``"collision"``, ``"timeout"``, ``"discomfort"`` or ``"none"``), ``min_dist`` (d_min in m)
-    and ``time`` (simulated s after the step).
+    and ``time`` (simulated s after the step); on a collision also ``collision_with``
+    (``"human"``, or ``"obstacle"`` when the robot's disc touched an obstacle during the step).
 
     ## Arguments
     Any field of :class:`~crowd_sim.config.CrowdNavConfig` (``scenario``, ``human_num``,
@@ -371,6 +392,9 @@ class CrowdNavVectorEnv(VectorEnv):
             "_min_dist": np.ones(n, bool),
             "time": result["time"],
             "_time": np.ones(n, bool),
+            # A collision ends the episode: with autoreset its info is in final_info only, as
+            # gymnasium's same-step autoreset reports an ended episode's info.
+            **_collision_infos(result, ~done if self.autoreset else np.ones(n, bool)),
         }
         if done.any() and self.autoreset:
             ended = np.flatnonzero(done)
@@ -383,6 +407,7 @@ class CrowdNavVectorEnv(VectorEnv):
                 "_min_dist": done.copy(),
                 "time": result["time"].copy(),
                 "_time": done.copy(),
+                **_collision_infos(result, done),
             }
             infos["_final_info"] = done.copy()
             opts = {"split": self._split} if self._split else None

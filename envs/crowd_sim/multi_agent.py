@@ -23,7 +23,8 @@ single-robot env's spaces, so one shared policy (DVL, PPO, ...) drives them all:
   its goal is *terminated*; at the time limit (``t >= time_limit - 1``) every agent left is
   *truncated*; a finished agent is removed from ``agents`` (its last observation, reward and
   flags are in that step's dicts) and from the world: nobody sees it or collides with it again.
-  ``info`` holds ``event``, ``min_dist`` and ``time`` as in the single-robot env.
+  ``info`` holds ``event``, ``min_dist`` and ``time`` as in the single-robot env, and on a
+  collision ``collision_with``: ``"human"`` or ``"robot"``.
 
 Humans are driven by the config's human model exactly as in the single-robot world (ORCA by
 default, :mod:`crowd_sim.humans`; the model sees every robot still in the episode): with
@@ -73,6 +74,7 @@ from crowd_sim.env import CaseSource, check_actions, make_spaces, resolve_config
 from crowd_sim.humans import make_human_model
 from crowd_sim.scenarios import HumanSpec, robot_start
 from crowd_sim.world import (
+    EVENT_COLLISION,
     EVENT_NAMES,
     action_table,
     actions_to_velocities,
@@ -84,6 +86,9 @@ from crowd_sim.world import (
     robot_vectors,
     step_outcome,
 )
+
+#: ``info["collision_with"]`` of a robot's collision: with a human, or with another robot.
+ROBOT_COLLISION_WITH = ("", "human", "robot")
 
 __all__ = ["CrowdNavParallelEnv", "MultiRobotWorld", "parallel_env", "env", "agent_config"]
 
@@ -127,6 +132,8 @@ class MultiRobotWorld:
     """
 
     def __init__(self, config: CrowdNavConfig, n_robots: int, human_slots: int):
+        if config.obstacles:
+            raise ValueError("obstacles: the multi-robot env has no static obstacles yet; use a single-robot env")
         self.config = config
         self.n_robots = R = int(n_robots)
         self.human_slots = H = int(human_slots)
@@ -256,6 +263,24 @@ class MultiRobotWorld:
             mask,
             active=active,
         )
+        collided = result["event"] == EVENT_COLLISION
+        if collided.any():  # with a human or another robot: the same check with the humans only
+            humans_only = mask.copy()
+            humans_only[:, self.human_slots :] = False
+            by_human = step_outcome(
+                c,
+                np.full(self.n_robots, self.time),
+                self.robot_pos,
+                robot_vel,
+                self.robot_goal,
+                self.robot_radius,
+                pos,
+                vel,
+                radius,
+                humans_only,
+                active=active,
+            )["event"]
+            result["collision_with"] = np.where(collided, np.where(by_human == EVENT_COLLISION, 1, 2), 0)
         self.robot_pos = self.robot_pos + robot_vel * c.time_step
         self.robot_vel = np.where(active[:, None], robot_vel, self.robot_vel)
         self.robot_theta = np.where(active, robot_theta, self.robot_theta)
@@ -406,6 +431,8 @@ class CrowdNavParallelEnv(ParallelEnv):
                 "min_dist": float(result["min_dist"][i]),
                 "time": float(result["time"]),
             }
+            if result["event"][i] == EVENT_COLLISION:  # as the single env, or another robot
+                infos[agent]["collision_with"] = ROBOT_COLLISION_WITH[int(result["collision_with"][i])]
         self.agents = [a for a in self.agents if not (terminations[a] or truncations[a])]
         return observations, rewards, terminations, truncations, infos
 

@@ -43,6 +43,9 @@ HUMAN_COLORS = (
     "#393b79",
     "#637939",
 )
+#: Static obstacles: filled light grey (lighter than the grey human), dark grey outline.
+OBSTACLE_COLOR = "#c8c8c8"
+OBSTACLE_EDGE_COLOR = "#606060"
 #: Colormap of the attention shades (light: little attention, dark: the most attended human).
 ATTENTION_CMAP = "Reds"
 #: Shade range used in ATTENTION_CMAP: weight 0 → ATTENTION_RANGE[0], the largest → [1].
@@ -248,7 +251,7 @@ class FrameRenderer:
         import matplotlib
         from matplotlib.collections import LineCollection
         from matplotlib.figure import Figure
-        from matplotlib.patches import Circle
+        from matplotlib.patches import Circle, Polygon
 
         self.config = config
         self.human = human
@@ -288,6 +291,18 @@ class FrameRenderer:
         self.paths = self.ax.add_collection(LineCollection([], linewidths=1.0, alpha=0.5, zorder=1))
         self.velocity = self.ax.add_collection(LineCollection([], colors="black", linewidths=1.2, zorder=1.5))
         self.goal = self.ax.plot([], [], marker="*", color=GOAL_COLOR, markersize=14, linestyle="none", zorder=1.8)[0]
+        # Static obstacles: filled grey, drawn once (part of the cached background).
+        for poly in config.obstacles:
+            self.ax.add_patch(
+                Polygon(
+                    np.asarray(poly),
+                    closed=len(poly) > 2,
+                    facecolor=OBSTACLE_COLOR,
+                    edgecolor=OBSTACLE_EDGE_COLOR,
+                    linewidth=1.5 if len(poly) > 2 else 3.0,
+                    zorder=1.2,
+                )
+            )
         self.robot = Circle((0, 0), config.robot_radius, facecolor=ROBOT_COLOR, edgecolor="black", zorder=3)
         self.ax.add_patch(self.robot)
         self.humans: List[Circle] = []

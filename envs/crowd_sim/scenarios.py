@@ -8,6 +8,11 @@ may be a ``numpy.random.RandomState`` (reference cases) or a ``numpy.random.Gene
 
 Every function returns a :class:`HumanSpec` of ``k`` humans (``k`` is ``human_num``, except for the
 ``"mixed"`` scenario, which draws its own number).
+
+With static obstacles (the config's ``obstacles``) every start and goal is also drawn again until
+the human's disc is clear of them; without obstacles nothing is checked, so the draws (and the
+paper's scenes) are unchanged. :func:`random_convex_obstacles` and :func:`corridor_walls` make the
+obstacles of ``CrowdNav/CircleCrossingObstacles-v0`` and ``CrowdNav/Corridor-v0``.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from typing import List, Protocol, Sequence, Tuple
 import numpy as np
 
 from crowd_sim.config import CrowdNavConfig
+from crowd_sim.obstacles import as_polygons, disc_overlaps
 
 #: The reference code's "mixed" training distribution: P(static crowd) and P(number of humans).
 MIXED_STATIC_PROB = 0.2
@@ -35,6 +41,13 @@ MIXED_DUMMY_POSITION = (0.0, -10.0)
 #: need at most 36 attempts for a whole 5-human scene; 20 humans on the 4 m circle (the 500 test
 #: cases: 18 s in all) need up to ~380,000 for a whole scene, which a limit of 100,000 broke.
 MAX_SAMPLING_ATTEMPTS = 2_000_000
+#: The corridor scenario: humans walk in a lane of this width (m) centred on the robot's path
+#: (x = 0), from one half of the corridor to the other, starting and ending between 1 m and
+#: ``circle_radius + 1`` m from its middle. ``corridor_walls()`` bounds it by default.
+CORRIDOR_WIDTH = 3.0
+#: ``CrowdNav/CircleCrossingObstacles-v0``'s obstacles are ``random_convex_obstacles(CIRCLE_OBSTACLES_SEED)``:
+#: one blocks the robot's straight path, two stand beside it.
+CIRCLE_OBSTACLES_SEED = 2
 
 
 class RandomLike(Protocol):
@@ -76,14 +89,18 @@ def sample_humans(rng: RandomLike, config: CrowdNavConfig) -> HumanSpec:
     """Draw the humans of one episode of ``config.scenario`` (the robot is placed first)."""
     (rx, ry), (rgx, rgy) = robot_start(config)
     agents: List[_Agent] = [_Agent(rx, ry, rgx, rgy, config.robot_radius, config.robot_v_pref)]
+    blocked = _obstacle_check(config)
     if config.scenario == "circle_crossing":
         for _ in range(config.human_num):
-            agents.append(_circle_crossing_human(rng, config, agents))
+            agents.append(_circle_crossing_human(rng, config, agents, blocked))
     elif config.scenario == "square_crossing":
         for _ in range(config.human_num):
-            agents.append(_square_crossing_human(rng, config, agents))
+            agents.append(_square_crossing_human(rng, config, agents, blocked))
     elif config.scenario == "mixed":
-        _mixed_humans(rng, config, agents)
+        _mixed_humans(rng, config, agents, blocked)
+    elif config.scenario == "corridor":
+        for _ in range(config.human_num):
+            agents.append(_corridor_human(rng, config, agents, blocked))
     else:  # pragma: no cover - the config validates the scenario
         raise ValueError(f"unknown scenario {config.scenario!r}")
     humans = agents[1:]
@@ -112,16 +129,26 @@ def _too_close(x: float, y: float, radius: float, agents: Sequence[_Agent], marg
     return False
 
 
+def _obstacle_check(config: CrowdNavConfig):
+    """``blocked(x, y, radius)``: whether a human's disc there overlaps an obstacle (always False,
+    without drawing anything, when the config has none)."""
+    if not config.obstacles:
+        return lambda x, y, radius: False
+    polygons = as_polygons(config.obstacles)
+    return lambda x, y, radius: bool(disc_overlaps(np.array([x, y]), radius, polygons))
+
+
 def _give_up(config: CrowdNavConfig, agents: Sequence[_Agent], what: str) -> ValueError:
+    obstacles = f" and {len(config.obstacles)} obstacles" if config.obstacles else ""
     return ValueError(
         f"scenario {config.scenario!r}: no free {what} for human {len(agents) - 1} (0-based) after "
-        f"{MAX_SAMPLING_ATTEMPTS} attempts; the scene is too crowded for human_num={config.human_num} "
+        f"{MAX_SAMPLING_ATTEMPTS} attempts; the scene is too crowded for human_num={config.human_num}{obstacles} "
         f"(circle_radius={config.circle_radius}, square_width={config.square_width}, "
-        f"human_radius={config.human_radius}): use fewer humans or a larger scene"
+        f"human_radius={config.human_radius}): use fewer humans, fewer obstacles or a larger scene"
     )
 
 
-def _circle_crossing_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequence[_Agent]) -> _Agent:
+def _circle_crossing_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequence[_Agent], blocked) -> _Agent:
     radius, v_pref = _attributes(rng, config)
     margin = config.discomfort_dist
     for _ in range(MAX_SAMPLING_ATTEMPTS):
@@ -133,6 +160,8 @@ def _circle_crossing_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequ
         if not (
             _too_close(px, py, radius, agents, margin, against_goal=False)
             or _too_close(px, py, radius, agents, margin, against_goal=True)
+            or blocked(px, py, radius)
+            or blocked(-px, -py, radius)
         ):
             break
     else:
@@ -140,7 +169,7 @@ def _circle_crossing_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequ
     return _Agent(float(px), float(py), float(-px), float(-py), radius, v_pref)
 
 
-def _square_crossing_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequence[_Agent]) -> _Agent:
+def _square_crossing_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequence[_Agent], blocked) -> _Agent:
     radius, v_pref = _attributes(rng, config)
     margin = config.discomfort_dist
     width = config.square_width
@@ -148,14 +177,14 @@ def _square_crossing_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequ
     for _ in range(MAX_SAMPLING_ATTEMPTS):
         px = rng.random() * width * 0.5 * sign
         py = (rng.random() - 0.5) * width
-        if not _too_close(px, py, radius, agents, margin, against_goal=False):
+        if not (_too_close(px, py, radius, agents, margin, against_goal=False) or blocked(px, py, radius)):
             break
     else:
         raise _give_up(config, agents, "start")
     for _ in range(MAX_SAMPLING_ATTEMPTS):
         gx = rng.random() * width * 0.5 * -sign
         gy = (rng.random() - 0.5) * width
-        if not _too_close(gx, gy, radius, agents, margin, against_goal=True):
+        if not (_too_close(gx, gy, radius, agents, margin, against_goal=True) or blocked(gx, gy, radius)):
             break
     else:
         raise _give_up(config, agents, "goal")
@@ -171,7 +200,7 @@ def _draw_count(rng: RandomLike, table: dict) -> int:
     return max(table)  # float round-off: the last bin
 
 
-def _mixed_humans(rng: RandomLike, config: CrowdNavConfig, agents: List[_Agent]) -> None:
+def _mixed_humans(rng: RandomLike, config: CrowdNavConfig, agents: List[_Agent], blocked) -> None:
     """The reference code's ``rule='mixed'``: a static crowd (20%) or circle + square crossers."""
     static = rng.random() < MIXED_STATIC_PROB
     human_num = _draw_count(rng, MIXED_STATIC_HUMAN_NUM if static else MIXED_DYNAMIC_HUMAN_NUM)
@@ -187,7 +216,10 @@ def _mixed_humans(rng: RandomLike, config: CrowdNavConfig, agents: List[_Agent])
             for _ in range(MAX_SAMPLING_ATTEMPTS):
                 px = rng.random() * width * 0.5 * sign
                 py = (rng.random() - 0.5) * height
-                if not _too_close(px, py, radius, agents, config.discomfort_dist, against_goal=False):
+                if not (
+                    _too_close(px, py, radius, agents, config.discomfort_dist, against_goal=False)
+                    or blocked(px, py, radius)
+                ):
                     break
             else:
                 raise _give_up(config, agents, "position")
@@ -195,7 +227,90 @@ def _mixed_humans(rng: RandomLike, config: CrowdNavConfig, agents: List[_Agent])
     else:
         for i in range(human_num):
             make = _circle_crossing_human if i < 2 else _square_crossing_human
-            agents.append(make(rng, config, agents))
+            agents.append(make(rng, config, agents, blocked))
+
+
+def _corridor_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequence[_Agent], blocked) -> _Agent:
+    """A human walking along the corridor (x within ``CORRIDOR_WIDTH / 2 - radius`` of the robot's
+    path): a direction (up or down), a start in one half, a goal in the other."""
+    radius, v_pref = _attributes(rng, config)
+    margin = config.discomfort_dist
+    half = max(CORRIDOR_WIDTH / 2 - radius, 0.0)
+    far = config.circle_radius + 1.0
+    sign = -1 if rng.random() > 0.5 else 1  # +1: walks toward +y, as the robot does
+    for _ in range(MAX_SAMPLING_ATTEMPTS):
+        px = (rng.random() * 2 - 1) * half
+        py = -sign * (1.0 + rng.random() * (far - 1.0))
+        if not (_too_close(px, py, radius, agents, margin, against_goal=False) or blocked(px, py, radius)):
+            break
+    else:
+        raise _give_up(config, agents, "start")
+    for _ in range(MAX_SAMPLING_ATTEMPTS):
+        gx = (rng.random() * 2 - 1) * half
+        gy = sign * (1.0 + rng.random() * (far - 1.0))
+        if not (_too_close(gx, gy, radius, agents, margin, against_goal=True) or blocked(gx, gy, radius)):
+            break
+    else:
+        raise _give_up(config, agents, "goal")
+    return _Agent(float(px), float(py), float(gx), float(gy), radius, v_pref)
+
+
+def random_convex_obstacles(
+    seed: int = 0,
+    n: int = 3,
+    region_radius: float = 2.5,
+    size: Tuple[float, float] = (0.35, 0.7),
+    vertices: Tuple[int, int] = (4, 7),
+    gap: float = 0.9,
+) -> Tuple[Tuple[Tuple[float, float], ...], ...]:
+    """``n`` random convex polygons (counter-clockwise) with centres within ``region_radius`` m of
+    the origin, a config's ``obstacles``.
+
+    Each is a polygon of ``vertices`` (inclusive range) corners on a circle of radius in ``size``
+    (m), stretched along a random direction (x 0.7 to 1.3) and rotated; their bounding circles
+    stay ``gap`` m apart, so humans can walk between them. Drawn from
+    ``numpy.random.RandomState(seed)``: the same seed gives the same obstacles everywhere.
+    ``CrowdNav/CircleCrossingObstacles-v0`` uses ``random_convex_obstacles(CIRCLE_OBSTACLES_SEED)``.
+    """
+    if n < 0:
+        raise ValueError(f"n must be >= 0, got {n}")
+    rng = np.random.RandomState(seed)
+    centres: List[Tuple[float, float, float]] = []
+    out = []
+    for i in range(n):
+        for _ in range(10_000):
+            rho = rng.uniform(*size)
+            r = region_radius * math.sqrt(rng.random())
+            phi = rng.random() * 2 * math.pi
+            cx, cy = r * math.cos(phi), r * math.sin(phi)
+            if all(math.hypot(cx - x, cy - y) >= 1.3 * (rho + p) + gap for x, y, p in centres):
+                break
+        else:
+            raise ValueError(f"no room for obstacle {i} of n={n} within region_radius={region_radius} m: use fewer")
+        centres.append((cx, cy, rho))
+        k = int(rng.randint(vertices[0], vertices[1] + 1))
+        jitter = (rng.random(k) - 0.5) * 0.6 * (2 * math.pi / k)  # keeps the angles increasing
+        angles = 2 * math.pi * np.arange(k) / k + jitter
+        pts = np.stack([np.cos(angles), np.sin(angles)], axis=1) * rho
+        stretch, turn = rng.uniform(0.7, 1.3), rng.random() * 2 * math.pi
+        c, s = math.cos(turn), math.sin(turn)
+        rot = np.array([[c, -s], [s, c]])
+        pts = (rot @ np.diag([stretch, 1.0 / stretch]) @ rot.T @ pts.T).T  # det 1: still CCW, convex
+        out.append(tuple((round(float(x + cx), 6), round(float(y + cy), 6)) for x, y in pts))
+    return tuple(out)
+
+
+def corridor_walls(
+    width: float = CORRIDOR_WIDTH, half_length: float = 5.5, thickness: float = 0.2
+) -> Tuple[Tuple[Tuple[float, float], ...], ...]:
+    """Two walls (counter-clockwise rectangles) along the y axis, ``width`` m apart (inner faces
+    at x = ±width / 2), from y = -half_length to +half_length: ``CrowdNav/Corridor-v0``'s obstacles."""
+    if not (width > 0 and half_length > 0 and thickness > 0):
+        raise ValueError(f"width, half_length and thickness must be > 0, got {width}, {half_length}, {thickness}")
+    w, h, t = width / 2, half_length, thickness
+    left = ((-w - t, -h), (-w, -h), (-w, h), (-w - t, h))
+    right = ((w, -h), (w + t, -h), (w + t, h), (w, h))
+    return (left, right)
 
 
 def reference_rng(split: str, case: int) -> np.random.RandomState:

@@ -9,7 +9,8 @@ One :meth:`CrowdWorld.step` does what the authors' ``CrowdSim.step`` does, for e
    by the action's rotation, then move at its speed);
 2. the step's reward from :func:`step_reward` (timeout, collision, success, discomfort, in that
    order) on the segment-based closest distance d_min between the robot's and every human's
-   boundary;
+   boundary; with static obstacles (``config.obstacles``), the robot's disc touching one during
+   the step is a collision too (:func:`apply_obstacle_collisions`);
 3. every agent moves (humans with the velocities their model gave when this state was observed);
 4. the humans' next velocities are computed from the new state by the config's human model
    (:mod:`crowd_sim.humans`, ORCA by default; :meth:`CrowdWorld.compute_human_velocities`), so
@@ -32,12 +33,16 @@ from crowd_sim.config import CrowdNavConfig
 from crowd_sim.fields import HUMAN, HUMAN_FIELDS, ROBOT, ROBOT_FIELDS, Layout
 from crowd_sim.humans import HumanModel, make_human_model
 from crowd_sim.humans.orca import preferred_velocities  # noqa: F401  (imported from here by tests/benchmarks)
+from crowd_sim.obstacles import as_polygons, obstacle_segments, swept_disc_overlaps, visible_segments
 from crowd_sim.scenarios import HumanSpec, robot_start
 
 # Event codes (``info["event"]`` names in EVENT_NAMES); the reward's case order is
 # timeout > collision > success > discomfort > none.
 EVENT_NONE, EVENT_DISCOMFORT, EVENT_SUCCESS, EVENT_COLLISION, EVENT_TIMEOUT = 0, 1, 2, 3, 4
 EVENT_NAMES = ("none", "discomfort", "success", "collision", "timeout")
+# What a collision was with (``info["collision_with"]`` names in COLLISION_WITH_NAMES).
+COLLIDED_NONE, COLLIDED_HUMAN, COLLIDED_OBSTACLE = 0, 1, 2
+COLLISION_WITH_NAMES = ("", "human", "obstacle")
 
 __all__ = [
     "CrowdWorld",
@@ -50,6 +55,8 @@ __all__ = [
     "segment_min_distance",
     "step_reward",
     "step_outcome",
+    "apply_obstacle_collisions",
+    "COLLISION_WITH_NAMES",
     "collision_check_velocities",
     "next_human_velocities",
     "move_humans",
@@ -222,6 +229,22 @@ def step_outcome(
     }
 
 
+def apply_obstacle_collisions(config: CrowdNavConfig, result: Dict[str, np.ndarray], hit: np.ndarray) -> None:
+    """Make the steps whose robot hit an obstacle (``hit`` ``[N]`` bool) collisions, in place.
+
+    A step that is already a timeout or a collision with a human stays so (the reward's case
+    order); any other becomes a collision (``collision_penalty``, terminated). Sets
+    ``result["collision_with"]`` ``[N]`` (codes of :data:`COLLISION_WITH_NAMES`: human,
+    obstacle, or none for a step that is no collision).
+    """
+    human = result["event"] == EVENT_COLLISION
+    obstacle = hit & ~human & (result["event"] != EVENT_TIMEOUT)
+    result["event"] = np.where(obstacle, EVENT_COLLISION, result["event"])
+    result["reward"] = np.where(obstacle, config.collision_penalty, result["reward"])
+    result["terminated"] = result["terminated"] | obstacle
+    result["collision_with"] = np.select([human, obstacle], [COLLIDED_HUMAN, COLLIDED_OBSTACLE], COLLIDED_NONE)
+
+
 def collision_check_velocities(config: CrowdNavConfig, human_vel: np.ndarray, human_next_vel: np.ndarray) -> np.ndarray:
     """The human velocities the step's collision check assumes (``config.collision_check``).
 
@@ -368,6 +391,8 @@ class CrowdWorld:
     ``human_v_pref`` ``[B, H]``; ``human_mask`` ``[B, H]`` bool.
     ``human_next_vel`` holds the velocities the humans will apply at the next step, from
     ``human_model`` (the :class:`~crowd_sim.humans.HumanModel` that ``config.human_model`` names).
+    ``obstacles``: the config's static obstacles as arrays ``[k, 2]`` (shared by every world);
+    ``obstacle_segments`` ``[S, 4]``: their edges.
     """
 
     def __init__(self, config: CrowdNavConfig, n_worlds: int = 1):
@@ -391,6 +416,13 @@ class CrowdWorld:
         self.human_v_pref = np.full((B, H), config.human_v_pref)
         self.human_mask = np.zeros((B, H), dtype=bool)
         self.human_model = make_human_model(config.human_model)
+        if config.obstacles and not self.human_model.handles_obstacles:
+            raise ValueError(
+                f"human_model {config.human_model!r} does not avoid obstacles (its class does not set "
+                "handles_obstacles = True): use 'orca' or 'social_force', or a world without obstacles"
+            )
+        self.obstacles = as_polygons(config.obstacles)
+        self.obstacle_segments = obstacle_segments(self.obstacles)
         self._actions = action_table(config)
 
     @property
@@ -468,7 +500,8 @@ class CrowdWorld:
 
         Returns a dict of ``[B]`` arrays: ``reward``, ``event`` (codes, EVENT_NAMES),
         ``min_dist`` (d_min of the step), ``terminated`` (collision or success), ``truncated``
-        (timeout), ``time`` (simulated time after the step).
+        (timeout), ``time`` (simulated time after the step), ``collision_with`` (codes,
+        COLLISION_WITH_NAMES: what a collision was with).
         """
         c = self.config
         check_vel = collision_check_velocities(c, self.human_vel, self.human_next_vel)
@@ -484,6 +517,9 @@ class CrowdWorld:
             self.human_radius,
             self.human_mask,
         )
+        end = self.robot_pos + robot_vel * c.time_step
+        hit = swept_disc_overlaps(self.robot_pos, end, self.robot_radius, self.obstacles)
+        apply_obstacle_collisions(c, result, hit)
         self.robot_pos = self.robot_pos + robot_vel * c.time_step
         self.robot_vel = np.array(robot_vel, dtype=np.float64)
         self.robot_theta = np.array(robot_theta, dtype=np.float64)
@@ -506,9 +542,13 @@ class CrowdWorld:
         return np.where(m, pos, 0.0), np.where(m, vel, 0.0)
 
     def observation(self, dtype=np.float32) -> Dict[str, np.ndarray]:
-        """The batched observation dict (world frame; padded human slots are zeros)."""
+        """The batched observation dict (world frame; padded human slots are zeros).
+
+        With obstacles it also holds ``obstacles`` ``[B, max_obstacle_segments, 4]`` (the edges
+        nearest the robot, nearest first, as endpoints (ax, ay, bx, by)) and ``obstacles_mask``.
+        """
         next_vel = lookahead_velocities(self.config.lookahead, self.human_vel, self.human_next_vel)
-        return observation_dict(
+        obs = observation_dict(
             self.config,
             robot_vectors(self),
             self.human_pos,
@@ -518,3 +558,8 @@ class CrowdWorld:
             next_vel,
             dtype,
         )
+        if self.config.obstacles:
+            edges, mask = visible_segments(self.obstacle_segments, self.robot_pos, self.config.max_obstacle_segments)
+            obs["obstacles"] = edges.astype(dtype)
+            obs["obstacles_mask"] = mask.astype(dtype)
+        return obs

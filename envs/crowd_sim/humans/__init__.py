@@ -24,6 +24,11 @@ The registry maps names to model classes (as CrowdNav's ``policy_factory`` and H
 ``"orca"`` (:class:`crowd_sim.humans.orca.ORCAHumans`, the paper's humans) is the default;
 ``"social_force"`` (:class:`crowd_sim.humans.social_force.SocialForceHumans`) moves them with
 PySocialForce's social force model. The settings are listed in docs/settings.md.
+
+Static obstacles are the config's ``obstacles`` (polygons, :mod:`crowd_sim.obstacles`): a model
+that avoids them reads ``config.obstacles`` in :meth:`HumanModel.velocities` and sets
+``handles_obstacles = True``; both built-in models do. A world with obstacles refuses a model
+that does not, rather than let its humans walk through walls.
 """
 
 from __future__ import annotations
@@ -60,6 +65,8 @@ class HumanModel(abc.ABC):
 
     #: The registry name (set by :func:`register_human_model`).
     name: str = ""
+    #: Whether :meth:`velocities` avoids ``config.obstacles`` (worlds with obstacles require it).
+    handles_obstacles: bool = False
 
     @abc.abstractmethod
     def velocities(
@@ -83,7 +90,8 @@ class HumanModel(abc.ABC):
         ``human_pos``, ``human_vel``, ``human_goal`` ``[B, H, 2]`` (m, m/s, m);
         ``human_radius`` (m), ``human_v_pref`` (m/s) ``[B, H]``; ``human_mask`` ``[B, H]`` bool
         (slot holds a human). ``config.robot_visible`` says whether the humans may react to the
-        robots. Padded slots (``human_mask`` False) must get zero velocity. The inputs must not
+        robots; ``config.obstacles`` are the static obstacles (polygons ``[k, 2]``, shared by
+        every world), to be avoided when ``handles_obstacles``. Padded slots (``human_mask`` False) must get zero velocity. The inputs must not
         be modified.
         """
 

@@ -10,10 +10,11 @@ The kernel
 ----------
 ORCA (Optimal Reciprocal Collision Avoidance): :func:`orca_velocities` computes,
 for every agent of every world in a batch, the new velocity that RVO2 2.0.3's
-``Agent::computeNewVelocity`` computes (agents only, no static obstacles).  It
-is a line-by-line float64 port of the C++ code (``pyrvo/src/Agent.cc`` and the
-neighbour query of ``KdTree.cc``), compiled with numba so that one call handles
-a whole batch of worlds.
+``Agent::computeNewVelocity`` computes, optionally with static polygon
+obstacles shared by all worlds.  It is a line-by-line float64 port of the C++
+code (``pyrvo/src/Agent.cc``, the neighbour queries of ``KdTree.cc`` and, for
+obstacles, ``RVOSimulator::addObstacle`` and ``KdTree::buildObstacleTree``),
+compiled with numba so that one call handles a whole batch of worlds.
 
 Algorithm (per agent ``i``, exactly as RVO2)
 --------------------------------------------
@@ -27,7 +28,21 @@ Algorithm (per agent ``i``, exactly as RVO2)
    For up to 10 agents per world RVO2's k-d tree is a single leaf visited in
    index order, so this tie-breaking is identical; beyond that only exact
    distance ties could be ordered differently.
-2. **ORCA half-planes**, one per neighbour and in neighbour order, each a line
+   **Obstacle neighbours** (``computeObstacleNeighbors``): the polygons are
+   stored as RVO2 stores them (one vertex per edge, its convexity flag, and the
+   extra vertices RVO2's obstacle k-d tree inserts where it splits an edge;
+   the tree is built once per obstacle set, in Python, and cached).  The tree
+   is walked in RVO2's order and every edge that the agent sees from outside
+   (strictly right of the directed edge) within ``time_horizon_obst *
+   max_speed + radius`` is kept, nearest first; equal distances (two edges
+   meeting at the nearest vertex) keep the walk's order, as in RVO2.
+2. **Obstacle half-planes**, one per obstacle neighbour unless the lines so
+   far already cover it (RVO2's "already covered" test): vertex or segment
+   collision lines through the origin, else the nearest of left/right cut-off
+   circle, cut-off line and legs (with RVO2's handling of non-convex vertices
+   and "foreign" legs).  Obstacles are not reciprocal: the agent takes the
+   whole correction.
+   **Agent ORCA half-planes**, one per neighbour and in neighbour order, each a line
    ``(point, direction)`` whose left side is permitted.  With relative position
    ``p = x_j - x_i``, relative velocity ``v = v_i - v_j``, combined radius ``r``:
 
@@ -43,15 +58,17 @@ Algorithm (per agent ``i``, exactly as RVO2)
    the max-speed disc satisfying all half-planes, built incrementally (each
    violated line solved by the 1-D program ``linearProgram1``).
 4. **linearProgram3** if (3) is infeasible: minimise the maximum penetration
-   into the half-planes from the failing line on (``RVO_EPSILON = 1e-5``
-   decides when two lines count as parallel).
+   into the agent half-planes from the failing line on (``RVO_EPSILON = 1e-5``
+   decides when two lines count as parallel); the obstacle lines come first
+   and stay hard constraints.
 
 Shapes and units
 ----------------
 ``positions``, ``velocities``, ``pref_velocities`` are ``[..., n, 2]`` (m, m/s,
 m/s), ``radii`` and ``max_speeds`` are ``[..., n]`` (m, m/s), ``sees`` is
-``[..., n, n]`` bool; ``time_horizon`` and ``dt`` are in s, ``neighbor_dist``
-in m.  Leading batch dimensions are arbitrary (also none) and broadcast
+``[..., n, n]`` bool; ``time_horizon``, ``time_horizon_obst`` and ``dt`` are
+in s, ``neighbor_dist`` in m; ``obstacles`` is a list of ``[k, 2]`` polygons
+(m, counter-clockwise; ``k = 2`` is a two-sided segment).  Leading batch dimensions are arbitrary (also none) and broadcast
 against each other.  The result is float64 ``[..., n, 2]`` in m/s.
 
 Differences from RVO2
@@ -72,6 +89,16 @@ Differences from RVO2
   to ~3e-5 (relative) outside the max-speed disc (found by fuzzing dense and
   coincident crowds); such a result is projected back onto the disc, so
   ``|v| <= max_speed * (1 + 1e-9)`` always holds.
+* Obstacles: RVO2 accepts any vertex list; here polygons must be simple,
+  counter-clockwise and non-degenerate (``ValueError`` otherwise).  An agent
+  centre exactly on a vertex (RVO2: NaN) gets the collision line of the edge
+  itself.  With float64 instead of float32 a few decisions near a threshold
+  (RVO_EPSILON in the "already covered" test, the segment parameter against 0
+  and 1, a distance against the radius, the order of two edges at equal
+  distance) can go the other way, and an agent wedged between obstacles can
+  have obstacle lines that leave (almost) no room, where ~1e-7 changes the
+  answer; in random differential tests ~0.04 % of agents differ by more than
+  1e-3 m/s (tests/test_orca_obstacles.py lists the categories).
 
 Implementation notes
 --------------------
@@ -81,7 +108,9 @@ part is all ones is passed with ``W = 1`` and indexed with a world stride of 0.
 This keeps the compiled signature identical for every batch shape (one cached
 compilation) and avoids materialising broadcast copies, e.g. of a shared
 ``sees`` mask.  The only per-call allocations are the output and a few
-``max_neighbors``-sized scratch buffers inside the kernel.  The kernel is
+``max_neighbors``- and obstacle-sized scratch buffers inside the kernel.  The
+obstacle arrays are passed as dummies of the same types when there are none,
+so obstacles add no second compilation either.  The kernel is
 serial (one core) and uses numba's numpy error model: divisions never see a
 zero denominator because every degenerate case is guarded explicitly.
 """
@@ -187,10 +216,12 @@ def _lp2(ld, lp, nlines, radius, optx, opty, direction_opt):
 
 
 @njit(cache=True, error_model="numpy")
-def _lp3(ld, lp, nlines, begin_line, radius, rx, ry, pd, pp):
-    """linearProgram3 (no obstacle lines): minimise the maximum violation.
+def _lp3_obst(ld, lp, nlines, nobst, begin_line, radius, rx, ry, pd, pp):
+    """linearProgram3: minimise the maximum violation of the lines from ``nobst`` on.
 
-    ``pd``/``pp`` are scratch buffers for the projected lines."""
+    The first ``nobst`` lines are obstacle lines: they are copied unchanged into every projected
+    program (hard constraints, never relaxed).  ``pd``/``pp`` are scratch buffers for the
+    projected lines (at least ``nlines`` rows)."""
     distance = 0.0
     for i in range(begin_line, nlines):
         dix = ld[i, 0]
@@ -199,8 +230,13 @@ def _lp3(ld, lp, nlines, begin_line, radius, rx, ry, pd, pp):
         piy = lp[i, 1]
         if dix * (piy - ry) - diy * (pix - rx) > distance:
             # Result does not satisfy the constraint of line i.
-            nproj = 0
-            for j in range(i):
+            for j in range(nobst):
+                pd[j, 0] = ld[j, 0]
+                pd[j, 1] = ld[j, 1]
+                pp[j, 0] = lp[j, 0]
+                pp[j, 1] = lp[j, 1]
+            nproj = nobst
+            for j in range(nobst, i):
                 djx = ld[j, 0]
                 djy = ld[j, 1]
                 determinant = dix * djy - diy * djx
@@ -236,6 +272,12 @@ def _lp3(ld, lp, nlines, begin_line, radius, rx, ry, pd, pp):
     return rx, ry
 
 
+@njit(cache=True, error_model="numpy")
+def _lp3(ld, lp, nlines, begin_line, radius, rx, ry, pd, pp):
+    """linearProgram3 without obstacle lines (see :func:`_lp3_obst`)."""
+    return _lp3_obst(ld, lp, nlines, 0, begin_line, radius, rx, ry, pd, pp)
+
+
 @njit(cache=True, inline="always", error_model="numpy")
 def _collision_direction(wx, wy, relx, rely, i, j):
     """Unit vector ``w / |w|`` of the colliding case, guarded for ``|w| = 0``.
@@ -258,6 +300,303 @@ def _collision_direction(wx, wy, relx, rely, i, j):
     return 0.0, -1.0, 0.0
 
 
+# --------------------------------------------------------------------------
+# Static obstacles (KdTree.cc obstacle query, Agent.cc obstacle ORCA lines).
+# An obstacle vertex ``o`` is the edge from ``ob_pt[o]`` to ``ob_pt[ob_next[o]]``;
+# ``ob_dir[o]`` is that edge's unit direction, ``ob_cvx[o]`` RVO2's isConvex_.
+# The tree is stored as ``tr_obst`` (vertex of the node), ``tr_left``,
+# ``tr_right`` (child nodes, -1 = none); node 0 is the root.
+# --------------------------------------------------------------------------
+@njit(cache=True, error_model="numpy")
+def _obstacle_neighbors(xi, yi, range_sq, ob_pt, ob_next, tr_obst, tr_left, tr_right, on_d, on_j, st_node, st_state):
+    """computeObstacleNeighbors: the obstacle edges within ``sqrt(range_sq)`` that the agent at
+    ``(xi, yi)`` sees from their outer (right) side, nearest first, in ``on_j``.
+
+    The tree is walked in RVO2's order (``queryObstacleTreeRecursive`` with an explicit stack) and
+    the edges are inserted with a strict ``<``, so equal distances (two edges meeting at the
+    nearest vertex) keep RVO2's order.  Returns the number of neighbours."""
+    cnt = 0
+    sp = 0
+    st_node[0] = 0
+    st_state[0] = 0
+    sp = 1
+    while sp > 0:
+        sp -= 1
+        node = st_node[sp]
+        state = st_state[sp]
+        o1 = tr_obst[node]
+        o2 = ob_next[o1]
+        ax = ob_pt[o1, 0]
+        ay = ob_pt[o1, 1]
+        bx = ob_pt[o2, 0]
+        by = ob_pt[o2, 1]
+        # leftOf(a, b, agent) = det(a - agent, b - a)
+        left_of = (ax - xi) * (by - ay) - (ay - yi) * (bx - ax)
+        if state == 0:
+            # Visit the agent's side first, then come back to this node.
+            st_node[sp] = node
+            st_state[sp] = 1
+            sp += 1
+            child = tr_left[node] if left_of >= 0.0 else tr_right[node]
+            if child >= 0:
+                st_node[sp] = child
+                st_state[sp] = 0
+                sp += 1
+            continue
+        ex = bx - ax
+        ey = by - ay
+        dist_sq_line = left_of * left_of / (ex * ex + ey * ey)
+        if dist_sq_line < range_sq:
+            if left_of < 0.0:
+                # insertObstacleNeighbor: distance to the segment.
+                r = ((xi - ax) * ex + (yi - ay) * ey) / (ex * ex + ey * ey)
+                if r < 0.0:
+                    dx = xi - ax
+                    dy = yi - ay
+                elif r > 1.0:
+                    dx = xi - bx
+                    dy = yi - by
+                else:
+                    dx = xi - (ax + r * ex)
+                    dy = yi - (ay + r * ey)
+                dist_sq = dx * dx + dy * dy
+                if dist_sq < range_sq:
+                    k = cnt
+                    cnt += 1
+                    while k != 0 and dist_sq < on_d[k - 1]:
+                        on_d[k] = on_d[k - 1]
+                        on_j[k] = on_j[k - 1]
+                        k -= 1
+                    on_d[k] = dist_sq
+                    on_j[k] = o1
+            # Try the other side of the line.
+            child = tr_right[node] if left_of >= 0.0 else tr_left[node]
+            if child >= 0:
+                st_node[sp] = child
+                st_state[sp] = 0
+                sp += 1
+    return cnt
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _perp_unit(rx, ry, fx, fy):
+    """``normalize(Vector2(-r.y, r.x))``; ``(fx, fy)`` when ``r = 0`` (RVO2: NaN)."""
+    ln = np.sqrt(rx * rx + ry * ry)
+    if ln > 0.0:
+        return -ry / ln, rx / ln
+    return fx, fy
+
+
+@njit(cache=True, error_model="numpy")
+def _obstacle_lines(xi, yi, vxi, vyi, ri, inv_tho, on_j, n_on, ob_pt, ob_dir, ob_next, ob_prev, ob_cvx, ld, lp):
+    """The obstacle ORCA lines of one agent (Agent::computeNewVelocity, first part), written to
+    rows ``0 ..`` of ``ld``/``lp`` in the order of the neighbours ``on_j[:n_on]``.
+
+    Returns the number of lines.  A line's left side is permitted."""
+    nl = 0
+    rsq = ri * ri
+    inv_r = inv_tho * ri
+    for q in range(n_on):
+        o1 = on_j[q]
+        o2 = ob_next[o1]
+        r1x = ob_pt[o1, 0] - xi
+        r1y = ob_pt[o1, 1] - yi
+        r2x = ob_pt[o2, 0] - xi
+        r2y = ob_pt[o2, 1] - yi
+
+        # Already taken care of by a previous obstacle line?
+        covered = False
+        for j in range(nl):
+            a1 = inv_tho * r1x - lp[j, 0]
+            b1 = inv_tho * r1y - lp[j, 1]
+            if a1 * ld[j, 1] - b1 * ld[j, 0] - inv_r >= -RVO_EPSILON:
+                a2 = inv_tho * r2x - lp[j, 0]
+                b2 = inv_tho * r2y - lp[j, 1]
+                if a2 * ld[j, 1] - b2 * ld[j, 0] - inv_r >= -RVO_EPSILON:
+                    covered = True
+                    break
+        if covered:
+            continue
+
+        dist_sq1 = r1x * r1x + r1y * r1y
+        dist_sq2 = r2x * r2x + r2y * r2y
+        ovx = ob_pt[o2, 0] - ob_pt[o1, 0]
+        ovy = ob_pt[o2, 1] - ob_pt[o1, 1]
+        s = (-r1x * ovx - r1y * ovy) / (ovx * ovx + ovy * ovy)
+        dlx = -r1x - s * ovx
+        dly = -r1y - s * ovy
+        dist_sq_line = dlx * dlx + dly * dly
+
+        if s < 0.0 and dist_sq1 <= rsq:
+            # Collision with left vertex; ignored if non-convex.
+            if ob_cvx[o1]:
+                ld[nl, 0], ld[nl, 1] = _perp_unit(r1x, r1y, -ob_dir[o1, 0], -ob_dir[o1, 1])
+                lp[nl, 0] = 0.0
+                lp[nl, 1] = 0.0
+                nl += 1
+            continue
+        if s > 1.0 and dist_sq2 <= rsq:
+            # Collision with right vertex; ignored if non-convex or if the next edge handles it.
+            if ob_cvx[o2] and r2x * ob_dir[o2, 1] - r2y * ob_dir[o2, 0] >= 0.0:
+                ld[nl, 0], ld[nl, 1] = _perp_unit(r2x, r2y, -ob_dir[o1, 0], -ob_dir[o1, 1])
+                lp[nl, 0] = 0.0
+                lp[nl, 1] = 0.0
+                nl += 1
+            continue
+        if s >= 0.0 and s <= 1.0 and dist_sq_line <= rsq:
+            # Collision with the segment.
+            ld[nl, 0] = -ob_dir[o1, 0]
+            ld[nl, 1] = -ob_dir[o1, 1]
+            lp[nl, 0] = 0.0
+            lp[nl, 1] = 0.0
+            nl += 1
+            continue
+
+        # No collision: legs.  Seen obliquely, both legs come from one vertex; at a non-convex
+        # vertex the leg extends the cut-off line.
+        if s < 0.0 and dist_sq_line <= rsq:
+            if not ob_cvx[o1]:
+                continue
+            o2 = o1
+            leg1 = np.sqrt(max(dist_sq1 - rsq, 0.0))
+            llx = (r1x * leg1 - r1y * ri) / dist_sq1
+            lly = (r1x * ri + r1y * leg1) / dist_sq1
+            rlx = (r1x * leg1 + r1y * ri) / dist_sq1
+            rly = (-r1x * ri + r1y * leg1) / dist_sq1
+        elif s > 1.0 and dist_sq_line <= rsq:
+            if not ob_cvx[o2]:
+                continue
+            o1 = o2
+            leg2 = np.sqrt(max(dist_sq2 - rsq, 0.0))
+            llx = (r2x * leg2 - r2y * ri) / dist_sq2
+            lly = (r2x * ri + r2y * leg2) / dist_sq2
+            rlx = (r2x * leg2 + r2y * ri) / dist_sq2
+            rly = (-r2x * ri + r2y * leg2) / dist_sq2
+        else:
+            if ob_cvx[o1]:
+                leg1 = np.sqrt(max(dist_sq1 - rsq, 0.0))
+                llx = (r1x * leg1 - r1y * ri) / dist_sq1
+                lly = (r1x * ri + r1y * leg1) / dist_sq1
+            else:
+                llx = -ob_dir[o1, 0]
+                lly = -ob_dir[o1, 1]
+            if ob_cvx[o2]:
+                leg2 = np.sqrt(max(dist_sq2 - rsq, 0.0))
+                rlx = (r2x * leg2 + r2y * ri) / dist_sq2
+                rly = (-r2x * ri + r2y * leg2) / dist_sq2
+            else:
+                rlx = ob_dir[o1, 0]
+                rly = ob_dir[o1, 1]
+
+        # A leg at a convex vertex never points into the neighbouring edge: take that edge's
+        # cut-off line instead; a velocity projected on such a "foreign" leg adds no line.
+        left_nb = ob_prev[o1]
+        left_foreign = False
+        right_foreign = False
+        if ob_cvx[o1] and llx * (-ob_dir[left_nb, 1]) - lly * (-ob_dir[left_nb, 0]) >= 0.0:
+            llx = -ob_dir[left_nb, 0]
+            lly = -ob_dir[left_nb, 1]
+            left_foreign = True
+        if ob_cvx[o2] and rlx * ob_dir[o2, 1] - rly * ob_dir[o2, 0] <= 0.0:
+            rlx = ob_dir[o2, 0]
+            rly = ob_dir[o2, 1]
+            right_foreign = True
+
+        # Cut-off centres.
+        lcx = inv_tho * (ob_pt[o1, 0] - xi)
+        lcy = inv_tho * (ob_pt[o1, 1] - yi)
+        rcx = inv_tho * (ob_pt[o2, 0] - xi)
+        rcy = inv_tho * (ob_pt[o2, 1] - yi)
+        cvx = rcx - lcx
+        cvy = rcy - lcy
+        same = o1 == o2
+        if same:
+            t = 0.5
+        else:
+            t = ((vxi - lcx) * cvx + (vyi - lcy) * cvy) / (cvx * cvx + cvy * cvy)
+        t_left = (vxi - lcx) * llx + (vyi - lcy) * lly
+        t_right = (vxi - rcx) * rlx + (vyi - rcy) * rly
+
+        if (t < 0.0 and t_left < 0.0) or (same and t_left < 0.0 and t_right < 0.0):
+            # Project on the left cut-off circle (t_left < 0 implies v != left cut-off).
+            wx = vxi - lcx
+            wy = vyi - lcy
+            wl = np.sqrt(wx * wx + wy * wy)
+            uwx = wx / wl
+            uwy = wy / wl
+            ld[nl, 0] = uwy
+            ld[nl, 1] = -uwx
+            lp[nl, 0] = lcx + inv_r * uwx
+            lp[nl, 1] = lcy + inv_r * uwy
+            nl += 1
+            continue
+        if t > 1.0 and t_right < 0.0:
+            # Project on the right cut-off circle.
+            wx = vxi - rcx
+            wy = vyi - rcy
+            wl = np.sqrt(wx * wx + wy * wy)
+            uwx = wx / wl
+            uwy = wy / wl
+            ld[nl, 0] = uwy
+            ld[nl, 1] = -uwx
+            lp[nl, 0] = rcx + inv_r * uwx
+            lp[nl, 1] = rcy + inv_r * uwy
+            nl += 1
+            continue
+
+        # Project on the left leg, the right leg or the cut-off line, whichever is closest.
+        if t < 0.0 or t > 1.0 or same:
+            dsq_cut = np.inf
+        else:
+            ex = vxi - (lcx + t * cvx)
+            ey = vyi - (lcy + t * cvy)
+            dsq_cut = ex * ex + ey * ey
+        if t_left < 0.0:
+            dsq_left = np.inf
+        else:
+            ex = vxi - (lcx + t_left * llx)
+            ey = vyi - (lcy + t_left * lly)
+            dsq_left = ex * ex + ey * ey
+        if t_right < 0.0:
+            dsq_right = np.inf
+        else:
+            ex = vxi - (rcx + t_right * rlx)
+            ey = vyi - (rcy + t_right * rly)
+            dsq_right = ex * ex + ey * ey
+
+        if dsq_cut <= dsq_left and dsq_cut <= dsq_right:
+            # Cut-off line.
+            dx = -ob_dir[o1, 0]
+            dy = -ob_dir[o1, 1]
+            ld[nl, 0] = dx
+            ld[nl, 1] = dy
+            lp[nl, 0] = lcx + inv_r * -dy
+            lp[nl, 1] = lcy + inv_r * dx
+            nl += 1
+            continue
+        if dsq_left <= dsq_right:
+            # Left leg.
+            if left_foreign:
+                continue
+            ld[nl, 0] = llx
+            ld[nl, 1] = lly
+            lp[nl, 0] = lcx + inv_r * -lly
+            lp[nl, 1] = lcy + inv_r * llx
+            nl += 1
+            continue
+        # Right leg.
+        if right_foreign:
+            continue
+        dx = -rlx
+        dy = -rly
+        ld[nl, 0] = dx
+        ld[nl, 1] = dy
+        lp[nl, 0] = rcx + inv_r * -dy
+        lp[nl, 1] = rcy + inv_r * dx
+        nl += 1
+    return nl
+
+
 @njit(cache=True, error_model="numpy")
 def _orca_kernel(
     pos,
@@ -271,9 +610,21 @@ def _orca_kernel(
     dt,
     neighbor_dist,
     max_neighbors,
+    n_obst,
+    time_horizon_obst,
+    ob_pt,
+    ob_dir,
+    ob_next,
+    ob_prev,
+    ob_cvx,
+    tr_obst,
+    tr_left,
+    tr_right,
     out,
     info,
     nbr,
+    onbr,
+    lines,
     record,
 ):
     """ORCA for all agents of all worlds.
@@ -281,22 +632,36 @@ def _orca_kernel(
     pos/vel/pref: float64 [Wx, n, 2], radii/speeds: float64 [Wx, n],
     sees: uint8 [Wx, n, n] (ignored unless use_sees), out: float64 [W, n, 2].
     Each input's Wx is either W or 1 (broadcast with world stride 0).
-    info: int64 [W*n, 3] (only written when record): number of neighbours,
-    number of colliding neighbours, 1 if linearProgram3 ran; nbr: int64
-    [W*n, >= k] neighbour indices, nearest first (only when record).
+    n_obst: number of obstacle edges (0: none; the ob_*/tr_* arrays are then
+    dummies), shared by all worlds; ob_pt/ob_dir: float64 [V, 2], ob_next/
+    ob_prev: int64 [V], ob_cvx: uint8 [V], tr_*: int64 [V] (see
+    _obstacle_neighbors).
+    Only written when record: info: int64 [W*n, 5]: number of neighbours,
+    number of colliding neighbours, 1 if linearProgram3 ran, number of
+    obstacle neighbours, number of obstacle lines; nbr: int64 [W*n, >= k]
+    neighbour indices, nearest first; onbr: int64 [W*n, >= V] obstacle
+    neighbours (vertex ids), nearest first; lines: float64 [W*n, >= V + k, 4]
+    the ORCA lines (direction, point), obstacle lines first.
     """
     nworlds = out.shape[0]
     n = out.shape[1]
     kmax = min(max_neighbors, n - 1)
     if kmax < 0:
         kmax = 0
-    cap = max(kmax, 1)
-    nb_d = np.empty(cap)
-    nb_j = np.empty(cap, dtype=np.int64)
+    nb_cap = max(kmax, 1)
+    nb_d = np.empty(nb_cap)
+    nb_j = np.empty(nb_cap, dtype=np.int64)
+    cap = max(kmax + n_obst, 1)
     ld = np.empty((cap, 2))
     lp = np.empty((cap, 2))
     pd = np.empty((cap, 2))
     pp = np.empty((cap, 2))
+    ob_cap = max(n_obst, 1)
+    on_d = np.empty(ob_cap)
+    on_j = np.empty(ob_cap, dtype=np.int64)
+    st_node = np.empty(2 * ob_cap + 2, dtype=np.int64)
+    st_state = np.empty(2 * ob_cap + 2, dtype=np.int64)
+    inv_tho = 1.0 / time_horizon_obst
 
     inv_th = 1.0 / time_horizon
     inv_dt = 1.0 / dt
@@ -322,9 +687,8 @@ def _orca_kernel(
                 out[w, i, 0] = 0.0
                 out[w, i, 1] = 0.0
                 if record:
-                    info[w * n + i, 0] = 0
-                    info[w * n + i, 1] = 0
-                    info[w * n + i, 2] = 0
+                    for c in range(5):
+                        info[w * n + i, c] = 0
                 continue
             xi = pos[wp, i, 0]
             yi = pos[wp, i, 1]
@@ -359,6 +723,32 @@ def _orca_kernel(
                 if record:
                     for k in range(cnt):
                         nbr[w * n + i, k] = nb_j[k]
+
+            # ---- obstacle neighbours and ORCA lines (placed first) ----------
+            n_on = 0
+            nobst = 0
+            if n_obst > 0:
+                obst_range = time_horizon_obst * max_speed + ri
+                n_on = _obstacle_neighbors(
+                    xi,
+                    yi,
+                    obst_range * obst_range,
+                    ob_pt,
+                    ob_next,
+                    tr_obst,
+                    tr_left,
+                    tr_right,
+                    on_d,
+                    on_j,
+                    st_node,
+                    st_state,
+                )
+                nobst = _obstacle_lines(
+                    xi, yi, vxi, vyi, ri, inv_tho, on_j, n_on, ob_pt, ob_dir, ob_next, ob_prev, ob_cvx, ld, lp
+                )
+                if record:
+                    for k in range(n_on):
+                        onbr[w * n + i, k] = on_j[k]
 
             # ---- agent ORCA lines ------------------------------------------
             ncoll = 0
@@ -411,17 +801,19 @@ def _orca_kernel(
                     diry = -uwx
                     ux = (comb_r * inv_dt - w_len) * uwx
                     uy = (comb_r * inv_dt - w_len) * uwy
-                ld[k, 0] = dirx
-                ld[k, 1] = diry
-                lp[k, 0] = vxi + 0.5 * ux
-                lp[k, 1] = vyi + 0.5 * uy
+                ld[nobst + k, 0] = dirx
+                ld[nobst + k, 1] = diry
+                lp[nobst + k, 0] = vxi + 0.5 * ux
+                lp[nobst + k, 1] = vyi + 0.5 * uy
 
             # ---- linear programs -------------------------------------------
-            fail, rx, ry = _lp2(ld, lp, cnt, max_speed, pref[wf, i, 0], pref[wf, i, 1], False)
+            nlines = nobst + cnt
+            fail, rx, ry = _lp2(ld, lp, nlines, max_speed, pref[wf, i, 0], pref[wf, i, 1], False)
             lp3 = 0
-            if fail < cnt:
+            if fail < nlines:
                 lp3 = 1
-                rx, ry = _lp3(ld, lp, cnt, fail, max_speed, rx, ry, pd, pp)
+                # The obstacle lines stay hard constraints (RVO2's numObstLines).
+                rx, ry = _lp3_obst(ld, lp, nlines, nobst, fail, max_speed, rx, ry, pd, pp)
                 # linearProgram3 on almost parallel lines loses precision (see "Differences from
                 # RVO2"): its result can leave the max-speed disc by up to ~3e-5 relative. Project
                 # it back when it is beyond rounding (1e-9), so |v| <= max_speed always holds.
@@ -436,6 +828,13 @@ def _orca_kernel(
                 info[w * n + i, 0] = cnt
                 info[w * n + i, 1] = ncoll
                 info[w * n + i, 2] = lp3
+                info[w * n + i, 3] = n_on
+                info[w * n + i, 4] = nobst
+                for k in range(nlines):
+                    lines[w * n + i, k, 0] = ld[k, 0]
+                    lines[w * n + i, k, 1] = ld[k, 1]
+                    lines[w * n + i, k, 2] = lp[k, 0]
+                    lines[w * n + i, k, 3] = lp[k, 1]
 
 
 # --------------------------------------------------------------------------
@@ -443,8 +842,9 @@ def _orca_kernel(
 # --------------------------------------------------------------------------
 _F64 = np.dtype(np.float64)
 _DUMMY_SEES = np.ones((1, 1, 1), dtype=np.uint8)
-_DUMMY_INFO = np.zeros((1, 3), dtype=np.int64)
+_DUMMY_INFO = np.zeros((1, 5), dtype=np.int64)
 _DUMMY_NBR = np.zeros((1, 1), dtype=np.int64)
+_DUMMY_LINES = np.zeros((1, 1, 4), dtype=np.float64)
 
 
 def _as_f64(x, name):
@@ -484,11 +884,248 @@ def _to_kernel(a, nt, batch_shape, nworlds):
     return a
 
 
+# --------------------------------------------------------------------------
+# Static obstacles: validation, RVO2's addObstacle and buildObstacleTree
+# --------------------------------------------------------------------------
+class _Obstacles:
+    """The processed obstacles of one ``obstacles`` argument, as RVO2 holds them after
+    ``addObstacle`` for each polygon and ``processObstacles``: vertex (= edge) arrays, including
+    the vertices the k-d tree inserts where it splits an edge, and the tree."""
+
+    __slots__ = ("n", "point", "direction", "next", "prev", "convex", "tree_obst", "tree_left", "tree_right")
+
+
+def _validate_polygon(poly, q):
+    """``obstacles[q]`` as a float64 ``[k, 2]`` array, or a one-line ValueError."""
+    name = f"obstacles[{q}]"
+    try:
+        a = np.array(poly, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a numeric array [k, 2] of vertices: {exc}") from None
+    if a.ndim != 2 or a.shape[1] != 2 or a.shape[0] < 2:
+        raise ValueError(f"{name} must have shape [k, 2] with k >= 2 vertices, got {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name} has non-finite vertex coordinates")
+    k = a.shape[0]
+    eq = (a[:, None, :] == a[None, :, :]).all(-1) & ~np.eye(k, dtype=bool)
+    if eq.any():
+        i, j = np.argwhere(eq)[0]
+        raise ValueError(f"{name} repeats a vertex (vertices {i} and {j} are equal)")
+    if k == 2:
+        return a  # one two-sided segment
+    # Orientation of every vertex against every edge: o[i, m] = det(b_i - a_i, p_m - a_i).
+    b = np.roll(a, -1, axis=0)
+    e = b - a
+    rel = a[None, :, :] - a[:, None, :]
+    o = e[:, None, 0] * rel[..., 1] - e[:, None, 1] * rel[..., 0]
+    if not (o != 0.0).any():
+        raise ValueError(f"{name} has zero area (all its vertices lie on one line)")
+    # Self-intersection: edges i and j (i < j) must meet only at a shared vertex.
+    nxt = (np.arange(k) + 1) % k
+    o_a = o  # o_a[i, j]: vertex a_j against edge i
+    o_b = o[:, nxt]  # vertex b_j = a_{j+1} against edge i
+
+    def on_seg(i, pt):  # pt (collinear with edge i) within edge i's bounding box
+        lo = np.minimum(a[i], b[i])
+        hi = np.maximum(a[i], b[i])
+        return ((pt >= lo) & (pt <= hi)).all(-1)
+
+    ii, jj = np.triu_indices(k, 1)
+    adjacent = (jj == ii + 1) | ((ii == 0) & (jj == k - 1))
+    d1, d2 = o_a[ii, jj], o_b[ii, jj]  # edge j's ends against edge i
+    d3, d4 = o_a[jj, ii], o_b[jj, ii]  # edge i's ends against edge j
+    cross = (d1 * d2 < 0) & (d3 * d4 < 0)
+    touch = (
+        ((d1 == 0) & on_seg(ii, a[jj]))
+        | ((d2 == 0) & on_seg(ii, b[jj]))
+        | ((d3 == 0) & on_seg(jj, a[ii]))
+        | ((d4 == 0) & on_seg(jj, b[ii]))
+    )
+    bad = ~adjacent & (cross | touch)
+    # Adjacent edges share one vertex; they overlap when the polygon folds back along a line.
+    ia = np.arange(k)
+    ib = nxt
+    fold = (o_b[ia, ib] == 0) & (np.einsum("ij,ij->i", a - b, b[ib] - b) > 0)
+    if bad.any() or fold.any():
+        if bad.any():
+            i, j = ii[bad][0], jj[bad][0]
+        else:
+            i = ia[fold][0]
+            i, j = i, ib[i]
+        raise ValueError(f"{name} is self-intersecting (edges {i} and {j} meet); give a simple polygon")
+    area2 = float(np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1]))
+    if area2 < 0.0:
+        raise ValueError(
+            f"{name} is in clockwise order; reverse its vertices (obstacles are counter-clockwise, as in RVO2)"
+        )
+    if area2 == 0.0:
+        raise ValueError(f"{name} has zero area")
+    return a
+
+
+def _left_of(ax, ay, bx, by, px, py):
+    """RVO2's leftOf(a, b, p) = det(a - p, b - a): > 0 when p is left of the line a -> b."""
+    return (ax - px) * (by - ay) - (ay - py) * (bx - ax)
+
+
+def _build_obstacles(polys):
+    """RVO2's addObstacle for each polygon, then buildObstacleTree (which splits edges)."""
+    point, nxt, prv, direction, convex = [], [], [], [], []
+    for a in polys:
+        k = a.shape[0]
+        base = len(point)
+        for i in range(k):
+            p0, p1, pm = a[i], a[(i + 1) % k], a[i - 1]
+            d = p1 - p0
+            point.append((float(p0[0]), float(p0[1])))
+            nxt.append(base + (i + 1) % k)
+            prv.append(base + (i - 1) % k)
+            direction.append(tuple(d / np.sqrt(d[0] * d[0] + d[1] * d[1])))
+            # A segment's two vertices are convex; a polygon's vertex when its edges turn left.
+            convex.append(k == 2 or _left_of(pm[0], pm[1], p0[0], p0[1], p1[0], p1[1]) >= 0.0)
+    tree_obst, tree_left, tree_right = [], [], []
+    eps = RVO_EPSILON
+
+    def build(obs):
+        if not obs:
+            return -1
+        node = len(tree_obst)
+        tree_obst.append(-1)
+        tree_left.append(-1)
+        tree_right.append(-1)
+        m = len(obs)
+        pa = np.array([point[o] for o in obs])
+        pb = np.array([point[nxt[o]] for o in obs])
+        # j1[i, j], j2[i, j]: edge j's ends against edge i's line.
+        ex = pb[:, 0] - pa[:, 0]
+        ey = pb[:, 1] - pa[:, 1]
+        j1 = (pa[:, None, 0] - pa[None, :, 0]) * ey[:, None] - (pa[:, None, 1] - pa[None, :, 1]) * ex[:, None]
+        j2 = (pa[:, None, 0] - pb[None, :, 0]) * ey[:, None] - (pa[:, None, 1] - pb[None, :, 1]) * ex[:, None]
+        left = (j1 >= -eps) & (j2 >= -eps)
+        right = ~left & (j1 <= eps) & (j2 <= eps)
+        split = ~left & ~right
+        off = ~np.eye(m, dtype=bool)
+        nl = ((left | split) & off).sum(1)
+        nr = ((right | split) & off).sum(1)
+        # The first edge with the smallest (larger side, smaller side); RVO2's early exit of this
+        # search only skips candidates that cannot win.
+        key = np.maximum(nl, nr) * (m + 1) + np.minimum(nl, nr)
+        i = int(np.argmin(key))
+        oi = obs[i]
+        i1x, i1y = point[oi]
+        i2x, i2y = point[nxt[oi]]
+        lefts, rights = [], []
+        for j in range(m):
+            if j == i:
+                continue
+            oj = obs[j]
+            if left[i, j]:
+                lefts.append(oj)
+            elif right[i, j]:
+                rights.append(oj)
+            else:
+                # Split edge j where it crosses edge i's line.
+                j1x, j1y = point[oj]
+                oj2 = nxt[oj]
+                j2x, j2y = point[oj2]
+                t = ((i2x - i1x) * (j1y - i1y) - (i2y - i1y) * (j1x - i1x)) / (
+                    (i2x - i1x) * (j1y - j2y) - (i2y - i1y) * (j1x - j2x)
+                )
+                new = len(point)
+                point.append((j1x + t * (j2x - j1x), j1y + t * (j2y - j1y)))
+                direction.append(direction[oj])
+                nxt.append(oj2)
+                prv.append(oj)
+                convex.append(True)
+                nxt[oj] = new
+                prv[oj2] = new
+                if j1[i, j] > 0.0:
+                    lefts.append(oj)
+                    rights.append(new)
+                else:
+                    rights.append(oj)
+                    lefts.append(new)
+        tree_obst[node] = oi
+        tree_left[node] = build(lefts)
+        tree_right[node] = build(rights)
+        return node
+
+    build(list(range(len(point))))
+    ob = _Obstacles()
+    ob.n = len(point)
+    ob.point = np.array(point, dtype=np.float64).reshape(-1, 2)
+    ob.direction = np.array(direction, dtype=np.float64).reshape(-1, 2)
+    ob.next = np.array(nxt, dtype=np.int64)
+    ob.prev = np.array(prv, dtype=np.int64)
+    ob.convex = np.array(convex, dtype=np.uint8)
+    ob.tree_obst = np.array(tree_obst, dtype=np.int64)
+    ob.tree_left = np.array(tree_left, dtype=np.int64)
+    ob.tree_right = np.array(tree_right, dtype=np.int64)
+    return ob
+
+
+_NO_OBSTACLES = _Obstacles()
+_NO_OBSTACLES.n = 0
+_NO_OBSTACLES.point = np.zeros((1, 2))
+_NO_OBSTACLES.direction = np.zeros((1, 2))
+_NO_OBSTACLES.next = np.zeros(1, dtype=np.int64)
+_NO_OBSTACLES.prev = np.zeros(1, dtype=np.int64)
+_NO_OBSTACLES.convex = np.zeros(1, dtype=np.uint8)
+_NO_OBSTACLES.tree_obst = np.zeros(1, dtype=np.int64)
+_NO_OBSTACLES.tree_left = np.full(1, -1, dtype=np.int64)
+_NO_OBSTACLES.tree_right = np.full(1, -1, dtype=np.int64)
+
+#: Processed obstacle sets by the bytes of their polygons (a simulation passes the same obstacles
+#: at every step; building the tree is Python code, the query is in the kernel).
+_OBSTACLE_CACHE: dict = {}
+_OBSTACLE_CACHE_SIZE = 16
+
+
+def _prepare_obstacles(obstacles):
+    """Validate ``obstacles`` (a list of polygons) and return the processed :class:`_Obstacles`."""
+    if obstacles is None:
+        return _NO_OBSTACLES
+    if isinstance(obstacles, np.ndarray) and obstacles.ndim == 2:
+        raise ValueError("obstacles must be a list of polygons [k, 2]; wrap a single polygon in a list")
+    try:
+        items = list(obstacles)
+    except TypeError:
+        raise ValueError(
+            f"obstacles must be a list of polygons [k, 2] or None, got {type(obstacles).__name__}"
+        ) from None
+    if not items:
+        return _NO_OBSTACLES
+    try:
+        key = tuple((a.shape, a.tobytes()) for a in (np.asarray(p, dtype=np.float64) for p in items))
+    except (TypeError, ValueError):
+        key = None  # not numeric: _validate_polygon says why
+    ob = _OBSTACLE_CACHE.get(key) if key is not None else None
+    if ob is None:
+        # Validated only when new: a cached set passed validation with these very bytes.
+        polys = [_validate_polygon(poly, q) for q, poly in enumerate(items)]
+        key = tuple((a.shape, a.tobytes()) for a in polys)
+        ob = _build_obstacles(polys)
+        if len(_OBSTACLE_CACHE) >= _OBSTACLE_CACHE_SIZE:
+            _OBSTACLE_CACHE.pop(next(iter(_OBSTACLE_CACHE)))
+        _OBSTACLE_CACHE[key] = ob
+    return ob
+
+
 _ARG_NAMES = ("positions", "velocities", "pref_velocities", "radii", "max_speeds", "sees")
 
 
 def _prepare(
-    positions, velocities, pref_velocities, radii, max_speeds, sees, time_horizon, dt, neighbor_dist, max_neighbors
+    positions,
+    velocities,
+    pref_velocities,
+    radii,
+    max_speeds,
+    sees,
+    time_horizon,
+    dt,
+    neighbor_dist,
+    max_neighbors,
+    time_horizon_obst=5.0,
 ):
     """Validate/broadcast the inputs into the kernel's fixed-rank layout."""
     pos = _as_f64(positions, "positions")
@@ -539,6 +1176,8 @@ def _prepare(
             if not ok:
                 raise ValueError(f"{name} must be {'>= 0' if name == 'neighbor_dist' else '> 0'}, got {val}")
         raise ValueError(f"max_neighbors must be a non-negative integer, got {max_neighbors}")
+    if not time_horizon_obst > 0.0:
+        raise ValueError(f"time_horizon_obst must be > 0, got {time_horizon_obst}")
 
     # Batch shape: fast path when every input has the same leading shape.
     bp = pos.shape[:-2]
@@ -598,6 +1237,8 @@ def orca_velocities(
     neighbor_dist=10.0,
     max_neighbors=10,
     sees=None,
+    obstacles=None,
+    time_horizon_obst=5.0,
 ) -> np.ndarray:
     """New ORCA velocities of all agents, as RVO2 2.0.3 computes them.
 
@@ -622,6 +1263,17 @@ def orca_velocities(
         (default: everyone sees everyone).  The diagonal is ignored.  Use it to
         exclude padded/absent agents; their own outputs are finite but
         meaningless.
+    obstacles : list of array_like ``[k, 2]``, optional
+        Static obstacles shared by every world (RVO2's ``addObstacle``): each
+        a simple polygon with its ``k >= 3`` vertices (m) in counter-clockwise
+        order, or ``k = 2`` for one two-sided segment.  Agents avoid them
+        without reciprocity; an agent sees an edge only from outside.
+        ``None`` (default) or ``[]``: no obstacles, and exactly the results
+        without this argument.
+    time_horizon_obst : float
+        RVO2 ``timeHorizonObst`` (s) for obstacle avoidance.  An agent
+        considers the edges closer than ``time_horizon_obst * max_speed +
+        radius``.
 
     All leading batch dimensions broadcast against each other (one world is a
     plain ``[n, 2]``).  Returns a new float64 array ``[*batch, n, 2]``.
@@ -630,13 +1282,53 @@ def orca_velocities(
     ------
     ValueError
         If an argument has the wrong shape, the batch dimensions do not
-        broadcast, or a scalar parameter is out of range.
+        broadcast, a scalar parameter is out of range, or a polygon is
+        degenerate, self-intersecting or clockwise.
     """
     (pos, vel, pref, rad, spd, sk, use_sees, th, dt_, nd, mn, batch_shape, nworlds, n) = _prepare(
-        positions, velocities, pref_velocities, radii, max_speeds, sees, time_horizon, dt, neighbor_dist, max_neighbors
+        positions,
+        velocities,
+        pref_velocities,
+        radii,
+        max_speeds,
+        sees,
+        time_horizon,
+        dt,
+        neighbor_dist,
+        max_neighbors,
+        time_horizon_obst,
     )
+    ob = _prepare_obstacles(obstacles)
     out = np.empty((nworlds, n, 2), dtype=_F64)
-    _orca_kernel(pos, vel, pref, rad, spd, sk, use_sees, th, dt_, nd, mn, out, _DUMMY_INFO, _DUMMY_NBR, False)
+    _orca_kernel(
+        pos,
+        vel,
+        pref,
+        rad,
+        spd,
+        sk,
+        use_sees,
+        th,
+        dt_,
+        nd,
+        mn,
+        ob.n,
+        float(time_horizon_obst),
+        ob.point,
+        ob.direction,
+        ob.next,
+        ob.prev,
+        ob.convex,
+        ob.tree_obst,
+        ob.tree_left,
+        ob.tree_right,
+        out,
+        _DUMMY_INFO,
+        _DUMMY_NBR,
+        _DUMMY_NBR,
+        _DUMMY_LINES,
+        False,
+    )
     return out.reshape(batch_shape + (n, 2))
 
 
@@ -652,25 +1344,86 @@ def _orca_velocities_info(
     neighbor_dist=10.0,
     max_neighbors=10,
     sees=None,
+    obstacles=None,
+    time_horizon_obst=5.0,
     return_neighbors=False,
+    return_obstacles=False,
 ):
     """Debug helper: like :func:`orca_velocities` but also returns per-agent
-    branch information ``int64 [*batch, n, 3]``: number of neighbours used,
-    number of those already colliding, and 1 if linearProgram3 ran.  With
+    branch information ``int64 [*batch, n, 5]``: number of neighbours used,
+    number of those already colliding, 1 if linearProgram3 ran, number of
+    obstacle neighbours, number of obstacle ORCA lines.  With
     ``return_neighbors`` also the neighbour indices ``int64 [*batch, n, k]``
-    (nearest first, -1 padded), where k = min(max_neighbors, n - 1)."""
+    (nearest first, -1 padded), where k = min(max_neighbors, n - 1).  With
+    ``return_obstacles`` also a dict: ``neighbors`` ``int64 [*batch, n, V]``
+    (obstacle vertex ids, nearest first, -1 padded; V = number of obstacle
+    vertices after the tree's splits, ids as RVO2 numbers them), ``lines``
+    ``float64 [*batch, n, V + k, 4]`` (ORCA lines: direction, point; obstacle
+    lines first, rows beyond the line count are zero) and the processed
+    obstacles ``structure``."""
     (pos, vel, pref, rad, spd, sk, use_sees, th, dt_, nd, mn, batch_shape, nworlds, n) = _prepare(
-        positions, velocities, pref_velocities, radii, max_speeds, sees, time_horizon, dt, neighbor_dist, max_neighbors
+        positions,
+        velocities,
+        pref_velocities,
+        radii,
+        max_speeds,
+        sees,
+        time_horizon,
+        dt,
+        neighbor_dist,
+        max_neighbors,
+        time_horizon_obst,
     )
+    ob = _prepare_obstacles(obstacles)
     out = np.empty((nworlds, n, 2), dtype=_F64)
-    info = np.zeros((max(nworlds * n, 1), 3), dtype=np.int64)
-    nbr = np.full((max(nworlds * n, 1), max(mn, 1)), -1, dtype=np.int64)
-    _orca_kernel(pos, vel, pref, rad, spd, sk, use_sees, th, dt_, nd, mn, out, info, nbr, True)
+    rows = max(nworlds * n, 1)
+    info = np.zeros((rows, 5), dtype=np.int64)
+    nbr = np.full((rows, max(mn, 1)), -1, dtype=np.int64)
+    onbr = np.full((rows, max(ob.n, 1)), -1, dtype=np.int64)
+    lines = np.zeros((rows, max(ob.n + mn, 1), 4), dtype=np.float64)
+    _orca_kernel(
+        pos,
+        vel,
+        pref,
+        rad,
+        spd,
+        sk,
+        use_sees,
+        th,
+        dt_,
+        nd,
+        mn,
+        ob.n,
+        float(time_horizon_obst),
+        ob.point,
+        ob.direction,
+        ob.next,
+        ob.prev,
+        ob.convex,
+        ob.tree_obst,
+        ob.tree_left,
+        ob.tree_right,
+        out,
+        info,
+        nbr,
+        onbr,
+        lines,
+        True,
+    )
     out = out.reshape(batch_shape + (n, 2))
-    info = info[: nworlds * n].reshape(batch_shape + (n, 3))
+    info = info[: nworlds * n].reshape(batch_shape + (n, 5))
+    res = [out, info]
     if return_neighbors:
-        return out, info, nbr[: nworlds * n, :mn].reshape(batch_shape + (n, mn))
-    return out, info
+        res.append(nbr[: nworlds * n, :mn].reshape(batch_shape + (n, mn)))
+    if return_obstacles:
+        res.append(
+            dict(
+                neighbors=onbr[: nworlds * n, : ob.n].reshape(batch_shape + (n, ob.n)),
+                lines=lines[: nworlds * n, : ob.n + mn].reshape(batch_shape + (n, ob.n + mn, 4)),
+                structure=ob,
+            )
+        )
+    return tuple(res)
 
 
 # --------------------------------------------------------------------------
@@ -685,6 +1438,14 @@ def orca_settings(config: "CrowdNavConfig") -> dict:
         neighbor_dist=config.orca_neighbor_dist,
         max_neighbors=config.orca_max_neighbors,
     )
+
+
+def obstacle_settings(config: "CrowdNavConfig") -> dict:
+    """The config's static obstacles as keyword arguments of :func:`orca_velocities` (``{}``
+    without obstacles, so the call is exactly the agents-only one)."""
+    if not config.obstacles:
+        return {}
+    return dict(obstacles=[np.asarray(p) for p in config.obstacles], time_horizon_obst=config.time_horizon_obst)
 
 
 def preferred_velocities(position: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -722,6 +1483,7 @@ def human_orca_velocities(
     ``orca_radius_margin`` + ``human_safety_space`` (as in the reference ORCA policy, a human
     enlarges every agent it sees, robots too); the max speed is the human's v_pref. Padded
     human slots get zero velocity. ORCA's agent order is the robots first, then the human slots.
+    With ``config.obstacles`` every human also avoids them (:func:`obstacle_settings`).
     """
     c = config
     n, R = robot_pos.shape[:2]
@@ -740,7 +1502,7 @@ def human_orca_velocities(
     sees[:, R:, R:] &= ~np.eye(H, dtype=bool)
     if c.robot_visible:
         sees[:, R:, :R] = human_mask[:, :, None] & robot_mask[:, None, :]
-    new = orca_velocities(pos, vel, pref, radii, speeds, sees=sees, **orca_settings(c))
+    new = orca_velocities(pos, vel, pref, radii, speeds, sees=sees, **orca_settings(c), **obstacle_settings(c))
     return np.where(human_mask[..., None], new[:, R:], 0.0)
 
 
@@ -748,8 +1510,11 @@ class ORCAHumans(HumanModel):
     """``human_model="orca"``: every human is an RVO2 ORCA agent heading for its goal.
 
     The settings are the config's ``orca_*`` fields and ``human_safety_space``; see
-    :func:`human_orca_velocities` for what each human sees.
+    :func:`human_orca_velocities` for what each human sees. The config's static obstacles are
+    avoided as RVO2 agents avoid them (:func:`obstacle_settings`).
     """
+
+    handles_obstacles = True
 
     def velocities(
         self,

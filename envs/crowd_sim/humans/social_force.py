@@ -518,7 +518,8 @@ def human_social_force_velocities(
     A present human feels every other present human and, when ``config.robot_visible``, every
     present robot (with its current velocity); absent slots exert no force and get zero velocity.
     Each human's desired speed and speed cap is its v_pref, its radius is its own, the time step is
-    ``config.time_step``; robots are given no goal and their own output is discarded.
+    ``config.time_step``; robots are given no goal and their own output is discarded. The config's
+    ``obstacles`` exert the model's obstacle force.
     """
     B, R = robot_pos.shape[:2]
     H = human_pos.shape[1]
@@ -530,7 +531,10 @@ def human_social_force_velocities(
     speeds = np.concatenate([np.zeros((B, R)), np.where(human_mask, human_v_pref, 0.0)], axis=1)
     radii = np.concatenate([robot_radius, human_radius], axis=1)
     seen = np.concatenate([robot_mask & bool(config.robot_visible), human_mask], axis=1)
-    new = social_force_velocities(pos, vel, goal, speeds, dt=config.time_step, sees=seen, params=params, radii=radii)
+    obstacles = list(config.obstacles) or None
+    new = social_force_velocities(
+        pos, vel, goal, speeds, dt=config.time_step, obstacles=obstacles, sees=seen, params=params, radii=radii
+    )
     return np.where(human_mask[..., None], new[:, R:], 0.0)
 
 
@@ -547,6 +551,7 @@ class SocialForceHumans(HumanModel):
     """
 
     params: SocialForceParams = _DEFAULT_PARAMS
+    handles_obstacles = True
 
     def velocities(
         self,
