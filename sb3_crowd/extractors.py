@@ -10,6 +10,9 @@
 - it returns [s, c]: the robot's self state (6) and c (50), ready for the **planning module**
   f_v (the value head of :class:`sb3_crowd.dvl.policies.ValuePolicy`, or any SB3 policy head).
 
+``SARLObstaclesExtractor`` adds the static obstacle edges of envs with obstacles as entities of
+their own (own embedding φ_o, SARL's pooling over humans and edges together).
+
 It plugs into any SB3 algorithm on a crowd env::
 
     PPO("MultiInputPolicy", env, policy_kwargs=dict(features_extractor_class=SARLExtractor))
@@ -28,8 +31,10 @@ from sb3_crowd.state import (
     JOINT_STATE,
     JOINT_STATE_DIM,
     LOCAL_MAP_DIM,
+    OBSTACLE_STATE_DIM,
     SELF_STATE_DIM,
     observation_joint_state,
+    observation_obstacle_state,
     self_state,
 )
 
@@ -103,7 +108,13 @@ class SARLExtractor(BaseFeaturesExtractor):
 
     def pool(self, state: th.Tensor, mask: th.Tensor) -> th.Tensor:
         """Crowd feature c ``[batch, interaction_dims[-1]]`` of joint states ``[batch, humans, in]``."""
-        e = self.embedding(state)  # [b, h, 100]
+        weights, c = self.pool_embeddings(self.embedding(state), mask)  # e: [b, h, 100]
+        self.attention_weights = weights
+        return c
+
+    def pool_embeddings(self, e: th.Tensor, mask: th.Tensor):
+        """SARL's pooling of entity embeddings ``e`` ``[batch, n, d]`` (present where ``mask``
+        ``[batch, n]``): ``(weights [batch, n], c [batch, interaction_dims[-1]])``."""
         h = self.interaction(e)  # [b, h, 50]
         m = mask[..., None].to(e.dtype)
         mean_e = (e * m).sum(dim=1, keepdim=True) / m.sum(dim=1, keepdim=True).clamp(min=1.0)  # [b, 1, 100]
@@ -111,8 +122,7 @@ class SARLExtractor(BaseFeaturesExtractor):
         scores = scores.masked_fill(~mask, float("-inf"))
         weights = th.softmax(scores, dim=1)
         weights = th.where(mask, weights, th.zeros_like(weights))  # no human at all: c = 0
-        self.attention_weights = weights.detach()
-        return (weights[..., None] * h).sum(dim=1)
+        return weights.detach(), (weights[..., None] * h).sum(dim=1)
 
     def attention_scores(self, e: th.Tensor, mean_e: th.Tensor) -> th.Tensor:
         """ψ_α([e_i, mean e]) ``[b, h]`` for ``e`` ``[b, h, d]`` and ``mean_e`` ``[b, 1, d]``.
@@ -126,6 +136,74 @@ class SARLExtractor(BaseFeaturesExtractor):
         hidden = nn.functional.linear(e, first.weight[:, :d])
         hidden += nn.functional.linear(mean_e, first.weight[:, d:], first.bias)
         return rest(hidden).squeeze(-1)
+
+
+OBSTACLE_KEYS = ("obstacles", "obstacles_mask")
+
+
+def obstacle_keys_error(keys) -> ValueError:
+    return ValueError(
+        "SARLObstaclesExtractor needs an env with static obstacles (observation keys 'obstacles' and "
+        f"'obstacles_mask', e.g. CrowdNav/CircleCrossingObstacles-v0); the observation has {sorted(keys)}"
+    )
+
+
+class SARLObstaclesExtractor(SARLExtractor):
+    """SARL with static obstacles: attention over the humans *and* the obstacle edges the robot
+    observes: obs → [s, c] ``[batch, 6 + interaction_dims[-1]]``.
+
+    Every edge j of ``obs["obstacles"]`` ``[batch, segments, 4]`` (present where
+    ``obs["obstacles_mask"]`` ``[batch, segments]``) is an entity of its own: its obstacle state
+    (s, o_j) ``[batch, segments, 13]`` (:data:`sb3_crowd.state.OBSTACLE_STATE`: the endpoints, the
+    closest point and the clearance, robot-centric) is embedded by its own φ_o into e_j, in the same
+    space as the humans' e_i = φ_e(s, w_i). SARL's **interaction** ψ_h and **pooling** ψ_α then
+    treat humans and edges alike: ψ_α scores [e_k, mean e] over every present entity (humans and
+    edges), the softmax runs over all of them, and c = Σ_k softmax(α)_k ψ_h(e_k). c is invariant to
+    the order of the edges (and of the humans), and a padded slot changes nothing.
+
+    :param observation_space: a ``crowd_sim`` Dict observation space with ``obstacles`` and
+        ``obstacles_mask`` (a ``ValueError`` names the keys otherwise).
+    :param obstacle_embedding_dims: φ_o hidden sizes (ReLU after the last layer too); ``None``:
+        ``embedding_dims``. The last size must be ``embedding_dims[-1]``.
+    :param kwargs: :class:`SARLExtractor`'s (``embedding_dims``, ``interaction_dims``,
+        ``attention_dims``, ``holonomic``, ``local_map``, ``humans_key``).
+
+    After each forward pass, ``attention_weights`` ``[batch, humans]`` and
+    ``obstacle_attention_weights`` ``[batch, segments]`` hold the softmax weights (together they
+    sum to 1 per observation that has an entity; 0 for padded slots).
+    """
+
+    def __init__(
+        self,
+        observation_space: gym.spaces.Dict,
+        obstacle_embedding_dims: Optional[Sequence[int]] = None,
+        **kwargs,
+    ):
+        _check_crowd_space(observation_space)
+        if not set(OBSTACLE_KEYS) <= set(observation_space.spaces):
+            raise obstacle_keys_error(observation_space.spaces)
+        super().__init__(observation_space, **kwargs)
+        embedding_dims = tuple(m.out_features for m in self.embedding if isinstance(m, nn.Linear))
+        dims = embedding_dims if obstacle_embedding_dims is None else tuple(obstacle_embedding_dims)
+        if dims[-1] != embedding_dims[-1]:
+            raise ValueError(
+                f"obstacle_embedding_dims must end with embedding_dims[-1] = {embedding_dims[-1]} (edges and "
+                f"humans share one embedding space), got {dims}"
+            )
+        self.obstacle_embedding = mlp(OBSTACLE_STATE_DIM, dims, last_relu=True)  # φ_o
+        self.obstacle_attention_weights: Optional[th.Tensor] = None
+
+    def forward(self, observations: Dict[str, th.Tensor]) -> th.Tensor:
+        if not all(k in observations for k in OBSTACLE_KEYS):
+            raise obstacle_keys_error(observations)
+        humans = observation_joint_state(observations, self.humans_key, self.holonomic, self.local_map)
+        obstacles = observation_obstacle_state(observations, self.holonomic)
+        e = th.cat([self.embedding(humans), self.obstacle_embedding(obstacles)], dim=1)  # [b, h + o, 100]
+        mask = th.cat([observations["humans_mask"] > 0.5, observations["obstacles_mask"] > 0.5], dim=1)
+        weights, c = self.pool_embeddings(e, mask)
+        n_humans = humans.shape[1]
+        self.attention_weights, self.obstacle_attention_weights = weights[:, :n_humans], weights[:, n_humans:]
+        return th.cat([self_state(observations["robot"], self.holonomic), c], dim=1)
 
 
 class LMSARLExtractor(SARLExtractor):

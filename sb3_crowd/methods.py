@@ -30,8 +30,22 @@ from typing import Any, Dict, Mapping, Optional, Tuple, Type
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 from sb3_crowd import paper
-from sb3_crowd.dvl.policies import CADRLPolicy, LMSARLPolicy, LSTMRLPolicy, SARLPolicy, ValuePolicy
-from sb3_crowd.extractors import CADRLExtractor, JointStateExtractor, LMSARLExtractor, LSTMRLExtractor, SARLExtractor
+from sb3_crowd.dvl.policies import (
+    CADRLPolicy,
+    LMSARLPolicy,
+    LSTMRLPolicy,
+    SARLObstaclesPolicy,
+    SARLPolicy,
+    ValuePolicy,
+)
+from sb3_crowd.extractors import (
+    CADRLExtractor,
+    JointStateExtractor,
+    LMSARLExtractor,
+    LSTMRLExtractor,
+    SARLExtractor,
+    SARLObstaclesExtractor,
+)
 
 #: The method whose entries ``zoo_configs/dvl.yml`` holds; every other method's file is generated.
 BASE_METHOD = "sarl"
@@ -57,6 +71,9 @@ class Method:
         ``results.json`` (empty for a method the paper does not have).
     :param paper_rank: the method's place in the paper's reward ordering (1 = best; equal ranks
         are a tie), ``None`` if the paper does not rank it.
+    :param needs_obstacles: the method reads the static obstacles of the observation (keys
+        ``obstacles``, ``obstacles_mask``), so it runs on envs with obstacles only: its generated
+        config holds just their ids, and it is no row of ``reproduce``'s (obstacle-free) tables.
     """
 
     name: str
@@ -68,6 +85,7 @@ class Method:
     extra_classes: Tuple[type, ...] = ()
     paper_rows: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
     paper_rank: Optional[int] = None
+    needs_obstacles: bool = False
 
     @property
     def config_file(self) -> str:
@@ -188,7 +206,7 @@ def registered_classes() -> Tuple[type, ...]:
     return tuple(seen)
 
 
-# The paper's methods, in the row order of its tables.
+# The paper's methods, in the row order of its tables, then the others.
 for _method in (
     Method(
         "cadrl",
@@ -231,9 +249,20 @@ for _method in (
         paper_rows=_paper("lm_sarl"),
         paper_rank=1,
     ),
+    # Beyond the paper: static obstacles (envs CrowdNav/CircleCrossingObstacles-v0, CrowdNav/Corridor-v0).
+    Method(
+        "sarl_obstacles",
+        "SARL+obstacles",
+        SARLObstaclesPolicy,
+        SARLObstaclesExtractor,
+        description="SARL+obstacles (SARLObstaclesPolicy): SARL's attention over the humans and the observed "
+        "static obstacle edges (each an entity with its own embedding), with an obstacle-aware lookahead. "
+        "Envs with obstacles only.",
+        needs_obstacles=True,
+    ),
 ):
     register_method(_method)
 del _method
 
-#: The names of the built-in (paper) methods.
+#: The names of the built-in methods (the paper's four, then SARL+obstacles).
 BUILTIN = tuple(_REGISTRY)

@@ -44,10 +44,11 @@ PAPER_ORCA = {"invisible": TABLE_INVISIBLE["orca"], "visible": TABLE_VISIBLE["or
 
 def learned_methods() -> tuple:
     """The learned methods of the tables: every registered method (:mod:`sb3_crowd.methods`), in
-    registry order (the paper's row order for its four)."""
+    registry order (the paper's row order for its four), but those that need obstacles (the
+    tables' settings have none)."""
     from sb3_crowd.methods import methods
 
-    return tuple(methods())
+    return tuple(name for name, m in methods().items() if not m.needs_obstacles)
 
 
 def table_methods() -> tuple:

@@ -11,7 +11,13 @@ The observation (``crowd_sim`` Dict, world frame) becomes what the paper's value
   in its velocity-aligned frame, 3 channels per cell (occupancy, mean v_x, mean v_y of the other
   humans in the cell; cell-major order: cell 0's three channels first).
 
-Padded human slots (``humans_mask`` 0) give zero rows and never enter another human's local map.
+- each static obstacle edge's obstacle state ``[batch, segments, 13]`` = (s, o_j)
+  (:data:`OBSTACLE_STATE`) with o_j = (a_x, a_y, b_x, b_y, c_x, c_y, d_j − r) in that frame: the
+  edge's two endpoints, its point closest to the robot and the clearance (distance to the robot's
+  centre minus the robot's radius; negative when they overlap).
+
+Padded human slots (``humans_mask`` 0) give zero rows and never enter another human's local map;
+padded edge slots (``obstacles_mask`` 0) give zero rows.
 """
 
 from __future__ import annotations
@@ -34,10 +40,22 @@ JOINT_STATE = Layout(
     groups={"self": SELF_STATE.fields, "human": _HUMAN_PART, "pos_i": ("px_i", "py_i"), "vel_i": ("vx_i", "vy_i")},
 )
 
+#: Obstacle edge j's part o_j of its obstacle state: its endpoints a, b and its point c closest to
+#: the robot, in the robot-centric frame (m), and the clearance d_j − r (m) between the edge and the
+#: robot's disc.
+_OBSTACLE_PART = ("ax_j", "ay_j", "bx_j", "by_j", "cx_j", "cy_j", "clearance_j")
+#: One obstacle edge's state (s, o_j) ``[..., 13]``; the groups ``self`` and ``obstacle`` are s and o_j.
+OBSTACLE_STATE = Layout(
+    SELF_STATE.fields + _OBSTACLE_PART,
+    groups={"self": SELF_STATE.fields, "obstacle": _OBSTACLE_PART, "closest_j": ("cx_j", "cy_j")},
+)
+
 #: Length of the robot's self state s.
 SELF_STATE_DIM = len(SELF_STATE)
 #: Length of one human's joint state (s, w_i).
 JOINT_STATE_DIM = len(JOINT_STATE)
+#: Length of one obstacle edge's state (s, o_j).
+OBSTACLE_STATE_DIM = len(OBSTACLE_STATE)
 #: Local map grid: cells per side, cell size (m), channels per cell.
 LOCAL_MAP_CELLS = 4
 LOCAL_MAP_CELL_SIZE = 1.0
@@ -107,6 +125,39 @@ def joint_state(robot: th.Tensor, humans: th.Tensor, mask: th.Tensor, holonomic:
     return state * mask[..., None].to(state.dtype)
 
 
+def obstacle_state(robot: th.Tensor, segments: th.Tensor, mask: th.Tensor, holonomic: bool = True) -> th.Tensor:
+    """Obstacle states ``[batch, segments, 13]`` (s, o_j) (:data:`OBSTACLE_STATE`), robot-centric.
+
+    ``robot``: ``[batch, 9]`` (:data:`crowd_sim.fields.ROBOT`); ``segments``: ``[batch, segments, 4]``
+    world-frame endpoints (ax, ay, bx, by) (``obs["obstacles"]``); ``mask``: ``[batch, segments]``.
+    """
+    cos, sin, _, _ = _robot_frame(robot)
+    cos, sin = cos[:, :, None], sin[:, :, None]  # [batch, 1, 1]
+    px, py = robot[:, None, ROBOT.px, None], robot[:, None, ROBOT.py, None]
+
+    def to_robot(x: th.Tensor, y: th.Tensor):
+        dx, dy = x - px, y - py
+        return dx * cos + dy * sin, dy * cos - dx * sin
+
+    ax, ay = to_robot(segments[..., 0, None], segments[..., 1, None])
+    bx, by = to_robot(segments[..., 2, None], segments[..., 3, None])
+    # The robot is the origin: the closest point is a + t (b - a) with t = clip(-a·e / |e|², 0, 1).
+    ex, ey = bx - ax, by - ay
+    length_sq = ex * ex + ey * ey
+    t = (-(ax * ex + ay * ey) / th.where(length_sq > 0, length_sq, th.ones_like(length_sq))).clamp(0.0, 1.0)
+    cx, cy = ax + t * ex, ay + t * ey
+    clearance = th.sqrt(cx * cx + cy * cy) - robot[:, None, ROBOT.radius, None]
+    o = _in_order(
+        _OBSTACLE_PART,
+        dict(ax_j=ax, ay_j=ay, bx_j=bx, by_j=by, cx_j=cx, cy_j=cy, clearance_j=clearance),
+        dim=2,
+    )
+    s = self_state(robot, holonomic)
+    state = th.cat([s[:, None, :].expand(-1, segments.shape[1], -1), o], dim=2)
+    present = mask[..., None] > 0.5
+    return th.where(present, state, th.zeros_like(state))  # padded slots: zeros, even from NaN or inf
+
+
 def local_maps(humans: th.Tensor, mask: th.Tensor) -> th.Tensor:
     """LM-SARL local maps ``[batch, humans, 48]`` of every human (see the module docstring).
 
@@ -152,3 +203,9 @@ def observation_joint_state(
     if with_local_map:
         state = th.cat([state, local_maps(humans, mask)], dim=2)
     return state
+
+
+def observation_obstacle_state(obs: Dict[str, th.Tensor], holonomic: bool = True) -> th.Tensor:
+    """Obstacle states of an observation dict with ``obstacles`` and ``obstacles_mask``:
+    ``[batch, segments, 13]``."""
+    return obstacle_state(obs["robot"], obs["obstacles"], obs["obstacles_mask"], holonomic)

@@ -268,6 +268,10 @@ def method_config_text(method: str) -> str:
         f"# {method} --env ID` (= `-conf` this file) and `sb3-crowd train --policy {method} --env ID`.",
     ]
     anchor, first = f"dvl_{method}", None
+    if spec.needs_obstacles:  # its extractor refuses an env without obstacles
+        from crowd_sim.env import env_config
+
+        table = {env_id: entry for env_id, entry in table.items() if env_config(env_id).obstacles}
     for env_id, entry in table.items():
         entry = apply_method(entry, method)
         if first is not None and entry == first:

@@ -58,8 +58,8 @@ def mean_pool():
 
 
 def test_builtin_methods_in_the_papers_row_order():
-    assert BUILTIN == ("cadrl", "lstm_rl", "sarl", "lm_sarl")
-    assert [get_method(m).label for m in BUILTIN] == ["CADRL", "LSTM-RL", "SARL", "LM-SARL"]
+    assert BUILTIN == ("cadrl", "lstm_rl", "sarl", "lm_sarl", "sarl_obstacles")
+    assert [get_method(m).label for m in BUILTIN] == ["CADRL", "LSTM-RL", "SARL", "LM-SARL", "SARL+obstacles"]
     assert get_method("sarl").paper_rows["invisible"]["success_rate"] == 1.00
     assert get_method("cadrl").env_kwargs == {"human_num": 1, "max_humans": 5}
     assert get_method("cadrl").config_file == "dvl_cadrl.yml" and get_method("sarl").config_file == "dvl.yml"
@@ -69,7 +69,8 @@ def test_builtin_methods_in_the_papers_row_order():
         assert (policy.__module__, policy.__qualname__) in safe_globals()
         assert zoo.extra_names()[policy.__name__] is policy
         assert method_of_policy(policy.__name__).name == name
-    assert reproduce.table_methods() == ("orca", *BUILTIN)
+    # the tables' settings have no obstacles: a method that needs them is no row
+    assert reproduce.table_methods() == ("orca", "cadrl", "lstm_rl", "sarl", "lm_sarl")
 
 
 def test_register_method_errors():

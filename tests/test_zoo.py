@@ -16,9 +16,13 @@ from sb3_crowd.hyperparams import load_entry as load_hyperparameters
 from sb3_crowd.methods import methods as _methods  # noqa: E402
 
 METHODS = {name: m.changes for name, m in _methods().items()}
+#: The methods that run on envs with obstacles only (not in the paper's recipe, dvl_paper.yml).
+OBSTACLE_METHODS = {name for name, m in _methods().items() if m.needs_obstacles}
+PAPER_METHODS = [m for m in METHODS if m not in OBSTACLE_METHODS]
 
 ENV_ID = "CrowdNav/CircleCrossing-v0"
 ENV_IDS = sorted(crowd_sim.ENV_IDS)
+OBSTACLE_ENV_IDS = sorted(k for k, v in crowd_sim.ENV_IDS.items() if v.get("obstacles"))
 CADRL_ENV = {"human_num": 1, "max_humans": 5}
 
 #: Tiny overrides per algo (rl-zoo3's --hyperparams KEY:VALUE syntax), a few hundred steps.
@@ -32,7 +36,7 @@ OVERRIDES = {
 #: default fast recipe (dvl.yml / dvl_<method>.yml) and on the paper's recipe (-conf dvl_paper.yml).
 ENTRIES = {
     **{("dvl", m): METHODS[m]["policy"] for m in METHODS},
-    **{("dvl_paper", m): METHODS[m]["policy"] for m in METHODS},
+    **{("dvl_paper", m): METHODS[m]["policy"] for m in PAPER_METHODS},
     ("ppo", "sarl"): "SARLExtractor",
     ("dqn", "sarl"): "SARLExtractor",
 }
@@ -42,6 +46,7 @@ REPRESENTATIVE = {
     ("dvl", "lm_sarl"): "CrowdNav/CircleCrossingVisible-v0",
     ("dvl", "lstm_rl"): "CrowdNav/SquareCrossing-v0",
     ("dvl", "cadrl"): "CrowdNav/CircleCrossing-v0",
+    ("dvl", "sarl_obstacles"): "CrowdNav/CircleCrossingObstacles-v0",
     ("dvl_paper", "sarl"): "CrowdNav/CircleCrossingVisible-v0",
     ("dvl_paper", "lm_sarl"): "CrowdNav/CircleCrossing-v0",
     ("dvl_paper", "lstm_rl"): "CrowdNav/CircleCrossingVisible-v0",
@@ -54,7 +59,7 @@ REPRESENTATIVE = {
 def _entry_files():
     """(config name, method) -> the shipped file rl-zoo3 reads (dvl.yml's method files included)."""
     files = {("dvl", m): zoo.default_config("dvl", m) for m in METHODS}
-    files.update({("dvl_paper", m): zoo.default_config("dvl_paper") for m in METHODS})
+    files.update({("dvl_paper", m): zoo.default_config("dvl_paper") for m in PAPER_METHODS})
     files.update({(algo, "sarl"): zoo.default_config(algo) for algo in ("ppo", "dqn")})
     return files
 
@@ -170,7 +175,8 @@ def test_method_configs_are_generated_from_dvl_yml():
     for method in METHODS:
         with open(zoo.default_config("dvl", method)) as f:
             table = yaml.safe_load(f)
-        assert table == {env_id: apply_method(entry, method) for env_id, entry in base.items()}
+        ids = OBSTACLE_ENV_IDS if method in OBSTACLE_METHODS else list(base)  # its extractor needs obstacles
+        assert table == {env_id: apply_method(base[env_id], method) for env_id in ids}
         for env_id in table:  # what sb3-crowd train --policy reads is the same entry
             assert load_hyperparameters("dvl", env_id, method=method) == table[env_id]
             assert table[env_id]["policy"] == METHODS[method]["policy"]
@@ -181,11 +187,13 @@ def test_method_configs_are_generated_from_dvl_yml():
 
 
 def test_entries_cover_the_registered_env_ids():
-    for (name, _method), path in _entry_files().items():
+    for (name, method), path in _entry_files().items():
         with open(path) as f:
             table = yaml.safe_load(f)
         if name == "dvl_paper":  # the paper's settings only (Tables I and II)
             assert set(table) == {"CrowdNav/CircleCrossing-v0", "CrowdNav/CircleCrossingVisible-v0"}
+        elif method in OBSTACLE_METHODS:
+            assert sorted(table) == OBSTACLE_ENV_IDS, path
         else:
             assert sorted(table) == ENV_IDS, path
 

@@ -31,6 +31,7 @@ __all__ = [
     "signed_distance",
     "disc_overlaps",
     "swept_disc_overlaps",
+    "swept_disc_hits",
     "visible_segments",
 ]
 
@@ -52,15 +53,22 @@ def obstacle_segments(polygons: Sequence) -> np.ndarray:
     return np.concatenate(rows, axis=0) if rows else np.zeros((0, 4))
 
 
-def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
-    """Distance ``[..., S]`` from each point ``[..., 2]`` to each segment ``[S, 4]``."""
-    p = np.asarray(points, dtype=np.float64)[..., None, :]
-    a, b = segments[:, :2], segments[:, 2:]
+def _point_to_segment(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance ``[...]`` from points ``[..., 2]`` to the segments ``a -> b`` (``[..., 2]`` each),
+    pairing them elementwise (numpy broadcasting)."""
     e = b - a
     length_sq = np.sum(e * e, axis=-1)
-    t = np.clip(np.sum((p - a) * e, axis=-1) / np.where(length_sq > 0, length_sq, 1.0), 0.0, 1.0)
+    t = np.clip(np.sum((points - a) * e, axis=-1) / np.where(length_sq > 0, length_sq, 1.0), 0.0, 1.0)
     closest = a + t[..., None] * e
-    return np.sqrt(np.sum((p - closest) ** 2, axis=-1))
+    return np.sqrt(np.sum((points - closest) ** 2, axis=-1))
+
+
+def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """Distance ``[..., S]`` from each point ``[..., 2]`` to each segment: ``[S, 4]`` shared by every
+    point, or ``[..., S, 4]`` segments of each point (leading dimensions broadcast)."""
+    p = np.asarray(points, dtype=np.float64)[..., None, :]
+    segments = np.asarray(segments, dtype=np.float64)
+    return _point_to_segment(p, segments[..., :2], segments[..., 2:])
 
 
 def points_inside(points: np.ndarray, polygons: Sequence) -> np.ndarray:
@@ -100,8 +108,9 @@ def disc_overlaps(centres: np.ndarray, radius, polygons: Sequence) -> np.ndarray
 
 
 def _segment_segment_distance(p0: np.ndarray, p1: np.ndarray, segments: np.ndarray) -> np.ndarray:
-    """Distance ``[..., S]`` between the segments ``p0 -> p1`` (``[..., 2]`` each) and ``segments``."""
-    a, b = segments[:, :2], segments[:, 2:]
+    """Distance ``[..., S]`` between the segments ``p0 -> p1`` (``[..., 2]`` each) and ``segments``
+    (``[S, 4]``, or ``[..., S, 4]``; leading dimensions broadcast)."""
+    a, b = segments[..., :2], segments[..., 2:]
     q0, q1 = p0[..., None, :], p1[..., None, :]
 
     def cross(o, u, v):
@@ -110,12 +119,31 @@ def _segment_segment_distance(p0: np.ndarray, p1: np.ndarray, segments: np.ndarr
     d1, d2 = cross(a, b, q0), cross(a, b, q1)
     d3, d4 = cross(q0, q1, a), cross(q0, q1, b)
     proper = (d1 * d2 < 0) & (d3 * d4 < 0)
-    move = np.concatenate([p0, p1], axis=-1).reshape(-1, 4)
-    ends = np.minimum(point_segment_distance(p0, segments), point_segment_distance(p1, segments))
-    # The obstacle's endpoints against the moving segment: [S, N] -> [..., S].
-    back = np.minimum(point_segment_distance(a, move), point_segment_distance(b, move)).T
-    back = back.reshape(p0.shape[:-1] + (len(segments),))
+    ends = np.minimum(_point_to_segment(q0, a, b), _point_to_segment(q1, a, b))
+    # The obstacle's endpoints against the moving segment.
+    back = np.minimum(_point_to_segment(a, q0, q1), _point_to_segment(b, q0, q1))
     return np.where(proper, 0.0, np.minimum(ends, back))
+
+
+def swept_disc_hits(start: np.ndarray, end: np.ndarray, radius, segments: np.ndarray, mask=None) -> np.ndarray:
+    """Whether a disc of ``radius`` moving straight from ``start`` to ``end`` (``[..., 2]``) comes
+    closer than ``radius`` to one of ``segments`` at any time of the move (``[...]`` bool).
+
+    ``segments``: ``[S, 4]`` (ax, ay, bx, by) shared by every move, or ``[..., S, 4]`` per move
+    (an observation's ``obstacles``); ``mask`` ``[..., S]`` (optional): which of them count. All
+    leading dimensions broadcast. The edge test of :func:`swept_disc_overlaps`, the simulator's
+    robot-obstacle check.
+    """
+    start = np.asarray(start, dtype=np.float64)
+    end = np.asarray(end, dtype=np.float64)
+    segments = np.asarray(segments, dtype=np.float64)
+    if segments.shape[-2] == 0:
+        shape = np.broadcast_shapes(start.shape[:-1], end.shape[:-1], segments.shape[:-2])
+        return np.zeros(shape, dtype=bool)
+    d = _segment_segment_distance(start, end, segments)
+    if mask is not None:
+        d = np.where(np.asarray(mask).astype(bool), d, np.inf)
+    return d.min(axis=-1) < np.asarray(radius, dtype=np.float64)
 
 
 def swept_disc_overlaps(start: np.ndarray, end: np.ndarray, radius, polygons: Sequence) -> np.ndarray:
@@ -127,7 +155,7 @@ def swept_disc_overlaps(start: np.ndarray, end: np.ndarray, radius, polygons: Se
     segments = obstacle_segments(polygons)
     if len(segments) == 0:
         return np.zeros(start.shape[:-1], dtype=bool)
-    near = _segment_segment_distance(start, end, segments).min(axis=-1) < np.asarray(radius, dtype=np.float64)
+    near = swept_disc_hits(start, end, radius, segments)
     # A move that stays inside a polygon crosses no edge: the start point tells.
     return near | points_inside(start, polygons) | points_inside(end, polygons)
 

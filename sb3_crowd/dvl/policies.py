@@ -33,8 +33,18 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from crowd_sim.config import CrowdNavConfig
 from crowd_sim.fields import HUMAN, ROBOT
-from crowd_sim.world import EVENT_COLLISION, EVENT_SUCCESS, action_table, step_reward
-from sb3_crowd.extractors import JointStateExtractor, LMSARLExtractor, LSTMRLExtractor, SARLExtractor, mlp
+from crowd_sim.obstacles import swept_disc_hits
+from crowd_sim.world import EVENT_COLLISION, EVENT_SUCCESS, action_table, apply_obstacle_collisions, step_reward
+from sb3_crowd.extractors import (
+    OBSTACLE_KEYS,
+    JointStateExtractor,
+    LMSARLExtractor,
+    LSTMRLExtractor,
+    SARLExtractor,
+    SARLObstaclesExtractor,
+    mlp,
+    obstacle_keys_error,
+)
 from sb3_crowd.paper import GAMMA
 
 #: Hidden sizes of the planning module f_v (its output layer of size 1 is added).
@@ -109,10 +119,24 @@ class ValueNetwork(BaseModel):
         :func:`empty_crowd_value` (unchanged without a crowd config)."""
         if self.crowd_config is None or self.gamma is None:
             return value
-        present = (obs["humans_mask"] > 0.5).any(dim=1)
+        present = self.occupied(obs)
         if bool(present.all()):
             return value
         return th.where(present, value, empty_crowd_value(obs["robot"], self.crowd_config, self.gamma).to(value.dtype))
+
+    def occupied(self, obs: PyTorchObs) -> th.Tensor:
+        """``[batch]`` bool: observations whose value is learned, not :func:`empty_crowd_value`
+        (those with at least one human)."""
+        return (obs["humans_mask"] > 0.5).any(dim=1)
+
+
+class ObstacleValueNetwork(ValueNetwork):
+    """:class:`ValueNetwork` for a world with static obstacles: a robot without humans around but
+    with obstacle edges in view still has something to avoid, so the exact empty-crowd value is
+    used only when it observes neither a human nor an edge."""
+
+    def occupied(self, obs: PyTorchObs) -> th.Tensor:
+        return super().occupied(obs) | (obs["obstacles_mask"] > 0.5).any(dim=1)
 
 
 class MaximinValueNetwork(ValueNetwork):
@@ -146,7 +170,16 @@ class ValuePolicy(BasePolicy):
     :param bootstrap_terminal: add γ̄ V(s'_a) also for actions whose reward ends the episode
         (collision, success), as the authors' code does; ``False`` (default) counts only their
         reward, which is what the TD targets learn.
+
+    A policy class with ``reads_obstacles = True`` (:class:`SARLObstaclesPolicy`) also looks at
+    the static obstacles of its observations (``obstacles``, ``obstacles_mask``): s'_a keeps the
+    observed edges (they are static), and R(s, a) counts an action whose move touches one as the
+    simulator does (:func:`crowd_sim.obstacles.swept_disc_hits`, merged by
+    :func:`crowd_sim.world.apply_obstacle_collisions`: the collision penalty, the episode ends).
     """
+
+    #: Whether the lookahead reads the observation's static obstacles (see the class docstring).
+    reads_obstacles = False
 
     value_net: ValueNetwork
     value_net_target: ValueNetwork
@@ -239,6 +272,8 @@ class ValuePolicy(BasePolicy):
         robot_next[..., ROBOT.pos] = robot[:, None, ROBOT.pos] + vel * dt
         robot_next[..., ROBOT.vel] = vel
         robot_next[..., ROBOT.theta] = new_theta
+        if self.reads_obstacles and not all(k in obs for k in OBSTACLE_KEYS):
+            raise obstacle_keys_error(obs)
         reward, event = self._rewards(obs, vel)
         h, f = humans_next.shape[1:]
         next_obs = {
@@ -246,6 +281,10 @@ class ValuePolicy(BasePolicy):
             "humans": humans_next[:, None].expand(b, n_a, h, f).reshape(b * n_a, h, f),
             "humans_mask": mask[:, None].expand(b, n_a, h).reshape(b * n_a, h),
         }
+        if self.reads_obstacles:  # static: s'_a sees the edges s saw
+            for key in OBSTACLE_KEYS:
+                value = obs[key]
+                next_obs[key] = value[:, None].expand(b, n_a, *value.shape[1:]).reshape(b * n_a, *value.shape[1:])
         discount = th.pow(th.as_tensor(self.gamma, dtype=robot.dtype), dt * robot[:, ROBOT.v_pref, None])
         terminal = (event == EVENT_COLLISION) | (event == EVENT_SUCCESS)
         return {"next_obs": next_obs, "reward": reward, "terminal": terminal, "discount": discount}
@@ -273,6 +312,20 @@ class ValuePolicy(BasePolicy):
             humans[:, None, :, HUMAN.radius],
             mask[:, None],
         )
+        if self.reads_obstacles:
+            # The simulator's robot-obstacle check, on the edges this observation holds: the
+            # robot's disc swept from its position along the action's step.
+            start = robot[:, None, ROBOT.pos]  # [b, 1, 2]
+            hit = swept_disc_hits(
+                start,
+                start + v * c.time_step,  # [b, A, 2]
+                robot[:, None, ROBOT.radius],
+                obs["obstacles"].detach().cpu().double().numpy()[:, None],  # [b, 1, S, 4]
+                obs["obstacles_mask"].detach().cpu().numpy()[:, None] > 0.5,
+            )
+            result = {"reward": reward, "event": event, "terminated": np.zeros(event.shape, dtype=bool)}
+            apply_obstacle_collisions(c, result, hit)
+            reward, event = result["reward"], result["event"]
         dev = vel.device
         return th.as_tensor(reward, dtype=vel.dtype, device=dev), th.as_tensor(event, device=dev)
 
@@ -384,6 +437,25 @@ class LMSARLPolicy(ValuePolicy):
 
     def __init__(self, *args, **kwargs):
         kwargs.setdefault("features_extractor_class", LMSARLExtractor)
+        super().__init__(*args, **kwargs)
+
+
+class SARLObstaclesPolicy(ValuePolicy):
+    """SARL with static obstacles: :class:`~sb3_crowd.extractors.SARLObstaclesExtractor` (attention
+    over the humans and the observed obstacle edges), an obstacle-aware lookahead (an action whose
+    step touches an edge is a collision: penalty, terminal) and :class:`ObstacleValueNetwork`.
+    Needs an env with obstacles (``CrowdNav/CircleCrossingObstacles-v0``, ``CrowdNav/Corridor-v0``).
+
+    The lookahead decides with the edges of the observation: exactly the simulator's decision when
+    they are all the edges the step can reach, which the default ``max_obstacle_segments`` (every
+    edge) guarantees; with fewer slots an edge beyond the observed ones goes unseen.
+    """
+
+    reads_obstacles = True
+    value_network_class = ObstacleValueNetwork
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("features_extractor_class", SARLObstaclesExtractor)
         super().__init__(*args, **kwargs)
 
 
