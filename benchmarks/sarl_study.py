@@ -24,25 +24,15 @@ import os
 import sys
 import time
 
+from sb3_crowd.paper import SARL_LINE, line_misses
 from sb3_crowd.reproduce import SETTINGS
 
-#: Targets on the 500 test cases (the paper's SARL rows).
-TARGETS = {
-    "invisible": dict(
-        success_rate=(">=", 0.99), collision_rate=("<=", 0.01), nav_time=("<=", 10.55), reward=(">=", 0.338)
-    ),
-    "visible": dict(
-        success_rate=(">=", 0.98), nav_time=("<=", 10.8), discomfort_freq=("<=", 0.04), reward=(">=", 0.325)
-    ),
-}
+#: Targets on the 500 test cases: the paper's SARL lines (sb3_crowd.paper.SARL_LINE).
+TARGETS = SARL_LINE
 
 
 def meets(metrics: dict, setting: str) -> bool:
-    for key, (op, bound) in TARGETS[setting].items():
-        value = metrics[key]
-        if value is None or (op == ">=" and value < bound) or (op == "<=" and value > bound):
-            return False
-    return True
+    return not line_misses(metrics, TARGETS[setting])
 
 
 def cached_eval(cache: dict, cache_path: str, model_path: str, env_id: str, **overrides) -> dict:

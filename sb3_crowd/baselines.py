@@ -67,14 +67,21 @@ class ORCAPolicy:
         settings = orca_settings(c)
         if "obstacles" in observation:
             # The kernel shares one obstacle set per call: rows that see the same edges go together.
+            # The observation lists the edges nearest first; in a canonical (sorted) order the same
+            # set is the same key at every step, so the kernel's cache of processed obstacles
+            # (RVO2's obstacle tree, built in Python) is hit instead of rebuilt for every call.
             edges = np.asarray(observation["obstacles"], dtype=np.float64).reshape(n, -1, 4)
             seen = np.asarray(observation["obstacles_mask"]).reshape(n, -1) > 0.5
             groups: Dict[bytes, list] = {}
+            visible = {}
             for i in range(n):
-                groups.setdefault(edges[i][seen[i]].tobytes(), []).append(i)
+                e = edges[i][seen[i]]
+                e = e[np.lexsort(e.T[::-1])]
+                visible.setdefault(e.tobytes(), e)
+                groups.setdefault(e.tobytes(), []).append(i)
             new = np.empty_like(pos)
-            for rows in groups.values():
-                segments = [e.reshape(2, 2) for e in edges[rows[0]][seen[rows[0]]]]
+            for key, rows in groups.items():
+                segments = [e.reshape(2, 2) for e in visible[key]]
                 new[rows] = orca_velocities(
                     pos[rows],
                     vel[rows],

@@ -275,11 +275,15 @@ def sb3_recipe(
     """The entry of ``zoo_configs/<algo>.yml`` (or ``config``) for ``env_id``, ``overrides`` applied
     and checked (``sb3_crowd.hyperparams.validate_entry``), ready for the SB3 constructor:
     ``n_timesteps`` and ``n_envs`` ints, ``policy_kwargs`` a dict (extractor classes resolved),
-    schedule strings (``"lin_3e-4"``) as schedules."""
+    schedule strings (``"lin_3e-4"``) as schedules. The behaviour-cloning keys (``bc_episodes``,
+    ...: :data:`sb3_crowd.hyperparams.BC_KEYS`) are accepted and kept: the caller removes them
+    before the constructor (:func:`sb3_crowd.model_free.split_bc`)."""
     from sb3_crowd.hyperparams import config_path, load_entry, parse_schedule, validate_entry
 
     path = config_path(algo, config)
-    params = validate_entry(load_entry(algo, env_id, config, overrides), path, env_id, overrides, algo=algo)
+    params = validate_entry(
+        load_entry(algo, env_id, config, overrides), path, env_id, overrides, algo=algo, behaviour_cloning=True
+    )
     params["n_timesteps"] = int(float(params["n_timesteps"]))
     params["n_envs"] = int(params.get("n_envs", 1))
     params["policy_kwargs"] = _policy_kwargs(params.get("policy_kwargs"), path)
@@ -312,14 +316,17 @@ def train_sb3(
     Writes into ``out``: ``model.zip`` (selected on the first ``val_cases`` val cases),
     ``final.zip`` (the model when ``learn()`` stopped), ``validation.jsonl``, ``budget.json``,
     ``logs/`` (CSV). Returns the callback's :meth:`~BudgetCallback.report` with ``timesteps``,
-    ``episodes``, ``history`` (the validation points), ``final_model``, ``selected_model`` and
-    ``hyperparameters`` (the recipe, as strings).
+    ``episodes``, ``history`` (the validation points), ``final_model``, ``selected_model``,
+    ``hyperparameters`` (the recipe, as strings) and ``behaviour_cloning``: with ``bc_episodes`` > 0
+    in the recipe the policy first clones ORCA demonstrations (:func:`sb3_crowd.model_free.clone_orca`),
+    before ``learn()`` and so outside the budget; this is its record (``None`` without cloning).
     """
     import torch as th
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecMonitor
 
     from sb3_crowd.hyperparams import algorithm_class
+    from sb3_crowd.model_free import clone_orca, split_bc
     from sb3_crowd.training import validation_env_kwargs
     from sb3_crowd.vec_env import make_crowd_vec_env
 
@@ -335,9 +342,11 @@ def train_sb3(
     n_envs = params.pop("n_envs")
     policy = params.pop("policy")
     env_kwargs = params.pop("env_kwargs", None) or {}
+    bc = split_bc(params)
     os.makedirs(out, exist_ok=True)
     env = VecMonitor(make_crowd_vec_env(env_id, n_envs=n_envs, seed=seed, **env_kwargs))
     model = cls(policy, env, seed=seed, device="cpu", verbose=0, **params)
+    cloned = clone_orca(model, env_id, env_kwargs, bc, seed=seed) if bc["bc_episodes"] else None
     model.set_logger(configure(os.path.join(out, "logs"), ["csv"]))
     callback = BudgetCallback(
         env_id, budget, n_cases=val_cases, save_dir=out, verbose=verbose, **validation_env_kwargs(env_kwargs)
@@ -355,4 +364,5 @@ def train_sb3(
         final_model=final,
         selected_model=os.path.join(out, "model.zip"),
         hyperparameters=recorded,
+        behaviour_cloning=cloned,
     )

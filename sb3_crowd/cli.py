@@ -30,6 +30,11 @@ TRUST_HELP = (
     "for files you trust); by default a file may only name the classes of sb3_crowd.models.safe_globals()"
 )
 
+HUMAN_MODEL_HELP = (
+    "the model that moves the humans (default: the env's, ORCA): orca, social_force, or one registered "
+    "with crowd_sim.humans.register_human_model"
+)
+
 
 def _method_names() -> str:
     from sb3_crowd.methods import methods
@@ -59,6 +64,7 @@ def _add_eval(sub) -> None:
         help="what humans_next holds (learned policies): true next states or linear",
     )
     p.add_argument("--human-num", type=int, default=None, help="number of humans (default: the env's)")
+    p.add_argument("--human-model", default=None, help=HUMAN_MODEL_HELP)
     p.add_argument("--json", dest="json_path", help="write the result row as JSON here")
     p.add_argument("--records", help="write every metric and per-episode records as JSON here")
     p.add_argument(
@@ -85,10 +91,13 @@ def _baseline(args: argparse.Namespace) -> Optional[str]:
 
 
 def _env_overrides(args: argparse.Namespace) -> dict:
-    """Env config changes asked for on the command line (``--human-num``, ``--lookahead``)."""
+    """Env config changes asked for on the command line (``--human-num``, ``--human-model``,
+    ``--lookahead``)."""
     overrides = {}
     if args.human_num is not None:
         overrides["human_num"] = args.human_num
+    if args.human_model is not None:
+        overrides["human_model"] = args.human_model
     if args.lookahead is not None:
         overrides["lookahead"] = args.lookahead
     return overrides
@@ -114,10 +123,11 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         name = "ORCA" + (f" (safety {args.safety_space:g} m)" if args.safety_space else "")
     else:
         from sb3_crowd.evaluation import env_config
-        from sb3_crowd.models import check_model_env, load_model
+        from sb3_crowd.models import check_model_env, load_model, model_env_kwargs
 
         policy = load_model(args.model, trusted=args.trust_model_file)
         name = args.model
+        overrides = {**model_env_kwargs(policy), **overrides}  # SAC: velocity actions
         check_model_env(policy, env_config(args.env, **overrides), name=name)
     metrics = evaluate(
         policy,
@@ -171,6 +181,7 @@ def _add_report(sub) -> None:
         help="what humans_next holds (learned policies): true next states or linear",
     )
     p.add_argument("--human-num", type=int, default=None, help="number of humans (default: the env's)")
+    p.add_argument("--human-model", default=None, help=HUMAN_MODEL_HELP)
     p.add_argument("--trust-model-file", action="store_true", help=TRUST_HELP)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_report)
@@ -218,13 +229,22 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _add_train(sub) -> None:
-    p = sub.add_parser("train", help="train a policy (imitation + deep V-learning), resumable")
-    p.add_argument("--algo", default="dvl", choices=["dvl"])
+    p = sub.add_parser(
+        "train", help="train a policy (imitation + deep V-learning, or SB3's PPO, A2C, DQN, SAC), resumable"
+    )
+    p.add_argument(
+        "--algo",
+        default="dvl",
+        choices=["dvl", "ppo", "a2c", "dqn", "sac"],
+        help="dvl (the paper's deep V-learning), or an SB3 algorithm with the method's features extractor "
+        "(zoo_configs/<algo>.yml; behaviour cloning of ORCA first with --hyperparams bc_episodes=N)",
+    )
     p.add_argument(
         "--policy",
         default=None,
-        help=f"the method (a DVL value policy of sb3_crowd.methods): {_method_names()}; default: the one "
-        "whose policy the config's entry names (policy: SARLPolicy is sarl), sarl if it names none",
+        help=f"the method (sb3_crowd.methods: a DVL value policy, or the features extractor of --algo ppo, "
+        f"...): {_method_names()}; default: the one whose policy (or extractor) the config's entry names, "
+        "sarl if it names none",
     )
     p.add_argument("--env", default="CrowdNav/CircleCrossing-v0", help="registered env id")
     p.add_argument("--out", required=True, help="run directory: model.zip, logs, checkpoints")
@@ -237,6 +257,7 @@ def _add_train(sub) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--timesteps", type=float, default=None, help="override n_timesteps (env steps)")
     p.add_argument("--n-envs", type=int, default=None, help="override n_envs (batched worlds)")
+    p.add_argument("--human-model", default=None, help=HUMAN_MODEL_HELP + "; the run trains on it")
     p.add_argument(
         "--hyperparams",
         nargs="*",
@@ -272,6 +293,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         overrides["n_timesteps"] = int(args.timesteps)
     if args.n_envs is not None:
         overrides["n_envs"] = args.n_envs
+    if args.human_model is not None:
+        overrides["env_kwargs"] = {**(overrides.get("env_kwargs") or {}), "human_model": args.human_model}
     summary = train(
         args.algo,
         args.policy,
@@ -288,6 +311,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
     )
     print(json.dumps({k: v for k, v in summary.items() if k != "history"}, indent=2))
+    from sb3_crowd.training import selection_report
+
+    print("\n".join(selection_report(summary)))
     return 0
 
 
@@ -339,6 +365,7 @@ def _add_render(sub) -> None:
         help="what humans_next holds (learned policies): true next states or linear",
     )
     p.add_argument("--human-num", type=int, default=None, help="number of humans (default: the env's)")
+    p.add_argument("--human-model", default=None, help=HUMAN_MODEL_HELP)
     p.add_argument("--every", type=float, default=1.0, help="trajectory: a disc every N seconds")
     p.add_argument(
         "--label-every",
@@ -609,6 +636,14 @@ def check_args(args: argparse.Namespace) -> None:
             raise ValueError(
                 f"--episodes {args.episodes} from --first-case {first} needs cases up to {first + args.episodes - 1}, "
                 f"but the {split} split has {size} (0 to {size - 1})"
+            )
+    if get("human_model") is not None:
+        from crowd_sim.humans import available_human_models
+
+        if args.human_model not in available_human_models():
+            raise ValueError(
+                f"--human-model: unknown human model {args.human_model!r} "
+                f"(available: {', '.join(available_human_models())})"
             )
     if get("case") is not None and not 0 <= args.case < size:
         raise ValueError(f"--case: unknown case {args.case}: split {split!r} has cases 0..{size - 1}")

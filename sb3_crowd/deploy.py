@@ -108,6 +108,22 @@ def read_metadata(session: Any) -> Dict[str, Any]:
     return meta
 
 
+def session_options(threads: int = 1) -> Any:
+    """onnxruntime session options for one decision at a time: ``threads`` intra-op threads (1:
+    one core, no thread hand-offs for a graph of small operations), one inter-op thread,
+    sequential execution, every graph optimisation (Gemm + bias + ReLU fusion, constant folding)."""
+    import onnxruntime as ort
+
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be an int >= 1, got {threads!r}")
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    return options
+
+
 def _finite(name: str, value: Any, shape: Sequence[int]) -> np.ndarray:
     a = np.asarray(value, dtype=np.float64)
     if a.shape != tuple(shape):
@@ -186,11 +202,10 @@ class Controller:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"no exported policy file {str(path)!r}")
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = int(threads)
-        options.inter_op_num_threads = 1
         try:
-            session = ort.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
+            session = ort.InferenceSession(
+                str(path), sess_options=session_options(int(threads)), providers=["CPUExecutionProvider"]
+            )
         except Exception as exc:  # onnxruntime's InvalidProtobuf, Fail, ...
             raise ValueError(f"{path}: not a readable ONNX file ({type(exc).__name__}: {str(exc)[:200]})") from None
         try:
@@ -225,11 +240,9 @@ class Controller:
         dist = np.linalg.norm(xy[:, None, :] - predicted[None, :, :], axis=2)  # [n, k]
         allowed = dist <= self.gate_speed * elapsed[None, :]
         order = np.argsort(np.where(allowed, dist, np.inf), axis=None, kind="stable")
-        used_det, used_track = np.zeros(n, bool), np.zeros(k, bool)
-        for flat in order:
-            j, i = divmod(int(flat), k)
-            if not allowed[j, i]:
-                break
+        order = order[: int(allowed.sum())]  # the allowed pairs, nearest first
+        used_det, used_track = [False] * n, [False] * k
+        for j, i in zip((order // k).tolist(), (order % k).tolist()):  # Python ints: no numpy scalars
             if used_det[j] or used_track[i]:
                 continue
             match[j] = i
@@ -253,9 +266,10 @@ class Controller:
         unseen = np.ones(len(self._pos), bool)
         unseen[match[known]] = False
         keep = unseen & (t - self._seen <= self.track_timeout)
-        external = np.empty(n, dtype=object)  # element by element: an id may be a tuple
-        for j in range(n):
-            external[j] = None if ids is None else ids[j]
+        external = np.full(n, None, dtype=object)
+        if ids is not None:
+            for j in range(n):  # element by element: an id may be a tuple
+                external[j] = ids[j]
         self._pos = np.concatenate([xy, self._pos[keep]])
         self._vel = np.concatenate([vel, self._vel[keep]])
         self._seen = np.concatenate([np.full(n, t), self._seen[keep]])

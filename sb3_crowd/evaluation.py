@@ -764,6 +764,7 @@ for _metric in (
         better="lower",
         rate=True,
         row=True,
+        validation=True,
         paper_column=True,
         per_episode=lambda ep: ep.discomfort_steps / ep.steps,
         interval=bootstrap_ratio(lambda ep: ep.discomfort_steps, lambda ep: ep.steps),

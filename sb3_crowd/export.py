@@ -355,18 +355,19 @@ def load_value_model(model: Any, trusted: Optional[bool] = None):
     ``trusted``: as :func:`sb3_crowd.models.load_model`'s."""
     from sb3_crowd.models import load_model
 
+    source = None
     if isinstance(model, (str, Path)):
+        source = model
         try:
-            return load_model(model, trusted=trusted)
+            model = load_model(model, trusted=trusted)  # may be another algorithm's model: checked below
         except ValueError as exc:
             if "not a DVL model" in str(exc):
-                raise ValueError(f"{model}: not a DVL value policy; {UNSUPPORTED_ALGORITHMS}") from None
+                raise ValueError(f"{source}: not a DVL value policy; {UNSUPPORTED_ALGORITHMS}") from None
             raise
     policy = getattr(model, "policy", None)
     if not isinstance(policy, ValuePolicy):
-        raise ValueError(
-            f"cannot export a {type(model).__name__} model: not a DVL value policy; {UNSUPPORTED_ALGORITHMS}"
-        )
+        what = f"{source}: a {type(model).__name__} model" if source is not None else f"a {type(model).__name__} model"
+        raise ValueError(f"cannot export {what}: not a DVL value policy; {UNSUPPORTED_ALGORITHMS}")
     return model
 
 
@@ -539,10 +540,11 @@ def inference_session(path: str | Path, threads: int = 1):
     """An onnxruntime CPU session of an exported file, ``threads`` intra-op threads."""
     import onnxruntime as ort
 
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = int(threads)
-    options.inter_op_num_threads = 1
-    return ort.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
+    from sb3_crowd.deploy import session_options
+
+    return ort.InferenceSession(
+        str(path), sess_options=session_options(int(threads)), providers=["CPUExecutionProvider"]
+    )
 
 
 # -- checks on the reference cases ----------------------------------------------------------------

@@ -24,6 +24,10 @@ import yaml
 
 #: Keys of an rl-zoo3 entry that are not constructor arguments of the algorithm.
 ZOO_KEYS = ("policy", "n_timesteps", "n_envs", "policy_kwargs", "env_kwargs")
+#: Behaviour-cloning keys of SB3 algorithms' entries (:mod:`sb3_crowd.model_free`): read by
+#: ``sb3-crowd train`` before the algorithm is built, never passed to its constructor (rl-zoo3,
+#: which would pass them, does not know them). ``bc_episodes: 0`` (the default) means no cloning.
+BC_KEYS = ("bc_episodes", "bc_epochs", "bc_batch_size", "bc_learning_rate")
 #: The algorithms whose entries can be checked, by rl-zoo3 name: ``module:class``.
 ALGORITHMS = {
     "dvl": "sb3_crowd.dvl:DVL",
@@ -59,6 +63,10 @@ RANGES = {
     "il_episodes": (0, _INF, True, False),
     "il_epochs": (0, _INF, True, False),
     "il_safety_space": (0.0, _INF, True, False),
+    "bc_episodes": (0, _INF, True, False),
+    "bc_epochs": (1, _INF, True, False),
+    "bc_batch_size": (1, _INF, True, False),
+    "bc_learning_rate": (0.0, _INF, False, False),
     "n_steps": (1, _INF, True, False),
     "n_epochs": (1, _INF, True, False),
     "gae_lambda": (0.0, 1.0, True, True),
@@ -268,9 +276,14 @@ def validate_entry(
     env_id: Optional[str] = None,
     overrides: Optional[Dict[str, Any]] = None,
     algo: str = "dvl",
+    *,
+    behaviour_cloning: bool = False,
 ) -> Dict[str, Any]:
     """Check the names, types and ranges of an entry: one clear ``ValueError`` naming the file
     and the key.
+
+    ``behaviour_cloning``: also accept the :data:`BC_KEYS` (for an SB3 algorithm, not DVL), which
+    ``sb3-crowd train`` reads and strips before the constructor; rl-zoo3's path leaves it off.
 
     Names are checked against the constructor of ``algo``'s class, values against
     :data:`RANGES` (finite numbers; ``gamma`` in [0, 1], ``buffer_size`` >= 1, ...). Returns the entry with YAML's
@@ -279,9 +292,13 @@ def validate_entry(
     """
     signature = inspect.signature(algorithm_class(algo).__init__).parameters
     accepted = set(signature) - {"self", "policy", "env"}
-    unknown = sorted(set(params) - accepted - set(ZOO_KEYS))
+    bc_keys = set(BC_KEYS) if behaviour_cloning and algo != "dvl" else set()
+    unknown = sorted(set(params) - accepted - set(ZOO_KEYS) - bc_keys)
     if unknown:
-        raise ValueError(f"{path_hint}: unknown hyperparameter(s) {unknown} for {algo.upper()}")
+        hint = ""
+        if algo != "dvl" and not bc_keys and set(unknown) & set(BC_KEYS):
+            hint = " (the bc_* keys are read by sb3-crowd train only, not by rl-zoo3)"
+        raise ValueError(f"{path_hint}: unknown hyperparameter(s) {unknown} for {algo.upper()}{hint}")
     out = dict(params)
 
     def where(key: str) -> str:
@@ -333,6 +350,8 @@ def validate_entry(
                 parse_schedule(key, value)
             except ValueError as exc:
                 raise ValueError(f"{path_hint}: hyperparameter {exc}") from None
+        elif key in bc_keys:
+            out[key] = as_float(key, value) if key == "bc_learning_rate" else as_int(key, value)
         elif key == "train_freq" and isinstance(value, (list, tuple)):
             if len(value) != 2 or value[1] not in ("step", "episode"):
                 raise ValueError(f"{where(key)} must be an int or [int, 'step' or 'episode'], got {value!r}")

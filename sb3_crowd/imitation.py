@@ -1,16 +1,21 @@
-"""ORCA demonstrations and value-regression pretraining (the paper's imitation learning).
+"""ORCA demonstrations, and behaviour cloning of them into SB3's own algorithms.
 
 :func:`collect_demonstrations` runs the ORCA robot (:class:`~sb3_crowd.baselines.ORCAPolicy`,
 with the safety space of docs/settings.md: 0.15 m when the robot is invisible, 0 when visible) on
 reference training cases, all worlds batched, and keeps the episodes that end in success or
 collision, as the authors' code does. Each state's value target is its discounted return
-``Σ_{t≥i} γ^{(t-i)·dt·v_pref} r_t``.
+``Σ_{t≥i} γ^{(t-i)·dt·v_pref} r_t`` (DVL's value-regression pretraining reads it).
+
+:func:`behaviour_clone` fits the policy of a PPO, A2C, DQN or SAC model to the demonstrations'
+actions by supervised learning, before its reinforcement learning (``sb3-crowd train --algo ppo
+--hyperparams bc_episodes=500``, docs/training.md "SB3's own algorithms").
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
-from typing import Dict, Optional
+from typing import Any, Dict, Optional
 
 import numpy as np
 
@@ -147,3 +152,192 @@ def _run(policy, config, split, cases, gamma, events, keep_timeouts):
             )
         )
     return parts
+
+
+# -- behaviour cloning ------------------------------------------------------------------------------
+def _episode_ids(dones: np.ndarray) -> np.ndarray:
+    """The episode index of each transition (episodes are contiguous and end with a done)."""
+    dones = np.asarray(dones, dtype=bool)
+    return np.concatenate([[0], np.cumsum(dones[:-1])]).astype(np.int64) if len(dones) else np.zeros(0, np.int64)
+
+
+class _Cloner:
+    """The loss and the greedy action of one kind of SB3 model, on a batch of demonstrations."""
+
+    def __init__(self, model: Any):
+        from gymnasium import spaces
+        from stable_baselines3 import DQN, SAC
+        from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+
+        self.policy = model.policy
+        self.discrete = isinstance(model.action_space, spaces.Discrete)
+        if isinstance(model, OnPolicyAlgorithm):  # PPO, A2C: the actor's log-likelihood
+            self.kind, self.parameters = "on_policy", list(self.policy.parameters())
+        elif isinstance(model, DQN):  # the Q-values as the logits of a softmax policy
+            self.kind, self.parameters = "dqn", list(self.policy.q_net.parameters())
+        elif isinstance(model, SAC):  # the squashed mean (the deterministic action)
+            self.kind, self.parameters = "sac", list(self.policy.actor.parameters())
+        else:
+            raise ValueError(f"model: behaviour cloning supports PPO, A2C, DQN and SAC, got {type(model).__name__}")
+        if not self.discrete and not isinstance(model.action_space, spaces.Box):
+            raise ValueError(f"model: behaviour cloning needs a Discrete or Box action space, got {model.action_space}")
+
+    def loss(self, obs, target):
+        import torch.nn.functional as F
+
+        if self.kind == "on_policy":
+            _, log_prob, _ = self.policy.evaluate_actions(obs, target)
+            return -log_prob.mean()
+        if self.kind == "dqn":
+            return F.cross_entropy(self.policy.q_net(obs), target)
+        return F.mse_loss(self.policy.actor(obs, deterministic=True), target)
+
+    def act(self, obs):
+        """The greedy action, in the units of the loss's target."""
+        if self.kind == "on_policy":
+            return self.policy.get_distribution(obs).mode()
+        if self.kind == "dqn":
+            return self.policy.q_net(obs).argmax(dim=1)
+        return self.policy.actor(obs, deterministic=True)
+
+    def target(self, demos: "Demonstrations") -> np.ndarray:
+        """What the policy is fitted to: the demonstrated discrete action, or velocity (for SAC
+        rescaled to [-1, 1], the range of its tanh-squashed actions: SB3 maps [-1, 1] to the Box's
+        bounds, ``policy.unscale_action``)."""
+        if self.discrete:
+            return np.asarray(demos.actions, dtype=np.int64)
+        space = self.policy.action_space
+        vel = np.asarray(demos.velocities, dtype=np.float32)
+        if vel.shape[1:] != space.shape:
+            raise ValueError(f"demos: velocities of shape {vel.shape[1:]}, the model's actions have {space.shape}")
+        if self.kind == "sac":
+            return np.clip(self.policy.scale_action(vel), -1.0, 1.0).astype(np.float32)
+        return np.clip(vel, space.low, space.high).astype(np.float32)
+
+    def to_env_units(self, actions: np.ndarray) -> np.ndarray:
+        if self.kind == "sac":
+            return self.policy.unscale_action(actions)
+        if not self.discrete:
+            space = self.policy.action_space
+            return np.clip(actions, space.low, space.high)
+        return actions
+
+
+def behaviour_clone(
+    model: Any,
+    demos: Demonstrations,
+    *,
+    epochs: int,
+    batch_size: int,
+    learning_rate: float,
+    held_out: float = 0.1,
+    seed: int = 0,
+) -> Dict[str, Any]:
+    """Fit ``model``'s policy to the actions of ``demos`` (:func:`collect_demonstrations`), in place.
+
+    ``model``: an SB3 PPO, A2C, DQN or SAC with the crowd envs' Dict observation. With discrete
+    actions (``Discrete(81)``) the target is ``demos.actions`` (the discrete action nearest to the
+    ORCA velocity): PPO and A2C maximise the log-probability of it (``policy.evaluate_actions``),
+    DQN minimises the cross-entropy of its Q-values read as logits (its target network is then
+    set to the cloned Q-network). With velocity actions (``action_type="velocity"``) the target is
+    ``demos.velocities``: PPO and A2C maximise its log-probability under their Gaussian; SAC fits
+    its deterministic action, the tanh-squashed mean, to the velocity rescaled to [-1, 1] (mean
+    squared error). Adam with ``learning_rate``, ``epochs`` passes over the training transitions
+    in shuffled mini-batches of ``batch_size``. A fraction ``held_out`` of the demonstration
+    *episodes* (whole episodes, whose states are correlated) is kept out of training.
+
+    Returns ``kind`` (``"discrete"`` or ``"velocity"``), ``train_transitions``,
+    ``held_out_transitions``, ``losses`` (the mean loss of each epoch), ``seconds`` and, for
+    discrete actions, ``train_accuracy``/``held_out_accuracy`` (the share of states whose greedy
+    action is the demonstrated one; chance is 1/81), for velocity actions ``train_mse``/
+    ``held_out_mse`` (squared error of the greedy velocity in (m/s)², summed over its two
+    components); the held-out values are ``None`` when ``held_out`` is 0.
+    """
+    import numbers
+
+    import torch as th
+
+    for name, value, low in (("epochs", epochs, 1), ("batch_size", batch_size, 1)):
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    if isinstance(learning_rate, bool) or not isinstance(learning_rate, numbers.Real) or not learning_rate > 0:
+        raise ValueError(f"learning_rate must be a number > 0, got {learning_rate!r}")
+    if isinstance(held_out, bool) or not isinstance(held_out, numbers.Real) or not 0 <= held_out < 1:
+        raise ValueError(f"held_out must be in [0, 1), got {held_out!r}")
+    if len(demos) == 0:
+        raise ValueError("demos: no transitions")
+    cloner = _Cloner(model)
+    space = model.observation_space
+    keys = list(getattr(space, "spaces", {}))
+    for key in keys:
+        if key not in demos.obs or demos.obs[key].shape[1:] != space[key].shape:
+            got = demos.obs[key].shape[1:] if key in demos.obs else "missing"
+            raise ValueError(
+                f"demos: observation {key!r} is {got}, the model's is {space[key].shape} "
+                "(collect the demonstrations on the model's env config)"
+            )
+    started = time.perf_counter()
+    target = cloner.target(demos)
+    episode = _episode_ids(demos.dones)
+    rng = np.random.default_rng(seed)
+    n_episodes = int(episode[-1]) + 1
+    n_held = int(round(held_out * n_episodes)) if n_episodes > 1 else 0
+    if held_out > 0 and n_episodes > 1:
+        n_held = min(max(n_held, 1), n_episodes - 1)
+    held_mask = np.isin(episode, rng.permutation(n_episodes)[:n_held])
+    train_idx, held_idx = np.flatnonzero(~held_mask), np.flatnonzero(held_mask)
+    policy = cloner.policy
+    device = policy.device
+
+    def batch(idx):
+        obs = {k: th.as_tensor(demos.obs[k][idx], device=device) for k in keys}
+        return obs, th.as_tensor(target[idx], device=device)
+
+    th.manual_seed(seed)
+    optimizer = th.optim.Adam(cloner.parameters, lr=float(learning_rate))
+    losses = []
+    policy.set_training_mode(True)
+    for _ in range(int(epochs)):
+        order = rng.permutation(train_idx)
+        total = 0.0
+        for start in range(0, len(order), int(batch_size)):
+            idx = order[start : start + int(batch_size)]
+            obs, tgt = batch(idx)
+            loss = cloner.loss(obs, tgt)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            total += float(loss.detach()) * len(idx)
+        losses.append(total / max(len(order), 1))
+    policy.set_training_mode(False)
+    if cloner.kind == "dqn":
+        policy.q_net_target.load_state_dict(policy.q_net.state_dict())
+
+    def score(idx) -> Optional[float]:
+        if len(idx) == 0:
+            return None
+        hits = 0.0
+        with th.no_grad():
+            for start in range(0, len(idx), 4096):
+                part = idx[start : start + 4096]
+                obs, _ = batch(part)
+                act = cloner.act(obs).cpu().numpy()
+                if cloner.discrete:
+                    hits += float(np.sum(act.reshape(-1) == demos.actions[part]))
+                else:
+                    err = cloner.to_env_units(act) - demos.velocities[part]
+                    hits += float(np.sum(err**2))
+        return hits / len(idx)
+
+    which = "accuracy" if cloner.discrete else "mse"
+    return {
+        "kind": "discrete" if cloner.discrete else "velocity",
+        "epochs": int(epochs),
+        "episodes": n_episodes,
+        "train_transitions": int(len(train_idx)),
+        "held_out_transitions": int(len(held_idx)),
+        "losses": losses,
+        f"train_{which}": score(train_idx),
+        f"held_out_{which}": score(held_idx),
+        "seconds": time.perf_counter() - started,
+    }

@@ -88,6 +88,7 @@ SAFE_GLOBALS = frozenset(
         ("sb3_crowd.dvl.policies", "ValuePolicy"),
         ("torch.optim.adam", "Adam"),
         ("torch.optim.sgd", "SGD"),
+        ("torch.optim.rmsprop", "RMSprop"),  # A2C's optimiser (policy_kwargs["optimizer_class"])
         ("torch.nn.modules.activation", "ReLU"),
         ("torch.nn.modules.activation", "Tanh"),
         ("stable_baselines3.common.utils", "LinearSchedule"),
@@ -217,31 +218,78 @@ def is_shipped(path: str | Path) -> bool:
         return False
 
 
-def load_model(name_or_path: str | Path, env: Any = None, *, trusted: Optional[bool] = None, **kwargs: Any):
-    """Load a saved DVL model (path or shipped name); one clear ``ValueError`` for a bad file.
+#: The module of the policy class an SB3 algorithm's file names (``data["policy_class"]``), for
+#: the algorithms :func:`load_model` reads besides DVL; PPO and A2C share theirs (see
+#: :func:`model_algorithm`).
+POLICY_MODULES = {
+    "stable_baselines3.common.policies": ("ppo", "a2c"),
+    "stable_baselines3.dqn.policies": ("dqn",),
+    "stable_baselines3.sac.policies": ("sac",),
+}
 
+
+def model_algorithm(data: Dict[str, Any]) -> Optional[str]:
+    """The algorithm that saved a model file, from its ``data`` JSON (:func:`check_archive`):
+    ``"dvl"``, ``"ppo"``, ``"a2c"``, ``"dqn"``, ``"sac"``, or ``None`` for any other. PPO and A2C
+    save the same policy classes; PPO's file also holds its ``clip_range`` and ``n_epochs``."""
+    if "il_episodes" in data:  # DVL's own settings
+        return "dvl"
+    policy = data.get("policy_class")
+    module = policy.get("__module__") if isinstance(policy, dict) else None
+    algos = POLICY_MODULES.get(module, ())
+    if len(algos) == 2:
+        return "ppo" if "clip_range" in data and "n_epochs" in data else "a2c"
+    return algos[0] if algos else None
+
+
+def _crowd_observations(data: Dict[str, Any]) -> bool:
+    """Whether a file's observation space is a Dict (the crowd envs'), read from its JSON."""
+    space = data.get("observation_space")
+    return isinstance(space, dict) and str(space.get(":type:", "")).endswith("spaces.dict.Dict'>")
+
+
+def load_model(name_or_path: str | Path, env: Any = None, *, trusted: Optional[bool] = None, **kwargs: Any):
+    """Load a saved model (path or shipped name): DVL, or PPO, A2C, DQN or SAC on the crowd envs
+    (``sb3-crowd train --algo ppo ...``, :mod:`sb3_crowd.model_free`); one clear ``ValueError``
+    for a bad file.
+
+    The algorithm is read from the file (:func:`model_algorithm`); a file of another algorithm, or
+    of SB3's own algorithms for other observations than the crowd envs' Dict, is refused.
     By default no pickled object of the file is unpickled (:func:`safe_custom_objects`): a file
     that names anything outside :func:`safe_globals` is refused with a ``ValueError`` saying which
     entry and why. ``trusted=True`` unpickles the file as SB3 does (it can run code: only for
     files you trust). ``trusted=None`` (default) means ``False``, or what an enclosing
-    :func:`trusting` block says. Further keyword arguments go to ``DVL.load`` (``custom_objects``
-    given there win).
+    :func:`trusting` block says. Further keyword arguments go to the algorithm's ``load``
+    (``custom_objects`` given there win).
     """
-    from sb3_crowd.dvl import DVL
+    from sb3_crowd.hyperparams import algorithm_class
 
     if trusted is None:
         trusted = _TRUSTED.get()
     path = resolve_model_path(name_or_path)
     data = check_archive(path)
-    if "il_episodes" not in data:  # DVL's own settings: absent from other algorithms' files
+    algo = model_algorithm(data)
+    if algo is None or (algo != "dvl" and not _crowd_observations(data)):
         policy = data.get("policy_class", {})
         origin = (
             f" (its policy comes from {policy['__module__']})"
             if isinstance(policy, dict) and "__module__" in policy
             else ""
         )
-        raise ValueError(f"{path}: not a DVL model: saved by another algorithm{origin}")
-    return load_sb3(DVL, path, env=env, trusted=trusted, **kwargs)
+        what = "not for the crowd envs' observations" if algo else "not PPO, A2C, DQN or SAC either"
+        raise ValueError(f"{path}: not a DVL model: saved by another algorithm{origin}, {what}")
+    return load_sb3(algorithm_class(algo), path, env=env, trusted=trusted, **kwargs)
+
+
+def model_env_kwargs(model: Any) -> Dict[str, Any]:
+    """The env settings a loaded model needs beyond the env id's defaults: a model with ``Box``
+    actions (SAC, or PPO/A2C trained on ``action_type="velocity"``) without a saved crowd config
+    acts with velocities, so ``{"action_type": "velocity"}``; ``{}`` otherwise."""
+    from gymnasium import spaces
+
+    if model_crowd_config(model) is None and isinstance(getattr(model, "action_space", None), spaces.Box):
+        return {"action_type": "velocity"}
+    return {}
 
 
 def check_archive(path: str | Path) -> Dict[str, Any]:

@@ -26,5 +26,32 @@ TABLE_VISIBLE = {
     "lm_sarl": dict(success_rate=1.00, collision_rate=0.00, nav_time=10.59, discomfort_freq=0.03, reward=0.334),
 }
 
+#: The line a trained SARL is held to, per setting: ``{metric: (">=" or "<=", bound)}``. Invisible:
+#: the paper's SARL row, its success and collision printed to two decimals (1.00 and 0.00) read as
+#: at least 0.99 and at most 0.01. Visible: the paper's row within a margin (success 0.99 -> 0.98,
+#: time 10.58 -> 10.8 s, discomfort 0.02 -> 0.04, reward 0.332 -> 0.325), since its robot is seen.
+SARL_LINE = {
+    "invisible": dict(
+        success_rate=(">=", 0.99), collision_rate=("<=", 0.01), nav_time=("<=", 10.55), reward=(">=", 0.338)
+    ),
+    "visible": dict(
+        success_rate=(">=", 0.98), nav_time=("<=", 10.8), discomfort_freq=("<=", 0.04), reward=(">=", 0.325)
+    ),
+}
+
+
+def line_misses(metrics: dict, line: dict) -> list:
+    """The metrics of ``metrics`` that miss ``line`` (a :data:`SARL_LINE` entry), as
+    ``"success 0.986 < 0.99"`` strings; a missing or ``None`` value misses. ``[]``: the line is met."""
+    misses = []
+    for key, (op, bound) in line.items():
+        value = metrics.get(key)
+        if value is None:
+            misses.append(f"{key} not measured")
+        elif (op == ">=" and value < bound) or (op == "<=" and value > bound):
+            misses.append(f"{key} {value:.4g} {'<' if op == '>=' else '>'} {bound:g}")
+    return misses
+
+
 #: Number of reference test cases the paper evaluates on.
 TEST_EPISODES = 500

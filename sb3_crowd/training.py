@@ -140,8 +140,27 @@ def train(
     from sb3_crowd.methods import get_method, methods
     from sb3_crowd.vec_env import make_crowd_vec_env
 
-    if algo != "dvl":
-        raise ValueError(f"unknown algo {algo!r} (available: dvl)")
+    if algo != "dvl":  # SB3's own algorithms: PPO, A2C, DQN, SAC
+        from sb3_crowd.model_free import train as train_model_free
+
+        return train_model_free(
+            algo,
+            policy,
+            env_id,
+            out,
+            config=config,
+            seed=seed,
+            overrides=overrides,
+            val_freq=val_freq,
+            val_cases=val_cases,
+            threads=threads,
+            progress_bar=progress_bar,
+            snapshots=snapshots,
+            verbose=verbose,
+            callbacks=callbacks,
+            budget=budget,
+            overwrite=overwrite,
+        )
     if policy is None:
         policy = entry_method(algo, env_id, config)
     if policy not in methods():
@@ -266,6 +285,8 @@ def train(
     summary = {
         "env": env_id,
         "policy": policy_name,
+        "method": policy,
+        "env_kwargs": env_kwargs,
         "seed": seed,
         "timesteps": int(model.num_timesteps),
         "episodes": int(model._episode_num),
@@ -328,6 +349,48 @@ CHECKPOINT_KEYS = (
 def _json(obj: Any) -> Any:
     """``obj`` as it reads back from JSON (schedules as their repr), to compare with a file."""
     return json.loads(json.dumps(obj, default=str))
+
+
+def selection_report(summary: Dict[str, Any]) -> list:
+    """What a finished run tells its user, as lines: the selected model's metrics on the val split
+    and, in the paper's two settings, whether they clear the paper's line there (SARL: the line of
+    :data:`sb3_crowd.paper.SARL_LINE`; the other methods: the reproduce tolerance of their paper
+    row). The val split is not the test set: ``sb3-crowd eval`` on the 500 test cases reports."""
+    from sb3_crowd.evaluation import METRICS
+    from sb3_crowd.methods import methods
+    from sb3_crowd.paper import SARL_LINE, line_misses
+    from sb3_crowd.reproduce import SETTINGS, TOLERANCE, within_tolerance
+
+    point = summary.get("selected")
+    if not point:
+        return ["no validation ran: model.zip is the final model, unchecked"]
+    shown = [k for k in ("success_rate", "collision_rate", "nav_time", "discomfort_freq", "reward") if k in point]
+    metrics = ", ".join(f"{METRICS[k].label} {METRICS[k].format(point[k])}" for k in shown)
+    lines = [
+        f"selected model {summary['model']} (validated at {point['timesteps']} env steps, "
+        f"{point['wall_clock']:.0f} s into the run), on the val split: {metrics}"
+    ]
+    setting = next((name for name, env_id in SETTINGS.items() if env_id == summary.get("env")), None)
+    method = methods().get(summary.get("method") or "")
+    if setting is None or method is None or summary.get("env_kwargs"):
+        return lines
+    sign = {">=": "≥", "<=": "≤"}
+    if method.name == "sarl":
+        line = SARL_LINE[setting]
+        misses = line_misses(point, line)
+        bounds = ", ".join(f"{METRICS[k].label} {sign[op]} {bound:g}" for k, (op, bound) in line.items())
+        verdict = "cleared" if not misses else "missed (" + "; ".join(misses) + ")"
+        what = f"the paper's SARL {setting} line ({bounds})"
+    elif setting in method.paper_rows:
+        ok = within_tolerance(point, method.paper_rows[setting])
+        verdict = "cleared" if all(ok.values()) else "missed (" + ", ".join(k for k, v in ok.items() if not v) + ")"
+        amounts = ", ".join(f"{METRICS[k].label} {direction}{amount:g}" for k, (direction, amount) in TOLERANCE.items())
+        what = f"the paper's {method.label} {setting} row within the tolerance ({amounts})"
+    else:
+        return lines
+    lines.append(f"{what} on the val split: {verdict}")
+    lines.append(f"the 500 test cases report it: sb3-crowd eval --model {summary['model']} --env {summary['env']}")
+    return lines
 
 
 def _check_run_arguments(out, seed, val_freq, val_cases, threads, overrides) -> None:

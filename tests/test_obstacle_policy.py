@@ -356,3 +356,19 @@ def test_train_eval_and_safe_load_through_the_cli(tmp_path, capsys):
     obs = _obs(n=2, seed=5)
     with th.no_grad():
         assert th.equal(safe.policy.q_values(obs), trusted.policy.q_values(obs))
+
+
+def test_a_model_of_the_empty_circle_runs_among_obstacles():
+    """The ablation: a SARL trained without obstacle keys (the shipped one) is evaluated on an
+    obstacle env, which it cannot see, instead of failing on the extra observation keys."""
+    from sb3_crowd.evaluation import evaluate
+    from sb3_crowd.models import load_model
+
+    model = load_model("sarl-invisible")
+    assert "obstacles" not in model.observation_space.spaces
+    m = evaluate(model, "CrowdNav/CircleCrossingObstacles-v0", 4, progress=False)
+    assert m["episodes"] == 4
+    env = gym.make("CrowdNav/CircleCrossingObstacles-v0")
+    obs, _ = env.reset(options={"split": "test", "case": 0})
+    plain = {k: v for k, v in obs.items() if not k.startswith("obstacles")}
+    assert model.predict(obs, deterministic=True)[0] == model.predict(plain, deterministic=True)[0]

@@ -152,11 +152,14 @@ def test_impossible_human_placement_raises(monkeypatch):
     sample_humans(np.random.default_rng(0), config.replace(obstacles=()))  # the obstacles were the reason
 
 
-def test_a_human_model_that_ignores_obstacles_is_refused():
+def test_a_human_model_that_ignores_obstacles_is_refused(monkeypatch):
     class Still(HumanModel):
         def velocities(self, config, robot_pos, robot_vel, robot_radius, robot_mask, human_pos, *rest):
             return np.zeros(human_pos.shape)
 
+    from crowd_sim.humans import HUMAN_MODELS
+
+    monkeypatch.setitem(HUMAN_MODELS, "still_test_obstacles", Still)  # undone after the test: no leak
     register_human_model("still_test_obstacles", Still)
     gym.make("CrowdNav/CircleCrossing-v0", human_model="still_test_obstacles").reset(seed=0)  # fine without
     with pytest.raises(ValueError, match="human_model 'still_test_obstacles' does not avoid obstacles"):
@@ -395,6 +398,23 @@ def test_orca_robot_runs_and_avoids_obstacles(env_id):
     np.testing.assert_array_equal(batch[1], single)
 
 
+def test_orca_robot_ignores_the_order_of_the_observed_edges():
+    """The observation lists edges nearest first; the ORCA robot sorts them, so its decision and
+    the kernel's processed-obstacle cache do not depend on that order."""
+    from crowd_sim.humans import orca as orca_kernel
+
+    env = gym.make(OBSTACLE_IDS[0], action_type="velocity")
+    obs, _ = env.reset(options={"split": "test", "case": 3})
+    policy = ORCAPolicy()
+    want = policy.predict(obs)[0]
+    orca_kernel._OBSTACLE_CACHE.clear()
+    for seed in range(4):
+        order = np.random.default_rng(seed).permutation(len(obs["obstacles"]))
+        shuffled = dict(obs, obstacles=obs["obstacles"][order], obstacles_mask=obs["obstacles_mask"][order])
+        np.testing.assert_array_equal(policy.predict(shuffled)[0], want)
+    assert len(orca_kernel._OBSTACLE_CACHE) == 1  # one obstacle set, built once
+
+
 def test_orca_robot_without_obstacles_in_its_observation_hits_the_pillar():
     env = _pillar_env(action_type="velocity")
     policy = ORCAPolicy()
@@ -442,3 +462,25 @@ def test_corridor_walls():
     assert signed_distance(np.array([0.0, 0.0]), config.obstacles) == pytest.approx(1.0)
     with pytest.raises(ValueError, match="width, half_length and thickness must be > 0"):
         corridor_walls(0.0)
+
+
+def test_trajectory_figure_draws_the_obstacles():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Polygon
+
+    from crowd_sim.render import plot_trajectory
+    from sb3_crowd.baselines import ORCAPolicy
+    from sb3_crowd.visualize import run_episode
+
+    for env_id in (*OBSTACLE_IDS, "CrowdNav/CircleCrossing-v0"):
+        trace = run_episode(ORCAPolicy(), env_id, case=0, action_type="velocity")
+        fig, ax = plt.subplots()
+        plot_trajectory(ax, trace)
+        drawn = [np.asarray(p.get_xy()) for p in ax.patches if isinstance(p, Polygon)]
+        assert len(drawn) == len(trace.config.obstacles)
+        for poly, path in zip(trace.config.obstacles, drawn):
+            np.testing.assert_allclose(path[: len(poly)], np.asarray(poly))
+        plt.close(fig)

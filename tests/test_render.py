@@ -40,7 +40,8 @@ def _agent_checks(renderer, world, w=0, attention=None):
     """(pixel, expected colour, what) for the robot's centre and a point inside each human's disc.
 
     A human is probed 0.6 r above its centre (its slot number is drawn at the centre); points
-    covered by another agent's disc are skipped.
+    covered by another agent's disc are skipped; a disc under 8 px in radius (a large arena) is
+    checked for its colour anywhere inside it.
     """
     discs = [(world.robot_pos[w], world.robot_radius[w])] + [
         (world.human_pos[w, i], world.human_radius[w, i]) for i in np.flatnonzero(world.human_mask[w])
@@ -54,14 +55,23 @@ def _agent_checks(renderer, world, w=0, attention=None):
         if any(np.hypot(*(probe - p)) < r + 0.1 for p, r in others):
             continue
         expected = hex_to_rgb(human_color(i)) if shades is None else np.round(shades[i, :3] * 255).astype(np.uint8)
-        checks.append((renderer.to_pixel(*probe), expected, f"human {i}"))
-    return [(rc, col, what) for rc, col, what in checks if _inside_frame(rc, renderer.size)]
+        radius_px = abs(renderer.to_pixel(x, y)[0] - renderer.to_pixel(x, y + world.human_radius[w, i])[0])
+        if radius_px < 8:  # a large arena's small disc: its colour somewhere inside it (number, rim)
+            checks.append((renderer.to_pixel(x, y), expected, f"human {i}", max(radius_px - 1, 1)))
+        else:
+            checks.append((renderer.to_pixel(*probe), expected, f"human {i}"))
+    return [c for c in checks if _inside_frame(c[0], renderer.size)]
 
 
 def _assert_agents_drawn(frame, renderer, world, w=0, attention=None, atol=0):
     checks = _agent_checks(renderer, world, w, attention)
     assert len(checks) >= 2, "nothing to check"
-    for (row, col), expected, what in checks:
+    for (row, col), expected, what, *window in checks:
+        if window:  # any pixel of the small disc
+            k = window[0]
+            patch = frame[max(row - k, 0) : row + k + 1, max(col - k, 0) : col + k + 1].astype(int)
+            assert (np.abs(patch - expected.astype(int)).max(-1) <= atol).any(), f"{what}: colour not in its disc"
+            continue
         got = frame[row, col].astype(int)
         assert np.abs(got - expected.astype(int)).max() <= atol, (
             f"{what}: pixel {got} at {(row, col)}, expected {expected}"

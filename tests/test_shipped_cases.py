@@ -72,6 +72,27 @@ def test_shipped_models_first_cases_unchanged():
     _check(FAST_CASES)
 
 
+def test_committed_tables_are_the_committed_cases():
+    """``results/results.json`` (and so the README's tables, tests/test_docs.py) is what the 500
+    committed cases of each model add up to; with the fast test above, CI guards that the shipped
+    models still give the published numbers on its subset, and the slow test on all 500."""
+    expected = json.loads(DATA.read_text())
+    table = json.loads((DATA.parents[2] / "results" / "results.json").read_text())
+    from crowd_sim.config import CrowdNavConfig
+
+    dt = CrowdNavConfig().time_step  # both settings use the default time step
+    for name, cases in expected.items():
+        method, setting = name.rsplit("-", 1)
+        row = table[setting][method]
+        n = len(cases["event"])
+        assert n == 500
+        for key, event in (("success_rate", "success"), ("collision_rate", "collision"), ("timeout_rate", "timeout")):
+            assert cases["event"].count(event) / n == pytest.approx(row[key], abs=1e-12), f"{name}: {key}"
+        times = [s * dt for s, e in zip(cases["steps"], cases["event"]) if e == "success"]
+        assert sum(times) / len(times) == pytest.approx(row["nav_time"], abs=1e-9), f"{name}: nav_time"
+        assert sum(cases["reward"]) / n == pytest.approx(row["reward"], abs=1e-9), f"{name}: reward"
+
+
 @pytest.mark.slow
 def test_shipped_models_all_500_cases_unchanged():
     _check(500)

@@ -77,13 +77,13 @@ def _grid():
 
 
 def test_default_config_and_argv():
-    for algo in ("dvl", "ppo", "dqn"):
+    for algo in ("dvl", "ppo", "dqn", "a2c", "sac"):
         path = zoo.default_config(algo)
         assert path is not None and path.endswith(f"{algo}.yml")
         with open(path) as f:
             table = yaml.safe_load(f)
         assert ENV_ID in table
-    assert zoo.default_config("a2c") is None
+    assert zoo.default_config("td3") is None
     assert zoo.default_config("dvl", "sarl") == zoo.default_config("dvl")
     assert zoo.default_config("dvl", "cadrl").endswith("dvl_cadrl.yml")
     argv = zoo.build_argv("train", ["--algo", "dvl", "--env", ENV_ID])
@@ -203,6 +203,8 @@ def test_every_entry_builds_in_rl_zoo3(tmp_path, capsys):
     import numpy as np
     from rl_zoo3.exp_manager import ExperimentManager
 
+    from crowd_sim.env import env_config
+
     zoo.register()
     for (name, method), path in _entry_files().items():
         algo = name.split("_")[0]
@@ -230,8 +232,11 @@ def test_every_entry_builds_in_rl_zoo3(tmp_path, capsys):
             if algo == "dvl":
                 assert type(model.policy).__name__ == ENTRIES[(name, method)]
                 config = env.get_attr("config")[0]
-                humans = 1 if method == "cadrl" else 5  # (Mixed-v0 draws its own 0-5 humans)
-                assert (config.human_num, config.max_humans) == (humans, 5), (name, method, env_id)
+                # CADRL trains with one human (its env_kwargs), the others with the env's crowd
+                # (Mixed-v0 draws its own 0-5 humans; LargeCrowd-v0 has 50)
+                own = env_config(env_id)
+                want = (1, 5) if method == "cadrl" else (own.human_num, own.max_humans)
+                assert (config.human_num, config.max_humans) == want, (name, method, env_id)
             env.close()
     capsys.readouterr()
 

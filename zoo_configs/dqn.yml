@@ -40,3 +40,6 @@ CrowdNav/CircleCrossingObstacles-v0:
 
 CrowdNav/Corridor-v0:
   <<: *dqn
+
+CrowdNav/LargeCrowd-v0:
+  <<: *dqn

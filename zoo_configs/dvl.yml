@@ -45,3 +45,7 @@ CrowdNav/CircleCrossingObstacles-v0:
 
 CrowdNav/Corridor-v0:
   <<: *fast
+
+# A large arena with a big crowd (50 humans by default; docs/environments.md "Performance").
+CrowdNav/LargeCrowd-v0:
+  <<: *fast

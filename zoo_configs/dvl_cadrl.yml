@@ -48,3 +48,6 @@ CrowdNav/CircleCrossingObstacles-v0:
 
 CrowdNav/Corridor-v0:
   <<: *dvl_cadrl
+
+CrowdNav/LargeCrowd-v0:
+  <<: *dvl_cadrl

@@ -44,3 +44,6 @@ CrowdNav/CircleCrossingObstacles-v0:
 
 CrowdNav/Corridor-v0:
   <<: *dvl_lm_sarl
+
+CrowdNav/LargeCrowd-v0:
+  <<: *dvl_lm_sarl

@@ -44,3 +44,6 @@ CrowdNav/CircleCrossingObstacles-v0:
 
 CrowdNav/Corridor-v0:
   <<: *dvl_lstm_rl
+
+CrowdNav/LargeCrowd-v0:
+  <<: *dvl_lstm_rl

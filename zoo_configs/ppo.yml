@@ -39,3 +39,6 @@ CrowdNav/CircleCrossingObstacles-v0:
 
 CrowdNav/Corridor-v0:
   <<: *ppo
+
+CrowdNav/LargeCrowd-v0:
+  <<: *ppo

@@ -48,6 +48,17 @@ ENV_IDS = {
     "CrowdNav/Corridor-v0": dict(
         scenario="corridor", robot_visible=True, discomfort_penalty_factor=0.5, obstacles=_scenarios.corridor_walls()
     ),
+    # A large arena for big crowds (docs/environments.md "Performance"): square crossing in a 30 m
+    # square, the robot crossing 24 m of it; 50 humans by default, human_num=200 fits.
+    "CrowdNav/LargeCrowd-v0": dict(
+        scenario="square_crossing",
+        human_num=50,
+        square_width=30.0,
+        circle_radius=12.0,
+        time_limit=50.0,
+        robot_visible=False,
+        discomfort_penalty_factor=0.0,
+    ),
 }
 
 

@@ -21,6 +21,8 @@ from crowd_sim.scenarios import HumanSpec, reference_rng, sample_humans
 from crowd_sim.world import COLLISION_WITH_NAMES, EVENT_COLLISION, EVENT_NAMES, CrowdWorld
 
 _BIG = np.float32(OBSERVATION_BOUND)
+#: Scalar action types that need no array checks (bool, also an int, is refused by the full check).
+_INT_TYPES = frozenset({int, np.int64, np.int32})
 
 
 def make_spaces(config: CrowdNavConfig) -> Tuple[spaces.Dict, spaces.Space]:
@@ -123,6 +125,8 @@ def check_actions(config: CrowdNavConfig, action_space: spaces.Space, actions: n
     float64 ``[N, 2]`` (``[1, 2]`` unbatched).
     """
     if config.action_type == "discrete":
+        if not batched and type(actions) in _INT_TYPES and 0 <= actions < action_space.n:
+            return np.array([actions], dtype=np.int64)  # the common case, without array checks
         a = np.asarray(actions)
         if a.dtype.kind not in "iu":
             if a.dtype.kind == "f" and np.all(np.isfinite(a)) and np.all(a == np.round(a)):

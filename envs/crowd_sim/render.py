@@ -251,7 +251,7 @@ class FrameRenderer:
         import matplotlib
         from matplotlib.collections import LineCollection
         from matplotlib.figure import Figure
-        from matplotlib.patches import Circle, Polygon
+        from matplotlib.patches import Circle
 
         self.config = config
         self.human = human
@@ -291,18 +291,7 @@ class FrameRenderer:
         self.paths = self.ax.add_collection(LineCollection([], linewidths=1.0, alpha=0.5, zorder=1))
         self.velocity = self.ax.add_collection(LineCollection([], colors="black", linewidths=1.2, zorder=1.5))
         self.goal = self.ax.plot([], [], marker="*", color=GOAL_COLOR, markersize=14, linestyle="none", zorder=1.8)[0]
-        # Static obstacles: filled grey, drawn once (part of the cached background).
-        for poly in config.obstacles:
-            self.ax.add_patch(
-                Polygon(
-                    np.asarray(poly),
-                    closed=len(poly) > 2,
-                    facecolor=OBSTACLE_COLOR,
-                    edgecolor=OBSTACLE_EDGE_COLOR,
-                    linewidth=1.5 if len(poly) > 2 else 3.0,
-                    zorder=1.2,
-                )
-            )
+        draw_obstacles(self.ax, config)  # drawn once: part of the cached background
         self.robot = Circle((0, 0), config.robot_radius, facecolor=ROBOT_COLOR, edgecolor="black", zorder=3)
         self.ax.add_patch(self.robot)
         self.humans: List[Circle] = []
@@ -527,6 +516,23 @@ def _interactive_backend() -> bool:
 
 
 # -- static plots ------------------------------------------------------------------------------
+def draw_obstacles(ax, config: Optional[CrowdNavConfig]) -> None:
+    """The static obstacles of ``config`` on ``ax``: polygons filled grey, segments as thick lines."""
+    from matplotlib.patches import Polygon
+
+    for poly in () if config is None else config.obstacles:
+        ax.add_patch(
+            Polygon(
+                np.asarray(poly),
+                closed=len(poly) > 2,
+                facecolor=OBSTACLE_COLOR,
+                edgecolor=OBSTACLE_EDGE_COLOR,
+                linewidth=1.5 if len(poly) > 2 else 3.0,
+                zorder=1.2,
+            )
+        )
+
+
 def plot_limits(traces: Sequence[EpisodeTrace], margin: float = 0.5) -> Tuple[np.ndarray, np.ndarray]:
     """Axis limits ``(lo [2], hi [2])`` in m that show every agent of ``traces`` (whole metres)."""
     pts = []
@@ -576,6 +582,7 @@ def plot_trajectory(
     from matplotlib.patches import Circle
 
     _setup_axes(ax, trace, limits)
+    draw_obstacles(ax, trace.config)
     dt = trace.dt
     n = len(trace)
     step = max(int(round(every / dt)), 1)

@@ -28,11 +28,17 @@ from __future__ import annotations
 from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
+from numba import njit
 
 from crowd_sim.config import CrowdNavConfig
 from crowd_sim.fields import HUMAN, HUMAN_FIELDS, ROBOT, ROBOT_FIELDS, Layout
 from crowd_sim.humans import HumanModel, make_human_model
-from crowd_sim.humans.orca import preferred_velocities  # noqa: F401  (imported from here by tests/benchmarks)
+from crowd_sim.humans.orca import (
+    ORCAHumans,
+    _human_orca_kernel,
+    human_orca_settings,
+    preferred_velocities,  # noqa: F401  (imported from here by tests/benchmarks)
+)
 from crowd_sim.obstacles import as_polygons, obstacle_segments, swept_disc_overlaps, visible_segments
 from crowd_sim.scenarios import HumanSpec, robot_start
 
@@ -382,6 +388,258 @@ def observation_dict(
     }
 
 
+# -- the compiled step ------------------------------------------------------------------------
+# One numba call per step does what the numpy functions above do, in the same floating-point
+# operations and order, so its results are bit for bit theirs (tests/test_world_fast.py checks
+# it on random states). CrowdWorld uses it when its humans are the built-in ORCA model and there
+# are no obstacles; every other world runs the numpy functions.
+# Slots of the packed scalar settings (``_step_settings``).
+_P_DT, _P_TIMEOUT, _P_DISCOMFORT, _P_FACTOR, _P_COLLISION, _P_SUCCESS, _P_EXACT = range(7)
+
+
+def _step_settings(config: CrowdNavConfig) -> np.ndarray:
+    """The reward's and the collision check's settings, packed for :func:`_step_kernel`."""
+    p = np.zeros(7)
+    p[_P_DT] = config.time_step
+    p[_P_TIMEOUT] = config.timeout_time
+    p[_P_DISCOMFORT] = config.discomfort_dist
+    p[_P_FACTOR] = config.discomfort_penalty_factor
+    p[_P_COLLISION] = config.collision_penalty
+    p[_P_SUCCESS] = config.success_reward
+    p[_P_EXACT] = 1.0 if config.collision_check == "exact" else 0.0
+    return p
+
+
+@njit(cache=True, error_model="numpy")
+def _reward_kernel(
+    prm, time, robot_pos, robot_vel, robot_goal, robot_radius, human_pos, check_vel, human_radius, human_mask, out
+):
+    """:func:`step_reward` of ``N`` robots among ``H`` slots, flat shapes (``[N, 2]``, ``[N, H, 2]``),
+    written to ``out``: ``reward`` (float64), ``event`` (int64), ``d_min`` (float64) ``[N]``."""
+    reward, event, d_min = out
+    dt = prm[_P_DT]
+    dd = prm[_P_DISCOMFORT]
+    N = robot_pos.shape[0]
+    H = human_pos.shape[1]
+    for b in range(N):
+        rx = robot_pos[b, 0]
+        ry = robot_pos[b, 1]
+        vx = robot_vel[b, 0]
+        vy = robot_vel[b, 1]
+        rr = robot_radius[b]
+        dmin = np.inf
+        for h in range(H):
+            if not human_mask[b, h]:
+                continue
+            px = human_pos[b, h, 0] - rx
+            py = human_pos[b, h, 1] - ry
+            sx = (check_vel[b, h, 0] - vx) * dt
+            sy = (check_vel[b, h, 1] - vy) * dt
+            seg_sq = sx * sx + sy * sy
+            if seg_sq > 0:
+                u = -(px * sx + py * sy) / seg_sq
+                if u < 0.0:
+                    u = 0.0
+                elif u > 1.0:
+                    u = 1.0
+            else:
+                u = 0.0
+            cx = px + u * sx
+            cy = py + u * sy
+            d = np.sqrt(cx * cx + cy * cy) - human_radius[b, h] - rr
+            if d < dmin or d != d:
+                dmin = d
+        ex = rx + vx * dt - robot_goal[b, 0]
+        ey = ry + vy * dt - robot_goal[b, 1]
+        goal_dist = np.sqrt(ex * ex + ey * ey)
+        if time[b] >= prm[_P_TIMEOUT]:
+            e = EVENT_TIMEOUT
+            r = 0.0
+        elif dmin < 0:
+            e = EVENT_COLLISION
+            r = prm[_P_COLLISION]
+        elif goal_dist < rr:
+            e = EVENT_SUCCESS
+            r = prm[_P_SUCCESS]
+        elif dmin < dd:
+            e = EVENT_DISCOMFORT
+            r = (dmin - dd) * prm[_P_FACTOR] * dt
+        else:
+            e = EVENT_NONE
+            r = 0.0
+        reward[b] = r
+        event[b] = e
+        d_min[b] = dmin
+
+
+@njit(cache=True, error_model="numpy")
+def _step_kernel(
+    prm,
+    orca,
+    time,
+    robot_pos,
+    robot_vel,
+    robot_goal,
+    robot_radius,
+    human_pos,
+    human_vel,
+    human_next_vel,
+    human_goal,
+    human_radius,
+    human_v_pref,
+    human_mask,
+):
+    """:meth:`CrowdWorld.step` after the robots' velocities: the outcome, the move, and the humans'
+    next ORCA velocities (``orca``: :func:`crowd_sim.humans.orca.human_orca_settings`), written
+    to ``human_next_vel`` in place. Returns the result arrays, the new state arrays and whether
+    every new velocity is finite."""
+    B = robot_pos.shape[0]
+    H = human_pos.shape[1]
+    dt = prm[_P_DT]
+    reward = np.empty(B)
+    event = np.empty(B, dtype=np.int64)
+    d_min = np.empty(B)
+    check = human_next_vel if prm[_P_EXACT] != 0.0 else human_vel
+    _reward_kernel(
+        prm,
+        time,
+        robot_pos,
+        robot_vel,
+        robot_goal,
+        robot_radius,
+        human_pos,
+        check,
+        human_radius,
+        human_mask,
+        (reward, event, d_min),
+    )
+    terminated = np.empty(B, dtype=np.bool_)
+    truncated = np.empty(B, dtype=np.bool_)
+    collision_with = np.empty(B, dtype=np.int64)
+    new_time = np.empty(B)
+    new_robot_pos = np.empty((B, 2))
+    new_robot_vel = np.empty((B, 2))
+    new_human_pos = np.empty((B, H, 2))
+    new_human_vel = np.empty((B, H, 2))
+    for b in range(B):
+        e = event[b]
+        terminated[b] = e == EVENT_COLLISION or e == EVENT_SUCCESS
+        truncated[b] = e == EVENT_TIMEOUT
+        collision_with[b] = COLLIDED_HUMAN if e == EVENT_COLLISION else COLLIDED_NONE
+        new_time[b] = time[b] + dt
+        for k in range(2):
+            new_robot_pos[b, k] = robot_pos[b, k] + robot_vel[b, k] * dt
+            new_robot_vel[b, k] = robot_vel[b, k]
+        for h in range(H):
+            for k in range(2):
+                v = human_next_vel[b, h, k]
+                new_human_pos[b, h, k] = human_pos[b, h, k] + v * dt
+                new_human_vel[b, h, k] = v
+    # The humans' model sees one robot per world: [B, 1, ...] copies (any input layout works).
+    rp = np.empty((B, 1, 2))
+    rv = np.empty((B, 1, 2))
+    rr = np.empty((B, 1))
+    for b in range(B):
+        rr[b, 0] = robot_radius[b]
+        for k in range(2):
+            rp[b, 0, k] = new_robot_pos[b, k]
+            rv[b, 0, k] = new_robot_vel[b, k]
+    new_next_vel = np.empty((B, H, 2))
+    finite = _human_orca_kernel(
+        rp,
+        rv,
+        rr,
+        np.ones((B, 1), dtype=np.bool_),
+        new_human_pos,
+        new_human_vel,
+        human_goal,
+        human_radius,
+        human_v_pref,
+        human_mask,
+        np.arange(B),
+        *orca,
+        new_next_vel,
+    )
+    if finite:  # otherwise the caller raises and the world keeps its velocities
+        human_next_vel[...] = new_next_vel
+    return (
+        (reward, event, d_min, terminated, truncated, new_time, collision_with),
+        (new_time, new_robot_pos, new_robot_vel, new_human_pos, new_human_vel),
+        finite,
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _observation_kernel(
+    dt,
+    robot_pos,
+    robot_vel,
+    robot_radius,
+    robot_goal,
+    robot_v_pref,
+    robot_theta,
+    human_pos,
+    human_vel,
+    human_radius,
+    human_mask,
+    next_vel,
+    robot_cols,
+    human_cols,
+    robot,
+    humans,
+    mask,
+    humans_next,
+):
+    """:func:`observation_dict` of the robots, written to ``robot``, ``humans``, ``mask`` and
+    ``humans_next`` (any float dtype). ``robot_cols``: the ROBOT columns of px, py, vx, vy,
+    radius, gx, gy, v_pref, theta; ``human_cols``: the HUMAN columns of px, py, vx, vy, radius."""
+    B = robot_pos.shape[0]
+    H = human_pos.shape[1]
+    for b in range(B):
+        robot[b, robot_cols[0]] = robot_pos[b, 0]
+        robot[b, robot_cols[1]] = robot_pos[b, 1]
+        robot[b, robot_cols[2]] = robot_vel[b, 0]
+        robot[b, robot_cols[3]] = robot_vel[b, 1]
+        robot[b, robot_cols[4]] = robot_radius[b]
+        robot[b, robot_cols[5]] = robot_goal[b, 0]
+        robot[b, robot_cols[6]] = robot_goal[b, 1]
+        robot[b, robot_cols[7]] = robot_v_pref[b]
+        robot[b, robot_cols[8]] = robot_theta[b]
+        for h in range(H):
+            if human_mask[b, h]:
+                px = human_pos[b, h, 0]
+                py = human_pos[b, h, 1]
+                nvx = next_vel[b, h, 0]
+                nvy = next_vel[b, h, 1]
+                r = human_radius[b, h]
+                humans[b, h, human_cols[0]] = px
+                humans[b, h, human_cols[1]] = py
+                humans[b, h, human_cols[2]] = human_vel[b, h, 0]
+                humans[b, h, human_cols[3]] = human_vel[b, h, 1]
+                humans[b, h, human_cols[4]] = r
+                humans_next[b, h, human_cols[0]] = px + nvx * dt
+                humans_next[b, h, human_cols[1]] = py + nvy * dt
+                humans_next[b, h, human_cols[2]] = nvx
+                humans_next[b, h, human_cols[3]] = nvy
+                humans_next[b, h, human_cols[4]] = r
+                mask[b, h] = 1.0
+            else:
+                for k in range(5):
+                    humans[b, h, k] = 0.0
+                    humans_next[b, h, k] = 0.0
+                mask[b, h] = 0.0
+
+
+_ROBOT_COLS = np.array(
+    [ROBOT.px, ROBOT.py, ROBOT.vx, ROBOT.vy, ROBOT.radius, ROBOT.gx, ROBOT.gy, ROBOT.v_pref, ROBOT.theta],
+    dtype=np.int64,
+)
+_HUMAN_COLS = np.array([HUMAN.px, HUMAN.py, HUMAN.vx, HUMAN.vy, HUMAN.radius], dtype=np.int64)
+#: The fields the compiled observation writes: a layout with other fields takes the numpy path.
+_N_ROBOT, _N_HUMAN = len(ROBOT), len(HUMAN)
+_FAST_LAYOUTS = _N_ROBOT == 9 and _N_HUMAN == 5
+
+
 class CrowdWorld:
     """``B`` crowd worlds as arrays, stepped together.
 
@@ -424,6 +682,18 @@ class CrowdWorld:
         self.obstacles = as_polygons(config.obstacles)
         self.obstacle_segments = obstacle_segments(self.obstacles)
         self._actions = action_table(config)
+        # The compiled step (_step_kernel) serves the built-in ORCA humans without obstacles;
+        # a subclass of ORCAHumans may change velocities(), so it takes the numpy path.
+        self._compiled = type(self.human_model) is ORCAHumans and not config.obstacles
+        self._step_prm = _step_settings(config)
+        self._orca_args = human_orca_settings(config) if type(self.human_model) is ORCAHumans else None
+        # A holonomic robot's discrete actions do not depend on its heading: their velocities
+        # once, from action_velocities itself (row i is what it gives for action i alone).
+        self._action_vel = (
+            action_velocities(config, self._actions, np.zeros(len(self._actions)))[0]
+            if config.kinematics == "holonomic"
+            else None
+        )
 
     @property
     def action_set(self) -> np.ndarray:
@@ -467,6 +737,12 @@ class CrowdWorld:
         The human model sees the robot as one robot per world (``[n, 1, ...]``, with its current
         velocity; the ORCA model lets the humans avoid it only when ``robot_visible``).
         """
+        if self._orca_args is not None:
+            rows = np.arange(self.n_worlds) if worlds is None else np.arange(self.n_worlds)[np.asarray(worlds)]
+            if rows.size == 0:
+                return
+            self._orca_into(rows.astype(np.int64).reshape(-1))
+            return
         sl = slice(None) if worlds is None else np.asarray(worlds)
         n = np.arange(self.n_worlds)[sl].size
         if n == 0:
@@ -493,6 +769,8 @@ class CrowdWorld:
         ``kind="discrete"``: ``actions`` are indices ``[B]`` into :attr:`action_set`;
         ``kind="velocity"``: ``[B, 2]``, (vx, vy) for holonomic, (v, rotation) for unicycle.
         """
+        if kind == "discrete" and self._action_vel is not None:
+            return self._action_vel[np.asarray(actions, dtype=np.int64)], self.robot_theta.astype(np.float64)
         return actions_to_velocities(self.config, self._actions, actions, self.robot_theta, kind)
 
     def step(self, robot_vel: np.ndarray, robot_theta: np.ndarray) -> Dict[str, np.ndarray]:
@@ -503,6 +781,8 @@ class CrowdWorld:
         (timeout), ``time`` (simulated time after the step), ``collision_with`` (codes,
         COLLISION_WITH_NAMES: what a collision was with).
         """
+        if self._compiled:
+            return self._compiled_step(robot_vel, robot_theta)
         c = self.config
         check_vel = collision_check_velocities(c, self.human_vel, self.human_next_vel)
         result = step_outcome(
@@ -548,18 +828,106 @@ class CrowdWorld:
         nearest the robot, nearest first, as endpoints (ax, ay, bx, by)) and ``obstacles_mask``.
         """
         next_vel = lookahead_velocities(self.config.lookahead, self.human_vel, self.human_next_vel)
-        obs = observation_dict(
-            self.config,
-            robot_vectors(self),
-            self.human_pos,
-            self.human_vel,
-            self.human_radius,
-            self.human_mask,
-            next_vel,
-            dtype,
-        )
+        if _FAST_LAYOUTS and (dtype is np.float32 or dtype is np.float64):
+            obs = self._compiled_observation(next_vel, dtype)
+        else:
+            obs = observation_dict(
+                self.config,
+                robot_vectors(self),
+                self.human_pos,
+                self.human_vel,
+                self.human_radius,
+                self.human_mask,
+                next_vel,
+                dtype,
+            )
         if self.config.obstacles:
             edges, mask = visible_segments(self.obstacle_segments, self.robot_pos, self.config.max_obstacle_segments)
             obs["obstacles"] = edges.astype(dtype)
             obs["obstacles_mask"] = mask.astype(dtype)
         return obs
+
+    # -- the compiled paths (same results as the numpy functions, bit for bit) ----------------
+    def _orca_into(self, rows: np.ndarray) -> None:
+        """``human_next_vel[rows]`` from the built-in ORCA model, in one compiled call."""
+        B, H = self.human_mask.shape
+        out = np.empty((B, H, 2))
+        ok = _human_orca_kernel(
+            self.robot_pos[:, None],
+            self.robot_vel[:, None],
+            self.robot_radius[:, None],
+            np.ones((B, 1), dtype=bool),
+            self.human_pos,
+            self.human_vel,
+            self.human_goal,
+            self.human_radius,
+            self.human_v_pref,
+            self.human_mask,
+            rows,
+            *self._orca_args,
+            out,
+        )
+        if not ok:
+            raise ValueError(f"human model {self.human_model.name!r} returned non-finite velocities")
+        self.human_next_vel[rows] = out[rows]
+
+    def _compiled_step(self, robot_vel: np.ndarray, robot_theta: np.ndarray) -> Dict[str, np.ndarray]:
+        robot_vel = np.asarray(robot_vel, dtype=np.float64)
+        theta = np.array(robot_theta, dtype=np.float64)
+        (reward, event, d_min, terminated, truncated, time, collision_with), state, finite = _step_kernel(
+            self._step_prm,
+            self._orca_args,
+            self.time,
+            self.robot_pos,
+            robot_vel,
+            self.robot_goal,
+            self.robot_radius,
+            self.human_pos,
+            self.human_vel,
+            self.human_next_vel,
+            self.human_goal,
+            self.human_radius,
+            self.human_v_pref,
+            self.human_mask,
+        )
+        self.time, self.robot_pos, self.robot_vel, self.human_pos, self.human_vel = state
+        self.robot_theta = theta
+        if not finite:  # as the numpy path: the world has moved, human_next_vel is unchanged
+            raise ValueError(f"human model {self.human_model.name!r} returned non-finite velocities")
+        return {
+            "reward": reward,
+            "event": event,
+            "min_dist": d_min,
+            "terminated": terminated,
+            "truncated": truncated,
+            "collision_with": collision_with,
+            "time": time.copy(),
+        }
+
+    def _compiled_observation(self, next_vel: np.ndarray, dtype) -> Dict[str, np.ndarray]:
+        B, H = self.human_mask.shape
+        robot = np.empty((B, _N_ROBOT), dtype=dtype)
+        humans = np.empty((B, H, _N_HUMAN), dtype=dtype)
+        mask = np.empty((B, H), dtype=dtype)
+        humans_next = np.empty((B, H, _N_HUMAN), dtype=dtype)
+        _observation_kernel(
+            self.config.time_step,
+            self.robot_pos,
+            self.robot_vel,
+            self.robot_radius,
+            self.robot_goal,
+            self.robot_v_pref,
+            self.robot_theta,
+            self.human_pos,
+            self.human_vel,
+            self.human_radius,
+            self.human_mask,
+            next_vel,
+            _ROBOT_COLS,
+            _HUMAN_COLS,
+            robot,
+            humans,
+            mask,
+            humans_next,
+        )
+        return {"robot": robot, "humans": humans, "humans_mask": mask, "humans_next": humans_next}

@@ -22,7 +22,7 @@ human are evaluated exactly as before.
 
 from __future__ import annotations
 
-from typing import Any, Dict, Optional, Sequence, Type
+from typing import Any, Dict, Optional, Sequence, Tuple, Type
 
 import numpy as np
 import torch as th
@@ -46,6 +46,7 @@ from sb3_crowd.extractors import (
     obstacle_keys_error,
 )
 from sb3_crowd.paper import GAMMA
+from sb3_crowd.state import _robot_frame, local_maps
 
 #: Hidden sizes of the planning module f_v (its output layer of size 1 is added).
 PLANNING_DIMS = (150, 100, 100)
@@ -84,6 +85,55 @@ def empty_crowd_value(robot: th.Tensor, config: CrowdNavConfig, gamma: float) ->
     return config.success_reward * th.pow(th.as_tensor(float(gamma), dtype=robot.dtype, device=robot.device), left)
 
 
+# -- the lookahead's joint states ------------------------------------------------------------------
+def lookahead_joint_state(
+    robot_next: th.Tensor, humans: th.Tensor, mask: th.Tensor, holonomic: bool = True
+) -> Tuple[th.Tensor, th.Tensor]:
+    """Joint states ``[b·A, H, 13]`` and self states ``[b·A, 6]`` of the lookahead's next states.
+
+    ``robot_next``: ``[b, A, 9]`` (the robot after each action a); ``humans``: ``[b, H, 5]``,
+    ``mask``: ``[b, H]`` (the humans' next states, the same for every action). The result is
+    :func:`sb3_crowd.state.joint_state` and :func:`sb3_crowd.state.self_state` of the flattened
+    ``[b·A, ...]`` next observations, value for value (the same formulas on the same numbers, and
+    the rotation's atan2/cos/sin on the same contiguous ``[b·A]`` layout), without copying the
+    humans for every action first: their part of the joint state broadcasts against the robot's.
+
+    What depends on the action: the robot-centric frame (origin at the robot's next position,
+    x axis toward the goal from there), hence every rotated human field; only the humans' radii
+    and the sums of radii do not. So the humans' embeddings φ_e(s'_a, w_i) are per (action, human)
+    and cannot be computed once per human.
+    """
+    b, n_a, _ = robot_next.shape
+    h = humans.shape[1]
+    flat = robot_next.reshape(b * n_a, robot_next.shape[2])
+    cos, sin, rot, d_g = _robot_frame(flat)  # [b·A, 1]
+    col = flat.unbind(1)  # the robot's fields, [b·A] each
+    # self_state's formulas on _robot_frame's values (it would compute the frame a second time).
+    vx, vy = col[ROBOT.vx][:, None], col[ROBOT.vy][:, None]
+    theta = th.zeros_like(d_g) if holonomic else col[ROBOT.theta][:, None] - rot
+    s = th.cat(
+        (d_g, col[ROBOT.v_pref][:, None], theta, col[ROBOT.radius][:, None], vx * cos + vy * sin, vy * cos - vx * sin),
+        1,
+    )
+    cos, sin = cos.reshape(b, n_a, 1), sin.reshape(b, n_a, 1)
+    hx, hy, hvx, hvy, radius = humans[:, None].unbind(3)  # [b, 1, H] each
+    rel_x = hx - col[ROBOT.px].reshape(b, n_a, 1)  # [b, A, H]
+    rel_y = hy - col[ROBOT.py].reshape(b, n_a, 1)
+    shape = (b, n_a, h)
+    w = (
+        rel_x * cos + rel_y * sin,
+        rel_y * cos - rel_x * sin,
+        (hvx * cos + hvy * sin).expand(shape),
+        (hvy * cos - hvx * sin).expand(shape),
+        radius.expand(shape),
+        th.sqrt(rel_x * rel_x + rel_y * rel_y),
+        (radius + col[ROBOT.radius].reshape(b, n_a, 1)).expand(shape),
+    )
+    state = th.cat((s.reshape(b, n_a, 1, s.shape[1]).expand(b, n_a, h, s.shape[1]), th.stack(w, dim=3)), dim=3)
+    state = state * mask[:, None, :, None].to(state.dtype)
+    return state.reshape(b * n_a, h, state.shape[3]), s
+
+
 class ValueNetwork(BaseModel):
     """V(s): features extractor → planning module f_v → one value per observation ``[batch]``.
 
@@ -111,8 +161,44 @@ class ValueNetwork(BaseModel):
         self.gamma = gamma
 
     def forward(self, obs: PyTorchObs) -> th.Tensor:
-        value = self.planning(self.extract_features(obs, self.features_extractor)).squeeze(-1)
-        return self.with_empty_crowds(obs, value)
+        return self.value_of_features(obs, self.extract_features(obs, self.features_extractor))
+
+    def value_of_features(self, obs: PyTorchObs, features: th.Tensor) -> th.Tensor:
+        """V ``[batch]`` from the extractor's ``features`` of ``obs`` (``obs`` needs only
+        ``robot`` and the masks here)."""
+        return self.with_empty_crowds(obs, self.planning(features).squeeze(-1))
+
+    def lookahead_values(self, robot_next: th.Tensor, humans: th.Tensor, mask: th.Tensor) -> Optional[th.Tensor]:
+        """V(s'_a) ``[b·A]`` of the next states of a lookahead without obstacles, or ``None``
+        for an extractor this does not know (then the caller evaluates the expanded observations).
+
+        ``robot_next`` ``[b, A, 9]``, ``humans`` ``[b, H, 5]`` and ``mask`` ``[b, H]`` as
+        :func:`lookahead_joint_state` takes them. Equal, value for value, to this network's
+        ``forward`` on the ``[b·A, ...]`` observations (robot_next, the humans and mask repeated
+        for every action), with the joint states built by broadcasting instead of from copies and
+        an LM-SARL local map (which depends on the humans only) computed once per observation.
+        """
+        ex = self.features_extractor
+        kind = _lookahead_kind(ex)
+        if kind is None:
+            return None
+        b, n_a = robot_next.shape[:2]
+        state, s = lookahead_joint_state(robot_next, humans, mask, ex.holonomic)
+        h = humans.shape[1]
+        flat_mask = mask[:, None].expand(b, n_a, h).reshape(b * n_a, h)
+        present = flat_mask > 0.5
+        if kind == "attention":
+            if ex.local_map:
+                maps = local_maps(humans, mask)  # [b, H, 48]
+                maps = maps[:, None].expand(b, n_a, *maps.shape[1:]).reshape(b * n_a, h, maps.shape[2])
+                state = th.cat([state, maps], dim=2)
+            features = th.cat([s, ex.pool(state, present)], dim=1)
+        elif kind == "lstm":
+            features = th.cat([s, ex.encode(state, present)], dim=1)
+        else:
+            features = state
+        obs = {"robot": robot_next.reshape(b * n_a, robot_next.shape[2]), "humans_mask": flat_mask}
+        return self.value_of_features(obs, features)
 
     def with_empty_crowds(self, obs: PyTorchObs, value: th.Tensor) -> th.Tensor:
         """``value`` ``[batch]`` with the rows of observations without humans set to
@@ -130,6 +216,22 @@ class ValueNetwork(BaseModel):
         return (obs["humans_mask"] > 0.5).any(dim=1)
 
 
+def _lookahead_kind(extractor: BaseFeaturesExtractor) -> Optional[str]:
+    """How :meth:`ValueNetwork.lookahead_values` evaluates ``extractor``'s features: ``"attention"``
+    (SARL, LM-SARL), ``"lstm"`` (LSTM-RL), ``"joint"`` (CADRL's joint states) or ``None`` (any
+    other extractor, a subclass with its own ``forward``, or one reading another humans key:
+    evaluated on the expanded observations)."""
+    if getattr(extractor, "humans_key", None) != "humans":
+        return None
+    if isinstance(extractor, SARLExtractor) and type(extractor).forward is SARLExtractor.forward:
+        return "attention"
+    if type(extractor) is LSTMRLExtractor:
+        return "lstm"
+    if type(extractor) is JointStateExtractor:
+        return "joint"
+    return None
+
+
 class ObstacleValueNetwork(ValueNetwork):
     """:class:`ValueNetwork` for a world with static obstacles: a robot without humans around but
     with obstacle edges in view still has something to avoid, so the exact empty-crowd value is
@@ -142,8 +244,8 @@ class ObstacleValueNetwork(ValueNetwork):
 class MaximinValueNetwork(ValueNetwork):
     """CADRL's crowd value: V(s) = min_i f_v(s, w_i), a pairwise network over each present human."""
 
-    def forward(self, obs: PyTorchObs) -> th.Tensor:
-        states = self.extract_features(obs, self.features_extractor)  # [batch, humans, 13]
+    def value_of_features(self, obs: PyTorchObs, features: th.Tensor) -> th.Tensor:
+        states = features  # [batch, humans, 13]
         values = self.planning(states).squeeze(-1)  # [batch, humans]
         mask = obs["humans_mask"] > 0.5
         values = th.where(mask, values, th.full_like(values, float("inf")))
@@ -227,6 +329,11 @@ class ValuePolicy(BasePolicy):
         table = action_table(crowd_config)
         self.register_buffer("action_speed", th.as_tensor(table[:, 0], dtype=th.float32), persistent=False)
         self.register_buffer("action_angle", th.as_tensor(table[:, 1], dtype=th.float32), persistent=False)
+        # A holonomic action's velocity does not depend on the state: computed once, as next_robot
+        # would compute it ([1, A, 2], float32).
+        speed, angle = self.action_speed[None, :], self.action_angle[None, :]
+        velocities = th.stack([speed * th.cos(angle), speed * th.sin(angle)], dim=2)
+        self.register_buffer("holonomic_velocities", velocities, persistent=False)
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -251,29 +358,39 @@ class ValuePolicy(BasePolicy):
         ).to(self.device)
 
     # -- the lookahead ------------------------------------------------------------------------
+    def next_robot(self, robot: th.Tensor) -> Tuple[th.Tensor, th.Tensor]:
+        """The robot after every action: ``(vel [b, A, 2], robot_next [b, A, 9])`` from ``obs["robot"]``
+        ``[b, 9]``: s'_a is the robot moved by action a (holonomic: the action's velocity; unicycle:
+        turn, then move along the new heading, wrapped like the simulator's); every other field
+        (radius, goal, v_pref) carries over."""
+        c = self.crowd_config
+        b, n_a = robot.shape[0], self.action_speed.shape[0]
+        theta = robot[:, ROBOT.theta, None]
+        if c.kinematics == "holonomic" and robot.dtype == th.float32:  # the actions' fixed velocities
+            vel, new_theta = self.holonomic_velocities.expand(b, n_a, 2), theta.expand(b, n_a)
+        else:
+            speed = self.action_speed.to(robot.dtype)[None, :]  # [1, A]
+            angle = self.action_angle.to(robot.dtype)[None, :]
+            if c.kinematics == "holonomic":
+                direction, new_theta = angle.expand(b, -1), theta.expand(b, n_a)
+            else:
+                new_theta = th.remainder(theta + angle, 2 * np.pi)
+                direction = new_theta
+            vel = th.stack([speed * th.cos(direction), speed * th.sin(direction)], dim=2)  # [b, A, 2]
+        robot_next = robot[:, None].expand(b, n_a, robot.shape[1]).clone()  # [b, A, 9]
+        robot_next[..., ROBOT.pos] = robot[:, None, ROBOT.pos] + vel * c.time_step
+        robot_next[..., ROBOT.vel] = vel
+        robot_next[..., ROBOT.theta] = new_theta
+        return vel, robot_next
+
     def lookahead(self, obs: PyTorchObs) -> Dict[str, th.Tensor]:
         """Next states and rewards of every action: ``next_obs`` with ``[batch·A, ...]`` entries,
         ``reward`` and ``terminal`` ``[batch, A]``, ``discount`` γ^{dt·v_pref} ``[batch, 1]``."""
-        c = self.crowd_config
         robot, humans_next, mask = obs["robot"], obs["humans_next"], obs["humans_mask"]
-        b, n_a = robot.shape[0], self.action_speed.shape[0]
-        dt = c.time_step
-        speed = self.action_speed.to(robot.dtype)[None, :]  # [1, A]
-        angle = self.action_angle.to(robot.dtype)[None, :]
-        theta = robot[:, ROBOT.theta, None]
-        if c.kinematics == "holonomic":
-            direction, new_theta = angle.expand(b, -1), theta.expand(b, n_a)
-        else:  # turn first, then move along the new heading (wrapped like the simulator's)
-            new_theta = th.remainder(theta + angle, 2 * np.pi)
-            direction = new_theta
-        vel = th.stack([speed * th.cos(direction), speed * th.sin(direction)], dim=2)  # [b, A, 2]
-        # s'_a: the robot moved by action a; every other field (radius, goal, v_pref) carries over.
-        robot_next = robot[:, None].expand(b, n_a, robot.shape[1]).clone()  # [b, A, 9]
-        robot_next[..., ROBOT.pos] = robot[:, None, ROBOT.pos] + vel * dt
-        robot_next[..., ROBOT.vel] = vel
-        robot_next[..., ROBOT.theta] = new_theta
         if self.reads_obstacles and not all(k in obs for k in OBSTACLE_KEYS):
             raise obstacle_keys_error(obs)
+        vel, robot_next = self.next_robot(robot)
+        b, n_a = vel.shape[:2]
         reward, event = self._rewards(obs, vel)
         h, f = humans_next.shape[1:]
         next_obs = {
@@ -285,21 +402,26 @@ class ValuePolicy(BasePolicy):
             for key in OBSTACLE_KEYS:
                 value = obs[key]
                 next_obs[key] = value[:, None].expand(b, n_a, *value.shape[1:]).reshape(b * n_a, *value.shape[1:])
-        discount = th.pow(th.as_tensor(self.gamma, dtype=robot.dtype), dt * robot[:, ROBOT.v_pref, None])
         terminal = (event == EVENT_COLLISION) | (event == EVENT_SUCCESS)
-        return {"next_obs": next_obs, "reward": reward, "terminal": terminal, "discount": discount}
+        return {"next_obs": next_obs, "reward": reward, "terminal": terminal, "discount": self._discount(robot)}
+
+    def _discount(self, robot: th.Tensor) -> th.Tensor:
+        """γ^{dt·v_pref} ``[b, 1]``."""
+        dt = self.crowd_config.time_step
+        return th.pow(th.as_tensor(self.gamma, dtype=robot.dtype), dt * robot[:, ROBOT.v_pref, None])
 
     def _rewards(self, obs: PyTorchObs, vel: th.Tensor):
-        """R(s, a) ``[batch, A]`` and event codes from the simulator's reward function (numpy)."""
+        """R(s, a) ``[batch, A]`` and event codes from the simulator's reward function (numpy,
+        float64: the one definition of the reward, called directly rather than copied)."""
         c = self.crowd_config
-        robot = obs["robot"].detach().cpu().double().numpy()
-        humans = obs["humans"].detach().cpu().double().numpy()
+
+        def f64(x: th.Tensor) -> np.ndarray:
+            return x.detach().cpu().numpy().astype(np.float64)
+
+        robot, humans = f64(obs["robot"]), f64(obs["humans"])
         mask = obs["humans_mask"].detach().cpu().numpy() > 0.5
-        if c.collision_check == "exact":
-            check_vel = obs["humans_next"].detach().cpu().double().numpy()[..., HUMAN.vel]
-        else:
-            check_vel = humans[..., HUMAN.vel]
-        v = vel.detach().cpu().double().numpy()
+        check_vel = f64(obs["humans_next"] if c.collision_check == "exact" else obs["humans"])[..., HUMAN.vel]
+        v = f64(vel)
         reward, event, _ = step_reward(
             c,
             np.zeros(v.shape[:2]),
@@ -320,7 +442,7 @@ class ValuePolicy(BasePolicy):
                 start,
                 start + v * c.time_step,  # [b, A, 2]
                 robot[:, None, ROBOT.radius],
-                obs["obstacles"].detach().cpu().double().numpy()[:, None],  # [b, 1, S, 4]
+                f64(obs["obstacles"])[:, None],  # [b, 1, S, 4]
                 obs["obstacles_mask"].detach().cpu().numpy()[:, None] > 0.5,
             )
             result = {"reward": reward, "event": event, "terminated": np.zeros(event.shape, dtype=bool)}
@@ -346,14 +468,24 @@ class ValuePolicy(BasePolicy):
         return self._q_values(obs, target)
 
     def _q_values(self, obs: PyTorchObs, target: bool) -> th.Tensor:
-        look = self.lookahead(obs)
         net = self.value_net_target if target else self.value_net
-        b, n_a = look["reward"].shape
-        v_next = net(look["next_obs"]).reshape(b, n_a)
-        future = look["discount"] * v_next
+        v_next = None
+        if not self.reads_obstacles and obs["robot"].dtype == obs["humans_next"].dtype == th.float32:
+            # The next states stay [b, A, ...] + [b, H, ...]: no per-action copy of the humans.
+            vel, robot_next = self.next_robot(obs["robot"])
+            v_next = net.lookahead_values(robot_next, obs["humans_next"], obs["humans_mask"])
+        if v_next is None:
+            look = self.lookahead(obs)
+            reward, terminal, discount = look["reward"], look["terminal"], look["discount"]
+            v_next = net(look["next_obs"])
+        else:
+            reward, event = self._rewards(obs, vel)
+            terminal = (event == EVENT_COLLISION) | (event == EVENT_SUCCESS)
+            discount = self._discount(obs["robot"])
+        future = discount * v_next.reshape(reward.shape)
         if not self.bootstrap_terminal:
-            future = th.where(look["terminal"], th.zeros_like(future), future)
-        return look["reward"] + future
+            future = th.where(terminal, th.zeros_like(future), future)
+        return reward + future
 
     def value(self, obs: PyTorchObs, target: bool = False) -> th.Tensor:
         """V(s) ``[batch]``."""
@@ -371,10 +503,26 @@ class ValuePolicy(BasePolicy):
         Every value network here (attention, LSTM, maximin) is indifferent to the number of human
         slots, so an observation with ``[.., H', 5]`` humans (H' ≠ the space's H, e.g. a model
         trained on 5 humans tested with 20) is evaluated directly; SB3's shape check would reject it.
+        Keys the model was not trained with (an obstacle env's ``obstacles`` for a model of the
+        empty circle) are not its input and are dropped: such a model simply cannot see them.
         Everything else goes through SB3's ``predict`` unchanged.
         """
+        space = self.observation_space
+        if (
+            isinstance(observation, dict)
+            and isinstance(space, spaces.Dict)
+            and observation.keys() - space.spaces.keys()
+        ):
+            observation = {k: v for k, v in observation.items() if k in space.spaces}
         if not self._other_crowd_size(observation):
-            return super().predict(observation, state, episode_start, deterministic)
+            obs = self._crowd_obs_to_tensor(observation)
+            if obs is None:  # anything unusual: SB3's conversion, checks and errors
+                return super().predict(observation, state, episode_start, deterministic)
+            obs, batched = obs
+            self.set_training_mode(False)
+            with th.no_grad():
+                actions = self._predict(obs, deterministic=deterministic).cpu().numpy()
+            return (actions if batched else actions.squeeze(axis=0)), state
         batched = np.asarray(observation["robot"]).ndim == 2
         obs = {k: th.as_tensor(np.asarray(v), device=self.device) for k, v in observation.items()}
         if not batched:
@@ -383,6 +531,39 @@ class ValuePolicy(BasePolicy):
         with th.no_grad():
             actions = self._predict(obs, deterministic=deterministic).cpu().numpy()
         return (actions if batched else actions[0]), state
+
+    def _crowd_obs_to_tensor(self, observation) -> Optional[Tuple[Dict[str, th.Tensor], bool]]:
+        """``(tensors [n, ...], batched)`` of a crowd observation dict of arrays shaped as the
+        space says (or with one batch axis in front), as SB3's ``obs_to_tensor`` gives them but
+        without its deep copy and per-key checks (a decision's fixed cost); ``None`` for anything
+        else (SB3 handles it)."""
+        space = self.observation_space
+        if (
+            not isinstance(observation, dict)
+            or not isinstance(space, spaces.Dict)
+            or observation.keys() != space.spaces.keys()
+        ):
+            return None
+        batched = None
+        for key, value in observation.items():
+            if not isinstance(value, np.ndarray):
+                return None
+            shape = space.spaces[key].shape
+            if value.shape == shape:
+                this = False
+            elif value.shape[1:] == shape and value.ndim == len(shape) + 1:
+                this = True
+            else:
+                return None
+            if batched is not None and this != batched:
+                return None
+            batched = this
+        out = {}
+        for key, value in observation.items():
+            value = value if value.flags.writeable else value.copy()  # torch warns on read-only arrays
+            tensor = th.as_tensor(value, device=self.device)
+            out[key] = tensor if batched else tensor.unsqueeze(0)
+        return out, bool(batched)
 
     def _other_crowd_size(self, observation) -> bool:
         if not isinstance(observation, dict) or not isinstance(self.observation_space, spaces.Dict):

@@ -28,6 +28,12 @@ Algorithm (per agent ``i``, exactly as RVO2)
    For up to 10 agents per world RVO2's k-d tree is a single leaf visited in
    index order, so this tie-breaking is identical; beyond that only exact
    distance ties could be ordered differently.
+   Worlds with more than ``GRID_MIN_AGENTS`` agents find the same lists through
+   a uniform grid (rings of cells, nearest first, until the ring is farther than
+   the search range, which shrinks to the k-th distance once k are found, as
+   RVO2's k-d tree query does): the cost per agent no longer grows with n.
+   Candidates then arrive in cell order, so they are compared by
+   ``(distance, index)``, which keeps exactly the list of the index-order scan.
    **Obstacle neighbours** (``computeObstacleNeighbors``): the polygons are
    stored as RVO2 stores them (one vertex per edge, its convexity flag, and the
    extra vertices RVO2's obstacle k-d tree inserts where it splits an edge;
@@ -597,8 +603,223 @@ def _obstacle_lines(xi, yi, vxi, vyi, ri, inv_tho, on_j, n_on, ob_pt, ob_dir, ob
     return nl
 
 
+#: Worlds with more agents than this search neighbours through a grid (:func:`_build_grid`);
+#: smaller ones scan every agent (faster in dense scenes up to ~50 agents, where the grid finds
+#: almost everyone in range anyway).
+GRID_MIN_AGENTS = 32
+#: Agents per grid cell on average.
+GRID_CELL_AGENTS = 2.0
+
+
 @njit(cache=True, error_model="numpy")
-def _orca_kernel(
+def _build_grid(pos, wp, n, vis, wvis, use_vis, cell_start, items):
+    """A uniform grid over the candidate agents of world ``wp`` (all, or those with ``vis``).
+
+    Cells hold ~GRID_CELL_AGENTS agents (side ``sqrt(GRID_CELL_AGENTS * area / m)``, at most
+    ``4 m + 1`` cells per axis) and are
+    filled by a counting sort into ``items`` (``cell_start``: ``[gx * gy + 1]`` offsets, grown when
+    too small).  Returns ``(ok, xmin, ymin, cs, gx, gy, cell_start)``; ``ok`` is False when a
+    coordinate is not finite or too large for cell indices (the caller then scans)."""
+    m = 0
+    xmin = np.inf
+    ymin = np.inf
+    xmax = -np.inf
+    ymax = -np.inf
+    for j in range(n):
+        if use_vis and vis[wvis, j] == 0:
+            continue
+        x = pos[wp, j, 0]
+        y = pos[wp, j, 1]
+        if not (abs(x) < 1e12 and abs(y) < 1e12):
+            return False, 0.0, 0.0, 1.0, 0, 0, cell_start
+        xmin = min(xmin, x)
+        xmax = max(xmax, x)
+        ymin = min(ymin, y)
+        ymax = max(ymax, y)
+        m += 1
+    if m == 0:
+        return False, 0.0, 0.0, 1.0, 0, 0, cell_start
+    wx = xmax - xmin
+    wy = ymax - ymin
+    area = wx * wy
+    cs = np.sqrt(GRID_CELL_AGENTS * area / m) if area > 0.0 else GRID_CELL_AGENTS * max(wx, wy) / m
+    cs = max(cs, max(wx, wy) / (4.0 * m))
+    scale = max(max(abs(xmin), abs(xmax)), max(abs(ymin), abs(ymax)))
+    cs = max(cs, 1e-6 * max(scale, 1.0))  # far above rounding of the coordinates
+    gx = int(wx / cs) + 1
+    gy = int(wy / cs) + 1
+    ncell = gx * gy
+    if cell_start.shape[0] < ncell + 1:
+        cell_start = np.empty(2 * ncell + 1, dtype=np.int64)
+    for c in range(ncell + 1):
+        cell_start[c] = 0
+    inv = 1.0 / cs
+    for j in range(n):
+        if use_vis and vis[wvis, j] == 0:
+            continue
+        cx = min(int((pos[wp, j, 0] - xmin) * inv), gx - 1)
+        cy = min(int((pos[wp, j, 1] - ymin) * inv), gy - 1)
+        cell_start[cy * gx + cx + 1] += 1
+    for c in range(ncell):
+        cell_start[c + 1] += cell_start[c]
+    # Fill each cell in index order; cell_start[c] ends as the start of cell c + 1, then shift.
+    for j in range(n):
+        if use_vis and vis[wvis, j] == 0:
+            continue
+        cx = min(int((pos[wp, j, 0] - xmin) * inv), gx - 1)
+        cy = min(int((pos[wp, j, 1] - ymin) * inv), gy - 1)
+        c = cy * gx + cx
+        items[cell_start[c]] = j
+        cell_start[c] += 1
+    for c in range(ncell, 0, -1):
+        cell_start[c] = cell_start[c - 1]
+    cell_start[0] = 0
+    return True, xmin, ymin, cs, gx, gy, cell_start
+
+
+@njit(cache=True, error_model="numpy")
+def _grid_neighbors(
+    i, xi, yi, pos, wp, sees, wm, use_sees, kmax, range_sq0, xmin, ymin, cs, gx, gy, cell_start, items, nb_d, nb_j
+):
+    """computeNeighbors through the grid: rings of cells around agent ``i``'s, nearest ring first,
+    until the distance from the agent to a ring exceeds the search range (``neighbor_dist``, or
+    the k-th distance once ``kmax`` are found, as RVO2's k-d tree shrinks it).
+
+    Candidates come in cell order, not index order, so a candidate is kept when its
+    ``(dist_sq, j)`` is lexicographically among the ``kmax`` smallest with ``dist_sq`` below
+    ``neighbor_dist**2``: exactly the list that RVO2's insertion rule builds from the index-order
+    scan (strict ``<``, so equal distances keep index order and a full list refuses a candidate
+    at exactly its k-th distance).  Returns the count, or -1 when agent ``i`` is too far from
+    the grid for cell indices (the caller then scans)."""
+    fx = (xi - xmin) / cs
+    fy = (yi - ymin) / cs
+    if not (abs(fx) < 1e9 and abs(fy) < 1e9):
+        return -1
+    ci = int(np.floor(fx))
+    cj = int(np.floor(fy))
+    r_lo = max(max(0, -ci), max(ci - (gx - 1), max(-cj, cj - (gy - 1))))
+    r_hi = max(max(ci, gx - 1 - ci), max(cj, gy - 1 - cj))
+    margin = 1e-6  # in cells: covers rounding in the cell indices
+    cnt = 0
+    range_sq = range_sq0
+    for r in range(r_lo, r_hi + 1):
+        if r >= 1:
+            # Distance (in cells) from the agent to the outside of the (2r - 1)-cell box around
+            # its cell, where ring r starts.
+            gap = min(min(fx - (ci - r + 1), (ci + r) - fx), min(fy - (cj - r + 1), (cj + r) - fy)) - margin
+            if gap > 0.0 and gap * gap * cs * cs > range_sq:
+                break
+        y0 = max(cj - r, 0)
+        y1 = min(cj + r, gy - 1)
+        x0 = max(ci - r, 0)
+        x1 = min(ci + r, gx - 1)
+        for cy in range(y0, y1 + 1):
+            edge = cy == cj - r or cy == cj + r
+            cx = x0 if edge else ci - r
+            step = 1 if edge else 2 * r
+            while cx <= x1:
+                if cx >= x0:
+                    c = cy * gx + cx
+                    for t in range(cell_start[c], cell_start[c + 1]):
+                        j = items[t]
+                        if j == i:
+                            continue
+                        if use_sees and sees[wm, i, j] == 0:
+                            continue
+                        ddx = xi - pos[wp, j, 0]
+                        ddy = yi - pos[wp, j, 1]
+                        dist_sq = ddx * ddx + ddy * ddy
+                        if cnt < kmax:
+                            if not dist_sq < range_sq0:
+                                continue
+                            cnt += 1
+                            k = cnt - 1
+                        else:
+                            if not (dist_sq < range_sq or (dist_sq == range_sq and j < nb_j[kmax - 1])):
+                                continue
+                            k = kmax - 1
+                        while k != 0 and (dist_sq < nb_d[k - 1] or (dist_sq == nb_d[k - 1] and j < nb_j[k - 1])):
+                            nb_d[k] = nb_d[k - 1]
+                            nb_j[k] = nb_j[k - 1]
+                            k -= 1
+                        nb_d[k] = dist_sq
+                        nb_j[k] = j
+                        if cnt == kmax:
+                            range_sq = nb_d[kmax - 1]
+                cx += step
+    return cnt
+
+
+@njit(cache=True, error_model="numpy")
+def _world_neighbors(
+    pos, wp, n, sees, wm, use_sees, vis, wvis, use_vis, speeds, ws, kmax, range_sq0, nb_d, nb_j, nbt_j,
+    nbt_cnt, cell_start, items,
+):  # fmt: skip
+    """computeNeighbors for every agent of one world that moves (max speed > 0): ``nbt_cnt[i]``
+    neighbours in ``nbt_j[i]``, nearest first.  Agent ``j`` is a candidate of agent ``i`` when
+    ``sees[wm, i, j]`` (if ``use_sees``) and ``vis[wvis, j]`` (if ``use_vis``).  Scans every agent
+    in index order with RVO2's insertion rule, or, above ``GRID_MIN_AGENTS`` agents, searches a
+    grid (:func:`_grid_neighbors`, the same lists).  Returns the (possibly grown) ``cell_start``."""
+    use_grid = False
+    xmin = 0.0
+    ymin = 0.0
+    cs = 1.0
+    gx = 0
+    gy = 0
+    if kmax > 0 and n > GRID_MIN_AGENTS:
+        use_grid, xmin, ymin, cs, gx, gy, cell_start = _build_grid(pos, wp, n, vis, wvis, use_vis, cell_start, items)
+    for i in range(n):
+        nbt_cnt[i] = 0
+        if kmax == 0 or speeds[ws, i] <= 0.0:
+            continue
+        xi = pos[wp, i, 0]
+        yi = pos[wp, i, 1]
+        cnt = -1
+        if use_grid:
+            cnt = _grid_neighbors(
+                i, xi, yi, pos, wp, sees, wm, use_sees, kmax, range_sq0, xmin, ymin, cs, gx, gy, cell_start, items,
+                nb_d, nb_j,
+            )  # fmt: skip
+        if cnt < 0:
+            cnt = 0
+            range_sq = range_sq0
+            for j in range(n):
+                if j == i:
+                    continue
+                if use_sees and sees[wm, i, j] == 0:
+                    continue
+                if use_vis and vis[wvis, j] == 0:
+                    continue
+                ddx = xi - pos[wp, j, 0]
+                ddy = yi - pos[wp, j, 1]
+                # insertAgentNeighbor, written out (an inlined helper returning a tuple was slower)
+                dist_sq = ddx * ddx + ddy * ddy
+                if dist_sq < range_sq:
+                    if cnt < kmax:
+                        cnt += 1
+                    k = cnt - 1
+                    while k != 0 and dist_sq < nb_d[k - 1]:
+                        nb_d[k] = nb_d[k - 1]
+                        nb_j[k] = nb_j[k - 1]
+                        k -= 1
+                    nb_d[k] = dist_sq
+                    nb_j[k] = j
+                    if cnt == kmax:
+                        range_sq = nb_d[cnt - 1]
+        nbt_cnt[i] = cnt
+        for k in range(cnt):
+            nbt_j[i, k] = nb_j[k]
+    return cell_start
+
+
+@njit(cache=True, error_model="numpy")
+def _orca_worlds(
+    s_pos,
+    s_vel,
+    s_pref,
+    s_rad,
+    s_spd,
+    s_see,
     pos,
     vel,
     pref,
@@ -606,10 +827,13 @@ def _orca_kernel(
     speeds,
     sees,
     use_sees,
-    time_horizon,
-    dt,
-    neighbor_dist,
-    max_neighbors,
+    vis,
+    s_vis,
+    use_vis,
+    inv_th,
+    inv_dt,
+    range_sq0,
+    kmax,
     n_obst,
     time_horizon_obst,
     ob_pt,
@@ -627,27 +851,12 @@ def _orca_kernel(
     lines,
     record,
 ):
-    """ORCA for all agents of all worlds.
-
-    pos/vel/pref: float64 [Wx, n, 2], radii/speeds: float64 [Wx, n],
-    sees: uint8 [Wx, n, n] (ignored unless use_sees), out: float64 [W, n, 2].
-    Each input's Wx is either W or 1 (broadcast with world stride 0).
-    n_obst: number of obstacle edges (0: none; the ob_*/tr_* arrays are then
-    dummies), shared by all worlds; ob_pt/ob_dir: float64 [V, 2], ob_next/
-    ob_prev: int64 [V], ob_cvx: uint8 [V], tr_*: int64 [V] (see
-    _obstacle_neighbors).
-    Only written when record: info: int64 [W*n, 5]: number of neighbours,
-    number of colliding neighbours, 1 if linearProgram3 ran, number of
-    obstacle neighbours, number of obstacle lines; nbr: int64 [W*n, >= k]
-    neighbour indices, nearest first; onbr: int64 [W*n, >= V] obstacle
-    neighbours (vertex ids), nearest first; lines: float64 [W*n, >= V + k, 4]
-    the ORCA lines (direction, point), obstacle lines first.
-    """
-    nworlds = out.shape[0]
+    """ORCA for every agent of every world (see :func:`_orca_kernel`; ``s_*`` are 1 for an input
+    with one row per world, 0 for one shared by all).  Agent ``j`` is a neighbour candidate of
+    agent ``i`` when ``sees[., i, j]`` (if ``use_sees``) and ``vis[., j]`` (if ``use_vis``).
+    The scratch buffers are allocated here, once per call: local arrays let the compiler keep
+    the agents' values in registers (passed-in buffers may alias the inputs, and cost ~1.6x)."""
     n = out.shape[1]
-    kmax = min(max_neighbors, n - 1)
-    if kmax < 0:
-        kmax = 0
     nb_cap = max(kmax, 1)
     nb_d = np.empty(nb_cap)
     nb_j = np.empty(nb_cap, dtype=np.int64)
@@ -661,49 +870,57 @@ def _orca_kernel(
     on_j = np.empty(ob_cap, dtype=np.int64)
     st_node = np.empty(2 * ob_cap + 2, dtype=np.int64)
     st_state = np.empty(2 * ob_cap + 2, dtype=np.int64)
+    cell_start = np.empty(8 * n + 2, dtype=np.int64)
+    items = np.empty(max(n, 1), dtype=np.int64)
+    nbt_j = np.empty((max(n, 1), nb_cap), dtype=np.int64)
+    nbt_cnt = np.zeros(max(n, 1), dtype=np.int64)
     inv_tho = 1.0 / time_horizon_obst
-
-    inv_th = 1.0 / time_horizon
-    inv_dt = 1.0 / dt
-    range_sq0 = neighbor_dist * neighbor_dist
-    s_pos = 1 if pos.shape[0] > 1 else 0
-    s_vel = 1 if vel.shape[0] > 1 else 0
-    s_pref = 1 if pref.shape[0] > 1 else 0
-    s_rad = 1 if radii.shape[0] > 1 else 0
-    s_spd = 1 if speeds.shape[0] > 1 else 0
-    s_see = 1 if sees.shape[0] > 1 else 0
-
-    for w in range(nworlds):
+    for w in range(out.shape[0]):
         wp = w * s_pos
         wv = w * s_vel
         wf = w * s_pref
         wr = w * s_rad
         ws = w * s_spd
         wm = w * s_see
+        wvis = w * s_vis
+        wo = w
+        # Large worlds: every agent's neighbours first, through a grid (_world_neighbors); small
+        # ones scan in the agent loop below, as RVO2's insertion rule reads.
+        use_table = kmax > 0 and n > GRID_MIN_AGENTS
+        if use_table:
+            cell_start = _world_neighbors(
+                pos, wp, n, sees, wm, use_sees, vis, wvis, use_vis, speeds, ws, kmax, range_sq0,
+                nb_d, nb_j, nbt_j, nbt_cnt, cell_start, items,
+            )  # fmt: skip
         for i in range(n):
             max_speed = speeds[ws, i]
             if max_speed <= 0.0:
                 # RVO2 returns 0 up to rounding (or NaN if degenerate).
-                out[w, i, 0] = 0.0
-                out[w, i, 1] = 0.0
+                out[wo, i, 0] = 0.0
+                out[wo, i, 1] = 0.0
                 if record:
                     for c in range(5):
-                        info[w * n + i, c] = 0
+                        info[wo * n + i, c] = 0
                 continue
             xi = pos[wp, i, 0]
             yi = pos[wp, i, 1]
             vxi = vel[wv, i, 0]
             vyi = vel[wv, i, 1]
             ri = radii[wr, i]
-
             # ---- computeNeighbors / insertAgentNeighbor -------------------
             cnt = 0
-            range_sq = range_sq0
-            if kmax > 0:
+            if use_table:
+                cnt = nbt_cnt[i]
+                for k in range(cnt):
+                    nb_j[k] = nbt_j[i, k]
+            elif kmax > 0:
+                range_sq = range_sq0
                 for j in range(n):
                     if j == i:
                         continue
                     if use_sees and sees[wm, i, j] == 0:
+                        continue
+                    if use_vis and vis[wvis, j] == 0:
                         continue
                     ddx = xi - pos[wp, j, 0]
                     ddy = yi - pos[wp, j, 1]
@@ -720,9 +937,9 @@ def _orca_kernel(
                         nb_j[k] = j
                         if cnt == kmax:
                             range_sq = nb_d[cnt - 1]
-                if record:
-                    for k in range(cnt):
-                        nbr[w * n + i, k] = nb_j[k]
+            if record:
+                for k in range(cnt):
+                    nbr[wo * n + i, k] = nb_j[k]
 
             # ---- obstacle neighbours and ORCA lines (placed first) ----------
             n_on = 0
@@ -748,7 +965,7 @@ def _orca_kernel(
                 )
                 if record:
                     for k in range(n_on):
-                        onbr[w * n + i, k] = on_j[k]
+                        onbr[wo * n + i, k] = on_j[k]
 
             # ---- agent ORCA lines ------------------------------------------
             ncoll = 0
@@ -822,19 +1039,122 @@ def _orca_kernel(
                     scale = max_speed / np.sqrt(sp2)
                     rx *= scale
                     ry *= scale
-            out[w, i, 0] = rx
-            out[w, i, 1] = ry
+            out[wo, i, 0] = rx
+            out[wo, i, 1] = ry
             if record:
-                info[w * n + i, 0] = cnt
-                info[w * n + i, 1] = ncoll
-                info[w * n + i, 2] = lp3
-                info[w * n + i, 3] = n_on
-                info[w * n + i, 4] = nobst
+                info[wo * n + i, 0] = cnt
+                info[wo * n + i, 1] = ncoll
+                info[wo * n + i, 2] = lp3
+                info[wo * n + i, 3] = n_on
+                info[wo * n + i, 4] = nobst
                 for k in range(nlines):
-                    lines[w * n + i, k, 0] = ld[k, 0]
-                    lines[w * n + i, k, 1] = ld[k, 1]
-                    lines[w * n + i, k, 2] = lp[k, 0]
-                    lines[w * n + i, k, 3] = lp[k, 1]
+                    lines[wo * n + i, k, 0] = ld[k, 0]
+                    lines[wo * n + i, k, 1] = ld[k, 1]
+                    lines[wo * n + i, k, 2] = lp[k, 0]
+                    lines[wo * n + i, k, 3] = lp[k, 1]
+    return cell_start
+
+
+@njit(cache=True, error_model="numpy")
+def _orca_kernel(
+    pos,
+    vel,
+    pref,
+    radii,
+    speeds,
+    sees,
+    use_sees,
+    time_horizon,
+    dt,
+    neighbor_dist,
+    max_neighbors,
+    n_obst,
+    time_horizon_obst,
+    ob_pt,
+    ob_dir,
+    ob_next,
+    ob_prev,
+    ob_cvx,
+    tr_obst,
+    tr_left,
+    tr_right,
+    out,
+    info,
+    nbr,
+    onbr,
+    lines,
+    record,
+):
+    """ORCA for all agents of all worlds.
+
+    pos/vel/pref: float64 [Wx, n, 2], radii/speeds: float64 [Wx, n],
+    sees: uint8 [Wx, n, n] (ignored unless use_sees), out: float64 [W, n, 2].
+    Each input's Wx is either W or 1 (broadcast with world stride 0).
+    n_obst: number of obstacle edges (0: none; the ob_*/tr_* arrays are then
+    dummies), shared by all worlds; ob_pt/ob_dir: float64 [V, 2], ob_next/
+    ob_prev: int64 [V], ob_cvx: uint8 [V], tr_*: int64 [V] (see
+    _obstacle_neighbors).
+    Only written when record: info: int64 [W*n, 5]: number of neighbours,
+    number of colliding neighbours, 1 if linearProgram3 ran, number of
+    obstacle neighbours, number of obstacle lines; nbr: int64 [W*n, >= k]
+    neighbour indices, nearest first; onbr: int64 [W*n, >= V] obstacle
+    neighbours (vertex ids), nearest first; lines: float64 [W*n, >= V + k, 4]
+    the ORCA lines (direction, point), obstacle lines first.
+    """
+    n = out.shape[1]
+    kmax = min(max_neighbors, n - 1)
+    if kmax < 0:
+        kmax = 0
+    vis = np.ones((1, 1), dtype=np.uint8)
+
+    inv_th = 1.0 / time_horizon
+    inv_dt = 1.0 / dt
+    range_sq0 = neighbor_dist * neighbor_dist
+    s_pos = 1 if pos.shape[0] > 1 else 0
+    s_vel = 1 if vel.shape[0] > 1 else 0
+    s_pref = 1 if pref.shape[0] > 1 else 0
+    s_rad = 1 if radii.shape[0] > 1 else 0
+    s_spd = 1 if speeds.shape[0] > 1 else 0
+    s_see = 1 if sees.shape[0] > 1 else 0
+
+    _orca_worlds(
+        s_pos,
+        s_vel,
+        s_pref,
+        s_rad,
+        s_spd,
+        s_see,
+        pos,
+        vel,
+        pref,
+        radii,
+        speeds,
+        sees,
+        use_sees,
+        vis,
+        0,
+        False,
+        inv_th,
+        inv_dt,
+        range_sq0,
+        kmax,
+        n_obst,
+        time_horizon_obst,
+        ob_pt,
+        ob_dir,
+        ob_next,
+        ob_prev,
+        ob_cvx,
+        tr_obst,
+        tr_left,
+        tr_right,
+        out,
+        info,
+        nbr,
+        onbr,
+        lines,
+        record,
+    )
 
 
 # --------------------------------------------------------------------------
@@ -1459,6 +1779,195 @@ def preferred_velocities(position: np.ndarray, goal: np.ndarray) -> np.ndarray:
     return np.where(norm > 1.0, d / np.where(norm > 0, norm, 1.0), d)
 
 
+@njit(cache=True, error_model="numpy")
+def _human_orca_kernel(
+    robot_pos,
+    robot_vel,
+    robot_radius,
+    robot_mask,
+    human_pos,
+    human_vel,
+    human_goal,
+    human_radius,
+    human_v_pref,
+    human_mask,
+    worlds,
+    robot_visible,
+    margin,
+    time_horizon,
+    dt,
+    neighbor_dist,
+    max_neighbors,
+    n_obst,
+    time_horizon_obst,
+    ob_pt,
+    ob_dir,
+    ob_next,
+    ob_prev,
+    ob_cvx,
+    tr_obst,
+    tr_left,
+    tr_right,
+    out,
+):
+    """:func:`human_orca_velocities` for the worlds ``worlds`` (rows of the inputs), written to
+    the same rows of ``out`` ``[B, H, 2]``; returns False if a result is not finite.
+
+    Builds each world's ORCA agents (robots first, then the human slots) in scratch arrays and
+    runs :func:`_orca_world` on them with a visibility vector instead of a ``sees`` matrix: a
+    present human sees every present human and, with ``robot_visible``, every present robot;
+    robots and absent humans have max speed 0, so they are never solved for."""
+    R = robot_pos.shape[1]
+    H = human_pos.shape[1]
+    n = R + H
+    kmax = min(max_neighbors, max(n - 1, 0))
+    W = worlds.shape[0]
+    pos = np.empty((W, n, 2))
+    vel = np.empty((W, n, 2))
+    pref = np.empty((W, n, 2))
+    radii = np.empty((W, n))
+    speeds = np.empty((W, n))
+    vis = np.empty((W, n), dtype=np.uint8)
+    res = np.empty((W, n, 2))
+    dummy_sees = np.ones((1, 1, 1), dtype=np.uint8)
+    dummy_info = np.zeros((1, 5), dtype=np.int64)
+    dummy_nbr = np.zeros((1, 1), dtype=np.int64)
+    dummy_lines = np.zeros((1, 1, 4), dtype=np.float64)
+    for q in range(W):
+        b = worlds[q]
+        for r in range(R):
+            pos[q, r, 0] = robot_pos[b, r, 0]
+            pos[q, r, 1] = robot_pos[b, r, 1]
+            vel[q, r, 0] = robot_vel[b, r, 0]
+            vel[q, r, 1] = robot_vel[b, r, 1]
+            pref[q, r, 0] = 0.0
+            pref[q, r, 1] = 0.0
+            radii[q, r] = robot_radius[b, r] + margin
+            speeds[q, r] = 0.0
+            vis[q, r] = 1 if (robot_visible and robot_mask[b, r]) else 0
+        for hh in range(H):
+            a = R + hh
+            px = human_pos[b, hh, 0]
+            py = human_pos[b, hh, 1]
+            pos[q, a, 0] = px
+            pos[q, a, 1] = py
+            vel[q, a, 0] = human_vel[b, hh, 0]
+            vel[q, a, 1] = human_vel[b, hh, 1]
+            # preferred_velocities: toward the goal, at most 1 m/s.
+            dx = human_goal[b, hh, 0] - px
+            dy = human_goal[b, hh, 1] - py
+            norm = np.sqrt(dx * dx + dy * dy)
+            if norm > 1.0:
+                pref[q, a, 0] = dx / norm
+                pref[q, a, 1] = dy / norm
+            else:
+                pref[q, a, 0] = dx
+                pref[q, a, 1] = dy
+            radii[q, a] = human_radius[b, hh] + margin
+            present = human_mask[b, hh]
+            speeds[q, a] = human_v_pref[b, hh] if present else 0.0
+            vis[q, a] = 1 if present else 0
+    _orca_worlds(
+        1,
+        1,
+        1,
+        1,
+        1,
+        0,
+        pos,
+        vel,
+        pref,
+        radii,
+        speeds,
+        dummy_sees,
+        False,
+        vis,
+        1,
+        True,
+        1.0 / time_horizon,
+        1.0 / dt,
+        neighbor_dist * neighbor_dist,
+        kmax,
+        n_obst,
+        time_horizon_obst,
+        ob_pt,
+        ob_dir,
+        ob_next,
+        ob_prev,
+        ob_cvx,
+        tr_obst,
+        tr_left,
+        tr_right,
+        res,
+        dummy_info,
+        dummy_nbr,
+        dummy_nbr,
+        dummy_lines,
+        False,
+    )
+    finite = True
+    for q in range(W):
+        b = worlds[q]
+        for hh in range(H):
+            if human_mask[b, hh]:
+                vx = res[q, R + hh, 0]
+                vy = res[q, R + hh, 1]
+                if not (np.isfinite(vx) and np.isfinite(vy)):
+                    finite = False
+                out[b, hh, 0] = vx
+                out[b, hh, 1] = vy
+            else:
+                out[b, hh, 0] = 0.0
+                out[b, hh, 1] = 0.0
+    return finite
+
+
+def human_orca_settings(config: "CrowdNavConfig") -> tuple:
+    """The scalar and obstacle arguments of :func:`_human_orca_kernel` after its ``worlds``
+    (robot_visible ... tr_right), validated like :func:`orca_velocities`'s (computed once per
+    world; the obstacle structure is cached by :func:`_prepare_obstacles`)."""
+    c = config
+    s = orca_settings(c)
+    o = obstacle_settings(c)
+    if not (s["time_horizon"] > 0.0 and s["dt"] > 0.0 and s["neighbor_dist"] >= 0.0 and s["max_neighbors"] >= 0):
+        raise ValueError(f"ORCA settings out of range: {s}")
+    ob = _prepare_obstacles(o.get("obstacles"))
+    tho = float(o.get("time_horizon_obst", 5.0))
+    if not tho > 0.0:
+        raise ValueError(f"time_horizon_obst must be > 0, got {tho}")
+    return (
+        bool(c.robot_visible),
+        float(c.orca_radius_margin + c.human_safety_space),
+        float(s["time_horizon"]),
+        float(s["dt"]),
+        float(s["neighbor_dist"]),
+        int(s["max_neighbors"]),
+        ob.n,
+        tho,
+        ob.point,
+        ob.direction,
+        ob.next,
+        ob.prev,
+        ob.convex,
+        ob.tree_obst,
+        ob.tree_left,
+        ob.tree_right,
+    )
+
+
+def _c64(a):
+    """``a`` as a C-contiguous float64 array (no copy when it is one)."""
+    if type(a) is np.ndarray and a.dtype is _F64 and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _cbool(a):
+    if type(a) is np.ndarray and a.dtype == np.bool_ and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(a, dtype=np.bool_)
+
+
 def human_orca_velocities(
     config: "CrowdNavConfig",
     robot_pos: np.ndarray,
@@ -1484,26 +1993,33 @@ def human_orca_velocities(
     enlarges every agent it sees, robots too); the max speed is the human's v_pref. Padded
     human slots get zero velocity. ORCA's agent order is the robots first, then the human slots.
     With ``config.obstacles`` every human also avoids them (:func:`obstacle_settings`).
+
+    One compiled call (:func:`_human_orca_kernel`): the same velocities as building these agents
+    and calling :func:`orca_velocities` with the corresponding ``sees`` mask.
     """
-    c = config
     n, R = robot_pos.shape[:2]
     H = human_pos.shape[1]
     if H == 0:
         return np.zeros((n, 0, 2))
-    pos = np.concatenate([robot_pos, human_pos], axis=1)
-    vel = np.concatenate([robot_vel, human_vel], axis=1)
-    pref = np.zeros_like(pos)
-    pref[:, R:] = preferred_velocities(human_pos, human_goal)
-    margin = c.orca_radius_margin + c.human_safety_space
-    radii = np.concatenate([robot_radius + margin, human_radius + margin], axis=1)
-    speeds = np.concatenate([np.zeros((n, R)), np.where(human_mask, human_v_pref, 0.0)], axis=1)
-    sees = np.zeros((n, R + H, R + H), dtype=bool)
-    sees[:, R:, R:] = human_mask[:, None, :] & human_mask[:, :, None]
-    sees[:, R:, R:] &= ~np.eye(H, dtype=bool)
-    if c.robot_visible:
-        sees[:, R:, :R] = human_mask[:, :, None] & robot_mask[:, None, :]
-    new = orca_velocities(pos, vel, pref, radii, speeds, sees=sees, **orca_settings(c), **obstacle_settings(c))
-    return np.where(human_mask[..., None], new[:, R:], 0.0)
+    out = np.empty((n, H, 2))
+    ok = _human_orca_kernel(
+        _c64(robot_pos),
+        _c64(robot_vel),
+        _c64(robot_radius),
+        _cbool(robot_mask),
+        _c64(human_pos),
+        _c64(human_vel),
+        _c64(human_goal),
+        _c64(human_radius),
+        _c64(human_v_pref),
+        _cbool(human_mask),
+        np.arange(n, dtype=np.int64),
+        *human_orca_settings(config),
+        out,
+    )
+    if not ok:
+        out = np.where(human_mask[..., None], out, 0.0)  # the caller's finiteness check says so
+    return out
 
 
 class ORCAHumans(HumanModel):

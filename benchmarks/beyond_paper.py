@@ -1,0 +1,322 @@
+"""Beyond the paper's world: the obstacle rows and the cross-human-model table.
+
+Every step is an ``sb3-crowd`` command, run in a subprocess and written into the results next
+to its numbers; a step whose output exists is reused, so the study resumes after a kill (a
+killed training run resumes from its last checkpoint).
+
+``obstacles``: on ``CrowdNav/CircleCrossingObstacles-v0`` (three random convex obstacles inside
+the circle, humans blind to the robot), evaluate on the 500 test cases the ORCA robot (it sees
+the obstacles) and the shipped SARL (trained on the paper's empty circle: it cannot see
+obstacles, the ablation); with ``--train-obstacle-policy``, also train SARL+obstacles with the
+default recipe and add its row. The ORCA row of ``CrowdNav/Corridor-v0`` is reported too. Writes ``results/obstacles.{json,md}``.
+
+``cross``: SARL trained on ORCA humans (the shipped ``sarl-invisible``/``sarl-visible``) and on
+social-force humans (trained here with ``--human-model social_force``), each tested on both human
+models, in both settings of ``robot_visible``. Writes ``results/cross_human_model.{json,md}``.
+
+``figures``: a trajectory figure and an animation of each new scenario (obstacles, corridor,
+social-force humans) into ``results/figures/``.
+
+    python benchmarks/beyond_paper.py obstacles cross figures
+
+Model selection uses the val split only (the training runs' own validation); the 500 test cases
+are evaluated once per row, for reporting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shlex
+import subprocess
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+OBSTACLE_ENV = "CrowdNav/CircleCrossingObstacles-v0"
+CORRIDOR_ENV = "CrowdNav/Corridor-v0"
+SETTING_ENV = {"invisible": "CrowdNav/CircleCrossing-v0", "visible": "CrowdNav/CircleCrossingVisible-v0"}
+#: The obstacle-aware policy's goal on the obstacle scenario's test cases.
+OBSTACLE_GOAL = dict(success_rate=(">=", 0.95), collision_rate=("<=", 0.03), cpu_s=("<=", 1200))
+#: Validation of SARL+obstacles costs ~4x SARL's (5 humans + 17 obstacle edges attended in each
+#: of the 81 lookahead states): 8 validations on 250 val cases instead of 16 on 500 keep the
+#: selection inside the 20-minute budget.
+OBSTACLE_TRAIN_ARGS = ("--val-cases", "250", "--val-freq", "15000")
+KEYS = ("success_rate", "collision_rate", "timeout_rate", "nav_time", "discomfort_freq", "reward", "min_dist")
+
+
+def sb3_crowd(*args: str) -> list:
+    return [sys.executable, "-m", "sb3_crowd.cli", *args]
+
+
+def shown(cmd: list) -> str:
+    """The command as a user types it."""
+    return "sb3-crowd " + " ".join(shlex.quote(a) for a in cmd[3:])
+
+
+def run(cmd: list, log: str) -> float:
+    """Run ``cmd`` with one torch/BLAS thread; its output goes to ``log``. Returns its wall-clock."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", MPLBACKEND="Agg")
+    print("$", shown(cmd), flush=True)
+    start = time.perf_counter()
+    with open(log, "a") as f:
+        subprocess.run(cmd, check=True, stdout=f, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+    return time.perf_counter() - start
+
+
+def train(runs: str, name: str, env_id: str, policy: str, *extra: str) -> dict:
+    out = os.path.join(runs, name)
+    cmd = sb3_crowd(
+        "train", "--algo", "dvl", "--policy", policy, "--env", env_id, "--out", out, "--threads", "1", "--no-progress"
+    )
+    cmd += list(extra)
+    summary = os.path.join(out, "summary.json")
+    if not os.path.exists(summary):
+        os.makedirs(out, exist_ok=True)
+        run(cmd, os.path.join(runs, name + ".log"))
+    with open(summary) as f:
+        s = json.load(f)
+    return dict(
+        command=shown(cmd),
+        model=os.path.join(out, "model.zip"),
+        wall_clock_s=s["wall_clock_s"],
+        # the single-threaded process's own CPU seconds up to its last validation: its wall-clock
+        # on a core of its own, whatever shared the machine
+        cpu_s=s["history"][-1]["cpu_time"] if s["history"] else None,
+        pretrain_s=s["pretrain_s"],
+        timesteps=s["timesteps"],
+        selected_val=s["selected"],
+    )
+
+
+def evaluate(runs: str, name: str, model: str, env_id: str, *extra: str) -> dict:
+    path = os.path.join(runs, "eval", name + ".json")
+    cmd = sb3_crowd("eval", "--model", model, "--env", env_id, "--episodes", "500", "--no-progress", *extra)
+    if not os.path.exists(path):
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        seconds = run([*cmd, "--json", path + ".tmp"], os.path.join(runs, "eval", name + ".log"))
+        with open(path + ".tmp") as f:
+            row = json.load(f)
+        row["eval_seconds"] = seconds
+        with open(path + ".tmp", "w") as f:
+            json.dump(row, f, indent=1)
+        os.replace(path + ".tmp", path)
+    with open(path) as f:
+        row = json.load(f)
+    return dict(command=shown(cmd), **{k: row.get(k) for k in KEYS}, eval_seconds=row["eval_seconds"])
+
+
+def cell(value, digits=3) -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}"
+
+
+def table(rows: list, first: str) -> list:
+    lines = [
+        f"| {first} | success | collision | timeout | time (s) | discomfort | reward | min. distance (m) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for label, m in rows:
+        lines.append(
+            f"| {label} | {cell(m['success_rate'])} | {cell(m['collision_rate'])} | {cell(m['timeout_rate'])} | "
+            f"{cell(m['nav_time'], 2)} | {cell(m['discomfort_freq'])} | {cell(m['reward'], 4)} | {cell(m['min_dist'])} |"
+        )
+    return lines
+
+
+def meets(m: dict, goal: dict) -> bool:
+    for key, (op, bound) in goal.items():
+        v = m.get(key)
+        if v is None or (op == ">=" and v < bound) or (op == "<=" and v > bound):
+            return False
+    return True
+
+
+def machine() -> str:
+    return (
+        f"Machine: 2 shared CPU cores, no GPU; every command ran with one torch thread (python "
+        f"{platform.python_version()}). The obstacle and cross-human-model studies ran side by side "
+        "(one process each) while other engineers' tests and benchmarks shared the machine (load "
+        "average 4-5 on 2 cores), so wall-clock is inflated; CPU time, the single-threaded training "
+        "process's own seconds, is what the run takes on a core of its own. Training wall-clock "
+        "counts imitation and validation."
+    )
+
+
+def write(results: str, name: str, doc: dict, lines: list) -> None:
+    with open(os.path.join(results, name + ".json"), "w") as f:
+        json.dump(doc, f, indent=1)
+    with open(os.path.join(results, name + ".md"), "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print("wrote", os.path.join(results, name + ".md"))
+
+
+def study_obstacles(runs: str, results: str, train_policy: bool = False) -> None:
+    rows = {
+        "ORCA robot": evaluate(runs, "obstacles_orca", "orca", OBSTACLE_ENV),
+        "SARL (shipped sarl-invisible, blind to obstacles)": evaluate(
+            runs, "obstacles_sarl_shipped", "sarl-invisible", OBSTACLE_ENV
+        ),
+    }
+    trained = None
+    if train_policy:
+        trained = train(runs, "sarl_obstacles", OBSTACLE_ENV, "sarl_obstacles", *OBSTACLE_TRAIN_ARGS)
+        rows["SARL+obstacles (trained here)"] = evaluate(
+            runs, "obstacles_sarl_obstacles", trained["model"], OBSTACLE_ENV
+        )
+    corridor = {"ORCA robot": evaluate(runs, "corridor_orca", "orca", CORRIDOR_ENV)}
+    lines = [
+        f"# Static obstacles: `{OBSTACLE_ENV}`, 500 test cases",
+        "",
+        "Command: `python benchmarks/beyond_paper.py obstacles"
+        + (" --train-obstacle-policy" if train_policy else "")
+        + "` (each row's own command is listed below).",
+        "",
+        machine(),
+        "",
+        *table(list(rows.items()), "robot"),
+        "",
+    ]
+    ok = None
+    if trained is not None:
+        ours = {**rows["SARL+obstacles (trained here)"], "cpu_s": trained["cpu_s"]}
+        ok = meets(ours, OBSTACLE_GOAL)
+        lines += [
+            f"SARL+obstacles trained in {trained['wall_clock_s'] / 60:.1f} min wall-clock, "
+            f"{(trained['cpu_s'] or 0) / 60:.1f} min CPU time ({trained['timesteps']} env steps; "
+            f"imitation {trained['pretrain_s']:.0f} s), selected on the val cases (val success "
+            f"{cell(trained['selected_val'].get('success_rate'))}). Goal: success >= 0.95, collision <= 0.03, "
+            f"trained within 20 minutes (CPU time, see above): **{'met' if ok else 'not met'}**.",
+            "",
+        ]
+    else:
+        lines += [
+            "SARL+obstacles (`--policy sarl_obstacles`) has no row yet: with the default recipe its "
+            "lookahead attends over 22 entities (5 humans and 17 obstacle edges) in each of the 81 "
+            "candidate states, about 4x SARL's work per decision, and a run of 120,000 env steps does "
+            "not fit a 20-minute budget on this machine. `--train-obstacle-policy` trains and adds it.",
+            "",
+        ]
+    lines += [
+        f"## `{CORRIDOR_ENV}` (humans see the robot), 500 test cases",
+        "",
+        *table(list(corridor.items()), "robot"),
+        "",
+        "## Commands",
+        "",
+        *([f"- training: `{trained['command']}`"] if trained else []),
+        *[f"- {label}: `{m['command']}`" for label, m in {**rows, "corridor ORCA": corridor["ORCA robot"]}.items()],
+        "",
+    ]
+    write(
+        results,
+        "obstacles",
+        dict(env=OBSTACLE_ENV, goal=OBSTACLE_GOAL, goal_met=ok, training=trained, rows=rows, corridor=corridor),
+        lines,
+    )
+
+
+def study_cross(runs: str, results: str, settings=tuple(SETTING_ENV)) -> None:
+    doc, lines = (
+        {},
+        [
+            "# Cross-human-model table: trained on ORCA or social-force humans, tested on both",
+            "",
+            "Command: `python benchmarks/beyond_paper.py cross` (each row's own command is listed below).",
+            "",
+            machine(),
+            " The ORCA-trained models are the shipped ones; the social-force models were trained here with the "
+            "default recipe and `--human-model social_force`, selected on the val split (of social-force humans).",
+            "",
+        ],
+    )
+    commands = []
+    for setting in settings:
+        env_id = SETTING_ENV[setting]
+        sf = train(runs, f"sarl_social_force_{setting}", env_id, "sarl", "--human-model", "social_force")
+        commands.append(
+            f"- training ({setting}, social force): `{sf['command']}` "
+            f"({sf['wall_clock_s'] / 60:.1f} min wall-clock, {(sf['cpu_s'] or 0) / 60:.1f} min CPU time, "
+            f"{sf['timesteps']} env steps)"
+        )
+        models = {"ORCA": f"sarl-{setting}", "social force": sf["model"]}
+        rows = []
+        for trained_on, model in models.items():
+            for tested_on, human_model in (("ORCA", "orca"), ("social force", "social_force")):
+                name = f"cross_{setting}_{trained_on.replace(' ', '_')}_on_{human_model}"
+                m = evaluate(runs, name, model, env_id, "--human-model", human_model)
+                rows.append((f"trained on {trained_on}, tested on {tested_on}", m))
+                commands.append(f"- {setting}, trained on {trained_on}, tested on {tested_on}: `{m['command']}`")
+        for human_model, label in (("orca", "ORCA"), ("social_force", "social force")):
+            m = evaluate(
+                runs,
+                f"cross_{setting}_orca_robot_on_{human_model}",
+                "orca",
+                env_id,
+                "--human-model",
+                human_model,
+                *(["--safety-space", "0.1"] if setting == "visible" else []),
+            )
+            rows.append((f"ORCA robot (reference), tested on {label}", m))
+            commands.append(f"- {setting}, ORCA robot on {label}: `{m['command']}`")
+        doc[setting] = dict(env=env_id, training=sf, rows=rows)
+        lines += [f"## {setting.capitalize()} robot (`{env_id}`), 500 test cases", "", *table(rows, "SARL"), ""]
+    lines += ["## Commands", "", *commands, ""]
+    write(results, "cross_human_model", doc, lines)
+
+
+def figures(runs: str, results: str) -> None:
+    out = os.path.join(results, "figures")
+    model = os.path.join(runs, "sarl_obstacles", "model.zip")
+    jobs = [
+        # the trained SARL+obstacles once its run has finished (summary.json), else the ORCA robot
+        (
+            "obstacles_case0",
+            model if os.path.exists(os.path.join(runs, "sarl_obstacles", "summary.json")) else "orca",
+            OBSTACLE_ENV,
+            (),
+        ),
+        ("corridor_orca_case0", "orca", CORRIDOR_ENV, ()),
+        ("social_force_visible_case0", "sarl-visible", SETTING_ENV["visible"], ("--human-model", "social_force")),
+    ]
+    for name, who, env_id, extra in jobs:
+        for ext in ("png", "gif"):
+            path = os.path.join(out, f"{name}.{ext}")
+            if not os.path.exists(path):
+                run(
+                    sb3_crowd("render", "--model", who, "--env", env_id, "--case", "0", "--out", path, *extra),
+                    os.path.join(runs, "figures.log"),
+                )
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("parts", nargs="+", choices=["obstacles", "cross", "figures"])
+    parser.add_argument("--runs", default="runs/study14", help="training runs and cached evaluations")
+    parser.add_argument("--results", default="results")
+    parser.add_argument(
+        "--train-obstacle-policy", action="store_true", help="obstacles: train SARL+obstacles and add its row"
+    )
+    parser.add_argument(
+        "--settings",
+        nargs="+",
+        choices=sorted(SETTING_ENV),
+        default=sorted(SETTING_ENV),
+        help="cross: the settings run",
+    )
+    args = parser.parse_args(argv)
+    os.makedirs(args.runs, exist_ok=True)
+    for part in args.parts:
+        if part == "obstacles":
+            study_obstacles(args.runs, args.results, args.train_obstacle_policy)
+        elif part == "cross":
+            study_cross(args.runs, args.results, args.settings)
+        else:
+            figures(args.runs, args.results)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

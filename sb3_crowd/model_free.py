@@ -1,0 +1,332 @@
+"""Resumable runs of SB3's own algorithms (PPO, A2C, DQN, SAC) with the crowd extractors.
+
+``train("ppo", "sarl", "CrowdNav/CircleCrossing-v0", "runs/ppo_sarl")`` (``sb3-crowd train --algo
+ppo``; :func:`sb3_crowd.training.train` dispatches here for every algo but ``dvl``) builds the
+algorithm from its recipe, ``zoo_configs/<algo>.yml`` (:func:`sb3_crowd.budget.sb3_recipe`), with
+the method's features extractor (:mod:`sb3_crowd.methods`: ``sarl`` → ``SARLExtractor``, ...) as
+``policy_kwargs["features_extractor_class"]``; optionally clones the ORCA robot's actions first
+(:func:`sb3_crowd.imitation.behaviour_clone`, the recipe's ``bc_*`` keys, :data:`BC_DEFAULTS`),
+then runs ``learn()`` with the DVL run's model selection, checkpoints and resume: the run
+directory holds the same files (``model.zip`` selected on the val cases, ``checkpoint.zip`` (+
+``replay_buffer.pkl`` for DQN and SAC), ``validation.jsonl``, ``hyperparameters.json``,
+``summary.json``, ``logs/``), and an ``out`` that holds a run resumes it, with the same settings
+only (:func:`sb3_crowd.training.check_resume`).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import warnings
+from typing import Any, Dict, List, Optional, Union
+
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_crowd.callbacks import CHECKPOINT, REPLAY_BUFFER
+
+#: The SB3 algorithms ``sb3-crowd train --algo`` trains besides DVL (``zoo_configs/<algo>.yml``).
+MODEL_FREE_ALGOS = ("ppo", "a2c", "dqn", "sac")
+#: Behaviour cloning's settings when a recipe does not give them; ``bc_episodes: 0``: no cloning.
+BC_DEFAULTS = {"bc_episodes": 0, "bc_epochs": 10, "bc_batch_size": 256, "bc_learning_rate": 1e-3}
+
+
+class EpisodeCounter(BaseCallback):
+    """Counts finished episodes in ``model._episode_num`` for on-policy algorithms (SB3 counts
+    them for off-policy ones only), so that the validation points, the checkpoint and the summary
+    have the run's episode count across resumes."""
+
+    def _on_step(self) -> bool:
+        dones = self.locals.get("dones")
+        if dones is not None:
+            self.model._episode_num += int(sum(bool(d) for d in dones))
+        return True
+
+
+def split_bc(params: Dict[str, Any]) -> Dict[str, Any]:
+    """Remove the behaviour-cloning keys from a recipe ``params`` (in place); return them, with
+    :data:`BC_DEFAULTS` for the missing ones."""
+    return {key: params.pop(key, default) for key, default in BC_DEFAULTS.items()}
+
+
+def clone_orca(
+    model: Any, env_id: str, env_kwargs: Dict[str, Any], bc: Dict[str, Any], seed: int = 0
+) -> Dict[str, Any]:
+    """Collect ``bc["bc_episodes"]`` ORCA demonstrations on the train cases of ``env_id`` (with
+    ``env_kwargs``: the training env's world) and clone them into ``model``; returns
+    :func:`~sb3_crowd.imitation.behaviour_clone`'s record with ``demo_episodes`` (kept: the ones
+    that ended in success or collision), ``demo_events`` and ``demo_seconds``."""
+    from crowd_sim.env import env_config
+    from sb3_crowd.imitation import behaviour_clone, collect_demonstrations
+
+    started = time.perf_counter()
+    demos = collect_demonstrations(env_config(env_id, **env_kwargs), int(bc["bc_episodes"]), split="train")
+    demo_seconds = time.perf_counter() - started
+    record = behaviour_clone(
+        model,
+        demos,
+        epochs=int(bc["bc_epochs"]),
+        batch_size=int(bc["bc_batch_size"]),
+        learning_rate=float(bc["bc_learning_rate"]),
+        seed=seed,
+    )
+    return dict(record, demo_episodes=demos.episodes, demo_events=dict(demos.events), demo_seconds=demo_seconds)
+
+
+def _method_for(policy: Optional[str], policy_kwargs: Dict[str, Any]) -> str:
+    """``policy``, or the method whose extractor the recipe names (the base method if none)."""
+    from sb3_crowd.methods import BASE_METHOD, methods
+
+    if policy is not None:
+        return policy
+    named = policy_kwargs.get("features_extractor_class")
+    return next((m.name for m in methods().values() if m.extractor is named), BASE_METHOD)
+
+
+def _checkpoint_view(cls: type, settings: Dict[str, Any], params: Dict[str, Any]) -> Dict[str, Any]:
+    """The new run's values of what a checkpoint records (:func:`sb3_crowd.training.checkpoint_settings`:
+    those of :data:`sb3_crowd.training.CHECKPOINT_KEYS` the algorithm has, ``n_timesteps`` and
+    ``learning_rate``), to compare with the checkpoint's own record before resuming it."""
+    import inspect
+
+    from stable_baselines3.common.utils import LinearSchedule
+
+    from sb3_crowd.training import CHECKPOINT_KEYS, _json
+
+    defaults = inspect.signature(cls.__init__).parameters
+    view = {
+        k: settings[k] if k in settings else defaults[k].default
+        for k in CHECKPOINT_KEYS
+        if k in settings or (k in defaults and defaults[k].default is not inspect.Parameter.empty)
+    }
+    view["n_timesteps"] = settings["n_timesteps"]
+    lr = params.get("learning_rate", defaults["learning_rate"].default)
+    view["learning_rate"] = (
+        dict(start=lr.start, end=lr.end, end_fraction=lr.end_fraction) if isinstance(lr, LinearSchedule) else lr
+    )
+    return _json(view)
+
+
+def train(
+    algo: str,
+    policy: Optional[str] = None,
+    env_id: str = "CrowdNav/CircleCrossing-v0",
+    out: str = "runs/ppo_sarl",
+    *,
+    config: Optional[str] = None,
+    seed: int = 0,
+    overrides: Optional[Dict[str, Any]] = None,
+    val_freq: Optional[float] = None,
+    val_cases: int = 500,
+    threads: Optional[int] = None,
+    progress_bar: bool = True,
+    snapshots: bool = False,
+    verbose: int = 1,
+    callbacks: Optional[List[Any]] = None,
+    budget: Optional[Union[float, Any]] = None,
+    overwrite: bool = False,
+) -> Dict[str, Any]:
+    """Train (or resume) SB3 algorithm ``algo`` (:data:`MODEL_FREE_ALGOS`) with method ``policy``'s
+    features extractor in ``out``; returns the summary written to ``summary.json``.
+
+    The arguments are :func:`sb3_crowd.training.train`'s. ``policy``: a method of
+    :mod:`sb3_crowd.methods` (``None``: the one whose extractor the recipe names, SARL). The
+    method's env kwargs (CADRL trains among one human) apply as for DVL; validation runs on the
+    env id's own crowd. With ``bc_episodes`` > 0 in the recipe or ``overrides`` the policy first
+    clones that many ORCA demonstration episodes of the train split (``bc_epochs``,
+    ``bc_batch_size``, ``bc_learning_rate``); a resumed run does not clone again. The cloning is
+    in ``wall_clock_s`` and ``pretrain_s``, and before ``learn()``, so outside a ``budget``.
+
+    ``summary.json`` has DVL's keys (``selected``, ``history``, ``wall_clock_s``, ...) plus
+    ``algo`` and ``behaviour_cloning`` (the cloning's record, ``None`` without it).
+    """
+    import torch as th
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from crowd_sim.env import env_config
+    from sb3_crowd.budget import Budget, BudgetCallback, sb3_recipe
+    from sb3_crowd.callbacks import (
+        AtomicCheckpointCallback,
+        ValidationCallback,
+        recover_checkpoint,
+        save_checkpoint,
+        selection_score,
+        write_json_atomic,
+    )
+    from sb3_crowd.hyperparams import algorithm_class, config_path, read_entry
+    from sb3_crowd.methods import get_method, methods
+    from sb3_crowd.training import (
+        VALIDATIONS_PER_RUN,
+        RunClock,
+        _check_run_arguments,
+        _clock_base,
+        _json,
+        _load_checkpoint,
+        _load_replay_buffer,
+        _read_summary,
+        check_resume,
+        clear_run,
+        validation_env_kwargs,
+    )
+    from sb3_crowd.vec_env import make_crowd_vec_env
+
+    if algo not in MODEL_FREE_ALGOS:
+        raise ValueError(f"unknown algo {algo!r} (available: dvl, {', '.join(MODEL_FREE_ALGOS)})")
+    cls = algorithm_class(algo)
+    if policy is not None and policy not in methods():
+        raise ValueError(f"unknown policy {policy!r} for {algo} (available: {', '.join(methods())})")
+    _check_run_arguments(out, seed, val_freq, val_cases, threads, overrides)
+    if budget is not None:
+        budget = Budget.of(budget)  # checks it
+    path = config_path(algo, config)
+    params = sb3_recipe(algo, env_id, overrides, config)
+    policy_kwargs = dict(params.pop("policy_kwargs") or {})
+    method = get_method(_method_for(policy, policy_kwargs))
+    if policy_kwargs.get("features_extractor_class") is not method.extractor:
+        policy_kwargs.pop("features_extractor_kwargs", None)  # the recipe's extractor's, not this one's
+    policy_kwargs["features_extractor_class"] = method.extractor
+    # the method's training crowd over the file's (SAC's velocity actions), the user's own over both
+    # (an override of env_kwargs, e.g. --human-model, adds to the file's instead of replacing them)
+    params.pop("env_kwargs", None)
+    env_kwargs = {
+        **(read_entry(path, env_id).get("env_kwargs") or {}),
+        **method.env_kwargs,
+        **((overrides or {}).get("env_kwargs") or {}),
+    }
+    try:
+        env_cfg = env_config(env_id, **env_kwargs)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: env_kwargs {env_kwargs}: {exc}") from None
+    if method.needs_obstacles and not env_cfg.obstacles:
+        raise ValueError(f"policy {method.name!r} reads static obstacles: {env_id} has none (use an obstacle env)")
+    bc = split_bc(params)
+    if bc["bc_episodes"] and env_cfg.kinematics != "holonomic":
+        raise ValueError("bc_episodes: the ORCA demonstrations need a holonomic robot (kinematics='holonomic')")
+    n_timesteps = params.pop("n_timesteps")
+    n_envs = params.pop("n_envs")
+    policy_name = params.pop("policy")
+    default_freq = max(n_timesteps // VALIDATIONS_PER_RUN, n_envs)
+    eval_freq = default_freq if val_freq is None else max(int(val_freq), 0)  # 0: no periodic validation
+    checkpoint_freq = eval_freq or default_freq
+    settings = _json(
+        dict(
+            algo=algo,
+            policy=policy_name,
+            method=method.name,
+            env=env_id,
+            seed=seed,
+            n_timesteps=n_timesteps,
+            n_envs=n_envs,
+            config=path,
+            env_kwargs=env_kwargs,
+            policy_kwargs=policy_kwargs,
+            **params,
+            **bc,
+            val_freq=eval_freq,
+            val_cases=int(val_cases),
+        )
+    )
+    if os.path.isdir(out):
+        recover_checkpoint(out)  # finish or discard a checkpoint save that a kill interrupted
+    if overwrite:
+        clear_run(out)
+    else:
+        old = check_resume(out, settings, _checkpoint_view(cls, settings, params))
+        if old and "extended_from" in old:
+            settings["extended_from"] = old["extended_from"]
+        if old and old.get("n_timesteps", n_timesteps) < n_timesteps:
+            settings["extended_from"] = [*old.get("extended_from", []), old["n_timesteps"]]
+            if verbose:
+                print(f"extending {out} from {old['n_timesteps']} to {n_timesteps} env steps")
+    if threads:
+        th.set_num_threads(int(threads))
+    os.makedirs(out, exist_ok=True)
+    write_json_atomic(os.path.join(out, "hyperparameters.json"), settings, indent=2)
+
+    env = VecMonitor(make_crowd_vec_env(env_id, n_envs=n_envs, seed=seed, **env_kwargs))
+    checkpoint = os.path.join(out, CHECKPOINT)
+    buffer_path = os.path.join(out, REPLAY_BUFFER)
+    resumed = os.path.exists(checkpoint)
+    summary_path = os.path.join(out, "summary.json")
+    previous = _read_summary(summary_path) if resumed else {}
+    off_policy = not issubclass(cls, OnPolicyAlgorithm)
+    if resumed:
+        model = _load_checkpoint(cls, checkpoint, env)
+        if off_policy and os.path.exists(buffer_path):
+            _load_replay_buffer(model, buffer_path)
+        elif off_policy:
+            warnings.warn(
+                f"{out}: {REPLAY_BUFFER} is missing: resuming with an empty replay buffer (the run will "
+                "differ from an uninterrupted one). Start afresh with --overwrite to avoid this.",
+                stacklevel=2,
+            )
+        if not isinstance(getattr(model, "wall_clock", None), dict):
+            model.wall_clock = {}
+        clock = RunClock(*_clock_base(model, previous, out))
+        if verbose:
+            print(f"resuming {out} at {model.num_timesteps} steps")
+    else:
+        clock = RunClock()  # from here: the cloning counts in the run's seconds
+        model = cls(policy_name, env, policy_kwargs=policy_kwargs, seed=seed, verbose=0, device="cpu", **params)
+        # saved with the model (plain JSON in its data): the run's seconds and the cloning's record
+        model.wall_clock = {"pretrain": 0.0}
+        model.behaviour_cloning = None
+        if bc["bc_episodes"]:
+            started = time.perf_counter()
+            model.behaviour_cloning = clone_orca(model, env_id, env_kwargs, bc, seed=seed)
+            model.wall_clock["pretrain"] = time.perf_counter() - started
+            if verbose:
+                record = model.behaviour_cloning
+                which = "accuracy" if record["kind"] == "discrete" else "mse"
+                print(
+                    f"behaviour cloning: {record['demo_episodes']} ORCA episodes, {record['epochs']} epochs, "
+                    f"train {which} {record[f'train_{which}']:.3f}, held-out {which} "
+                    f"{record[f'held_out_{which}'] if record[f'held_out_{which}'] is None else round(record[f'held_out_{which}'], 3)}"
+                    f" ({model.wall_clock['pretrain']:.0f} s)",
+                    flush=True,
+                )
+            clock.update(model)
+            save_checkpoint(model, out)  # a kill from here on does not clone again
+    model.set_logger(configure(os.path.join(out, "logs"), ["csv", "tensorboard"] + (["stdout"] if verbose > 1 else [])))
+    validation_kwargs = dict(n_cases=val_cases, save_dir=out, snapshots=snapshots, verbose=verbose)
+    validation = (
+        ValidationCallback(env_id, eval_freq=eval_freq, **validation_kwargs, **validation_env_kwargs(env_kwargs))
+        if budget is None
+        else BudgetCallback(env_id, budget, **validation_kwargs, **validation_env_kwargs(env_kwargs))
+    )
+    checkpoints = AtomicCheckpointCallback(out, save_freq=checkpoint_freq)
+    counter = [] if off_policy else [EpisodeCounter()]
+    remaining = max(n_timesteps - model.num_timesteps, 0)
+    if remaining > 0 or not resumed:
+        # the clock is before the checkpoint callback: each checkpoint holds the run's seconds
+        model.learn(
+            remaining,
+            callback=[*counter, validation, clock, checkpoints, *(callbacks or [])],
+            progress_bar=progress_bar,
+            reset_num_timesteps=not resumed,
+        )
+        clock.update(model)
+        checkpoints.save()
+    else:  # killed after its last checkpoint: nothing to train, read the curve back for the summary
+        validation.init_callback(model)
+    history = validation.history
+    summary = {
+        "env": env_id,
+        "algo": algo,
+        "policy": policy_name,
+        "method": method.name,
+        "env_kwargs": env_kwargs,
+        "seed": seed,
+        "timesteps": int(model.num_timesteps),
+        "episodes": int(model._episode_num),
+        "wall_clock_s": clock.seconds()[0],
+        "pretrain_s": model.wall_clock.get("pretrain") or previous.get("pretrain_s", 0.0),
+        "behaviour_cloning": getattr(model, "behaviour_cloning", None),
+        "selected": max(history, key=selection_score) if history else None,
+        "model": os.path.join(out, "model.zip"),
+        "history": history,
+    }
+    write_json_atomic(summary_path, summary, indent=2)  # a kill never truncates it
+    env.close()
+    return summary

@@ -1,0 +1,305 @@
+"""SB3's own algorithms (PPO, A2C, DQN, SAC) through ``train()`` and ``sb3-crowd train``.
+
+Each algorithm learns a few dozen steps with the crowd extractor (its weights change), its run
+directory is that of a DVL run (model.zip selected on val, checkpoint, hyperparameters.json,
+summary.json), its files load safely and a run resumes (and refuses other settings). Behaviour
+cloning fits the ORCA demonstrations: held-out accuracy far above chance (1/81), held-out velocity
+error below the untrained policy's. The CLI trains PPO and evaluates the run's model.zip.
+"""
+
+import json
+
+import numpy as np
+import pytest
+import stable_baselines3 as sb3
+import torch as th
+import yaml
+
+import crowd_sim
+from crowd_sim.env import env_config
+from sb3_crowd.extractors import CADRLExtractor, LSTMRLExtractor, SARLExtractor
+from sb3_crowd.imitation import behaviour_clone, collect_demonstrations
+from sb3_crowd.models import load_model
+from sb3_crowd.training import train
+from sb3_crowd.vec_env import make_crowd_vec_env
+
+ENV_ID = "CrowdNav/CircleCrossing-v0"
+CLASSES = {"ppo": sb3.PPO, "a2c": sb3.A2C, "dqn": sb3.DQN, "sac": sb3.SAC}
+#: A few dozen env steps' worth of each algorithm, with updates within them.
+TINY = {
+    "ppo": dict(n_envs=2, n_steps=16, batch_size=16, n_epochs=1),
+    "a2c": dict(n_envs=2, n_steps=4),
+    "dqn": dict(n_envs=2, batch_size=16, learning_starts=16, buffer_size=400, target_update_interval=20),
+    "sac": dict(n_envs=2, batch_size=16, learning_starts=16, buffer_size=400),
+}
+RUN = dict(val_cases=3, val_freq=32, progress_bar=False, verbose=0, threads=1)
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(threads)
+
+
+def extractors_of(model):
+    policy = model.policy
+    if hasattr(policy, "q_net"):  # DQN
+        return [policy.q_net.features_extractor]
+    if hasattr(policy, "actor"):  # SAC: the actor's and the critic's own
+        return [policy.actor.features_extractor, policy.critic.features_extractor]
+    return [policy.features_extractor]
+
+
+def fresh_model(algo, **kwargs):
+    """The model train() builds at step 0 (same seed, same recipe): what learning must change."""
+    from sb3_crowd.budget import sb3_recipe
+    from sb3_crowd.model_free import split_bc
+
+    params = sb3_recipe(algo, ENV_ID, {**TINY[algo], **kwargs})
+    split_bc(params)
+    for key in ("n_timesteps",):
+        params.pop(key)
+    env = make_crowd_vec_env(ENV_ID, n_envs=params.pop("n_envs"), seed=0, **(params.pop("env_kwargs", None) or {}))
+    return CLASSES[algo](params.pop("policy"), env, seed=0, device="cpu", **params)
+
+
+@pytest.mark.parametrize("algo", list(CLASSES))
+def test_train_learns_saves_loads_and_resumes(algo, tmp_path):
+    out = tmp_path / algo
+    summary = train(algo, "sarl", ENV_ID, str(out), overrides=dict(n_timesteps=64, **TINY[algo]), **RUN)
+    assert summary["algo"] == algo and summary["method"] == "sarl"
+    assert summary["timesteps"] == 64 and summary["behaviour_cloning"] is None
+    assert [p["timesteps"] for p in summary["history"]] == [0, 32, 64]
+    assert summary["selected"] == max(summary["history"], key=lambda p: p["success_rate"] + p["reward"])
+    for name in ("model.zip", "checkpoint.zip", "validation.jsonl", "hyperparameters.json", "summary.json"):
+        assert (out / name).is_file(), name
+    assert (out / "replay_buffer.pkl").is_file() == (algo in ("dqn", "sac"))
+    hyper = json.loads((out / "hyperparameters.json").read_text())
+    assert hyper["algo"] == algo and hyper["n_timesteps"] == 64 and hyper["bc_episodes"] == 0
+    assert hyper["env_kwargs"] == ({"action_type": "velocity"} if algo == "sac" else {})
+
+    # the safe loader reads every file of the run, as the algorithm that wrote it
+    final = load_model(out / "checkpoint.zip", trusted=False)
+    assert type(final) is CLASSES[algo] and final.num_timesteps == 64
+    assert all(type(e) is SARLExtractor for e in extractors_of(final))
+    assert type(load_model(out / "model.zip", trusted=False)) is CLASSES[algo]
+    # a real learn(): the crowd extractor's weights moved away from the step-0 model's
+    start = fresh_model(algo)
+    moved = [
+        any(not th.equal(a, b) for a, b in zip(e0.state_dict().values(), e1.state_dict().values()))
+        for e0, e1 in zip(extractors_of(start), extractors_of(final))
+    ]
+    assert all(moved), "no gradient step reached the crowd extractor"
+
+    # resume: the same settings with more steps extend the run; its curve continues
+    summary = train(algo, "sarl", ENV_ID, str(out), overrides=dict(n_timesteps=96, **TINY[algo]), **RUN)
+    assert summary["timesteps"] == 96
+    assert [p["timesteps"] for p in summary["history"]] == [0, 32, 64, 96]
+    assert json.loads((out / "hyperparameters.json").read_text())["extended_from"] == [64]
+    assert load_model(out / "checkpoint.zip").num_timesteps == 96
+    # other settings are refused, naming them, before anything is written
+    with pytest.raises(ValueError, match=r"gamma: 0\.98 in the run, 0\.9 asked"):
+        train(algo, "sarl", ENV_ID, str(out), overrides=dict(n_timesteps=96, gamma=0.9, **TINY[algo]), **RUN)
+    with pytest.raises(ValueError, match="method: 'sarl' in the run, 'lstm_rl' asked"):
+        train(algo, "lstm_rl", ENV_ID, str(out), overrides=dict(n_timesteps=96, **TINY[algo]), **RUN)
+    assert load_model(out / "checkpoint.zip").num_timesteps == 96
+
+
+def test_behaviour_cloning_runs_first_and_only_once(tmp_path):
+    out = tmp_path / "ppo_bc"
+    overrides = dict(n_timesteps=32, bc_episodes=8, bc_epochs=2, bc_batch_size=64, **TINY["ppo"])
+    summary = train("ppo", "sarl", ENV_ID, str(out), overrides=overrides, **RUN)
+    bc = summary["behaviour_cloning"]
+    assert bc["kind"] == "discrete" and bc["epochs"] == 2 and len(bc["losses"]) == 2
+    assert bc["demo_episodes"] == sum(bc["demo_events"][k] for k in ("success", "collision"))
+    assert bc["train_transitions"] + bc["held_out_transitions"] > 8 and bc["held_out_transitions"] > 0
+    assert 0 < summary["pretrain_s"] <= summary["wall_clock_s"]
+    # the first validation point is the cloned policy's; a resumed run keeps the record, no new cloning
+    again = train("ppo", "sarl", ENV_ID, str(out), overrides={**overrides, "n_timesteps": 64}, **RUN)
+    assert again["behaviour_cloning"] == bc and again["pretrain_s"] == summary["pretrain_s"]
+    assert again["timesteps"] == 64
+
+
+def test_method_extractors_and_their_crowds(tmp_path):
+    summary = train(
+        "a2c", "lstm_rl", ENV_ID, str(tmp_path / "lstm"), overrides=dict(n_timesteps=8, **TINY["a2c"]), **RUN
+    )
+    assert type(load_model(summary["model"]).policy.features_extractor) is LSTMRLExtractor
+    # CADRL trains among one human (its method's env kwargs) and is selected on the id's five
+    summary = train(
+        "a2c", "cadrl", ENV_ID, str(tmp_path / "cadrl"), overrides=dict(n_timesteps=8, **TINY["a2c"]), **RUN
+    )
+    assert summary["env_kwargs"] == {"human_num": 1, "max_humans": 5}
+    model = load_model(summary["model"])
+    assert type(model.policy.features_extractor) is CADRLExtractor
+    assert model.observation_space["humans"].shape[0] == 5
+
+
+def test_bad_arguments_are_one_clear_error(tmp_path):
+    out = tmp_path / "bad"
+    with pytest.raises(ValueError, match=r"unknown algo 'td3' \(available: dvl, ppo, a2c, dqn, sac\)"):
+        train("td3", "sarl", ENV_ID, str(out))
+    with pytest.raises(ValueError, match="unknown policy 'orca'"):
+        train("ppo", "orca", ENV_ID, str(out))
+    with pytest.raises(ValueError, match="'sarl_obstacles' reads static obstacles"):
+        train("ppo", "sarl_obstacles", ENV_ID, str(out))
+    with pytest.raises(ValueError, match=r"hyperparameter 'bc_epochs' \(from the overrides\) must be >= 1, got 0"):
+        train("ppo", "sarl", ENV_ID, str(out), overrides=dict(bc_episodes=5, bc_epochs=0))
+    with pytest.raises(ValueError, match="'bc_learning_rate'.* must be a number"):
+        train("dqn", "sarl", ENV_ID, str(out), overrides=dict(bc_learning_rate="fast"))
+    with pytest.raises(ValueError, match=r"unknown hyperparameter\(s\) \['bc_episodes'\] for DVL"):
+        train("dvl", "sarl", ENV_ID, str(out), overrides=dict(bc_episodes=5))
+    assert not out.exists()
+
+
+def test_bc_keys_are_for_sb3_crowd_train_not_rl_zoo3():
+    from sb3_crowd.hyperparams import validate_entry
+
+    entry = {"policy": "MultiInputPolicy", "n_timesteps": 10, "bc_episodes": "5", "bc_learning_rate": "1e-3"}
+    checked = validate_entry(entry, "x.yml", ENV_ID, algo="ppo", behaviour_cloning=True)
+    assert checked["bc_episodes"] == 5 and checked["bc_learning_rate"] == 1e-3
+    with pytest.raises(
+        ValueError, match=r"x\.yml: unknown hyperparameter.*for PPO \(the bc_\* keys .* not by rl-zoo3\)"
+    ):
+        validate_entry(entry, "x.yml", ENV_ID, algo="ppo")
+
+
+def test_a2c_and_sac_recipes_cover_every_env_id():
+    from sb3_crowd.budget import sb3_recipe
+    from sb3_crowd.hyperparams import config_path
+
+    for algo in ("a2c", "sac"):
+        with open(config_path(algo)) as f:
+            table = yaml.safe_load(f)
+        assert sorted(table) == sorted(crowd_sim.ENV_IDS), algo
+        for env_id in table:
+            params = sb3_recipe(algo, env_id)
+            assert params["policy_kwargs"]["features_extractor_class"] is SARLExtractor
+            assert (params.get("env_kwargs") or {}) == ({"action_type": "velocity"} if algo == "sac" else {})
+            assert env_config(env_id, **(params.get("env_kwargs") or {})).action_type == (
+                "velocity" if algo == "sac" else "discrete"
+            )
+
+
+# -- behaviour cloning -----------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def demos():
+    """ORCA demonstrations of 60 train cases, for discrete and for velocity actions."""
+    return {
+        kind: collect_demonstrations(env_config(ENV_ID, **kwargs), 60)
+        for kind, kwargs in (("discrete", {}), ("velocity", {"action_type": "velocity"}))
+    }
+
+
+def _model(algo, velocity):
+    env = make_crowd_vec_env(ENV_ID, n_envs=1, seed=0, **({"action_type": "velocity"} if velocity else {}))
+    extra = dict(buffer_size=100) if algo in ("dqn", "sac") else {}
+    return CLASSES[algo](
+        "MultiInputPolicy",
+        env,
+        policy_kwargs=dict(features_extractor_class=SARLExtractor, net_arch=[150, 100]),
+        seed=0,
+        device="cpu",
+        **extra,
+    )
+
+
+@pytest.mark.parametrize("algo", ["ppo", pytest.param("dqn", marks=pytest.mark.slow)])
+def test_cloned_discrete_actions_are_far_above_chance_on_held_out_episodes(algo, demos):
+    model = _model(algo, velocity=False)
+    untrained = behaviour_clone(model, demos["discrete"], epochs=1, batch_size=64, learning_rate=1e-12)
+    record = behaviour_clone(model, demos["discrete"], epochs=6, batch_size=64, learning_rate=2e-3)
+    assert record["kind"] == "discrete" and record["held_out_transitions"] > 100
+    assert record["losses"][-1] < record["losses"][0]
+    # chance is 1/81; the most frequent demonstrated action is ~0.14 of the states
+    majority = np.bincount(demos["discrete"].actions).max() / len(demos["discrete"])
+    assert untrained["held_out_accuracy"] < 0.1
+    assert record["held_out_accuracy"] > max(10 / 81, majority + 0.03), record
+    # the model acts as measured: its greedy action on a demonstrated state is the cloned one
+    obs = {k: v[:256] for k, v in demos["discrete"].obs.items()}
+    hits = np.mean(model.predict(obs, deterministic=True)[0] == demos["discrete"].actions[:256])
+    assert hits > 10 / 81
+    if algo == "dqn":  # the target network starts from the cloned Q-network
+        for a, b in zip(model.policy.q_net.parameters(), model.policy.q_net_target.parameters()):
+            assert th.equal(a, b)
+
+
+@pytest.mark.parametrize("algo", ["sac", pytest.param("a2c", marks=pytest.mark.slow)])
+def test_cloned_velocities_beat_the_untrained_policy_on_held_out_episodes(algo, demos):
+    model = _model(algo, velocity=True)
+    untrained = behaviour_clone(model, demos["velocity"], epochs=1, batch_size=64, learning_rate=1e-12)
+    record = behaviour_clone(model, demos["velocity"], epochs=6, batch_size=64, learning_rate=2e-3)
+    assert record["kind"] == "velocity"
+    assert record["held_out_mse"] < 0.5 * untrained["held_out_mse"], (untrained, record)
+    # SB3 rescales SAC's [-1, 1] actions to the Box: predict() gives velocities, as measured
+    obs = {k: v[:256] for k, v in demos["velocity"].obs.items()}
+    err = np.sum((model.predict(obs, deterministic=True)[0] - demos["velocity"].velocities[:256]) ** 2, axis=1)
+    assert err.mean() < 0.5 * untrained["held_out_mse"]
+
+
+def test_behaviour_clone_checks_its_input(demos):
+    model = _model("ppo", velocity=False)
+    with pytest.raises(ValueError, match="epochs must be an integer >= 1"):
+        behaviour_clone(model, demos["discrete"], epochs=0, batch_size=8, learning_rate=1e-3)
+    with pytest.raises(ValueError, match=r"held_out must be in \[0, 1\)"):
+        behaviour_clone(model, demos["discrete"], epochs=1, batch_size=8, learning_rate=1e-3, held_out=1.0)
+    ten = collect_demonstrations(env_config(ENV_ID, human_num=10), 2)
+    with pytest.raises(ValueError, match="demos: observation 'humans'"):
+        behaviour_clone(model, ten, epochs=1, batch_size=8, learning_rate=1e-3)
+    record = behaviour_clone(model, demos["discrete"], epochs=1, batch_size=512, learning_rate=1e-3, held_out=0)
+    assert record["held_out_accuracy"] is None and record["held_out_transitions"] == 0
+
+
+# -- the command line ------------------------------------------------------------------------------
+def test_cli_trains_ppo_then_evaluates_its_model(tmp_path, capsys):
+    from sb3_crowd.cli import main
+
+    out = tmp_path / "ppo"
+    argv = ["train", "--algo", "ppo", "--env", ENV_ID, "--out", str(out), "--timesteps", "32", "--n-envs", "2"]
+    argv += ["--hyperparams", "n_steps=16", "batch_size=16", "n_epochs=1", "bc_episodes=4", "bc_epochs=1"]
+    argv += ["--val-cases", "3", "--val-freq", "16", "--threads", "1", "--no-progress", "--verbose", "0"]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert '"algo": "ppo"' in printed and "selected model" in printed
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["behaviour_cloning"]["epochs"] == 1 and summary["timesteps"] == 32
+    result = tmp_path / "eval.json"
+    argv = ["eval", "--model", str(out / "model.zip"), "--episodes", "5", "--no-progress", "--json", str(result)]
+    assert main(argv) == 0
+    assert f"{ENV_ID}: 5 test cases" in capsys.readouterr().out
+    metrics = json.loads(result.read_text())
+    assert metrics["episodes"] == 5
+    assert metrics["success_rate"] + metrics["collision_rate"] + metrics["timeout_rate"] == pytest.approx(1.0)
+
+
+def test_eval_gives_a_sac_model_its_velocity_actions(tmp_path, capsys):
+    from sb3_crowd.cli import main
+
+    out = tmp_path / "sac"
+    # env_kwargs of the overrides (--human-model) add to the recipe's velocity actions
+    overrides = dict(n_timesteps=8, env_kwargs={"human_model": "social_force"}, **TINY["sac"])
+    summary = train("sac", "sarl", ENV_ID, str(out), overrides=overrides, **{**RUN, "val_freq": 0})
+    assert summary["env_kwargs"] == {"action_type": "velocity", "human_model": "social_force"}
+    assert main(["eval", "--model", str(out / "model.zip"), "--episodes", "2", "--no-progress"]) == 0
+    assert f"{ENV_ID}: 2 test cases" in capsys.readouterr().out
+
+
+def test_a_budget_stops_the_run(tmp_path):
+    from sb3_crowd.budget import Budget
+
+    out = tmp_path / "budget"
+    summary = train(
+        "a2c",
+        "sarl",
+        ENV_ID,
+        str(out),
+        overrides=dict(n_timesteps=10**6, **TINY["a2c"]),
+        budget=Budget(2.0, validations=1),
+        **{**RUN, "val_freq": None},
+    )
+    spent = json.loads((out / "budget.json").read_text())
+    assert spent["stopped_by_budget"] and spent["train_seconds"] >= 2.0
+    assert 0 < summary["timesteps"] < 10**6
+    assert [p["timesteps"] for p in summary["history"]] == [0, summary["timesteps"]]
