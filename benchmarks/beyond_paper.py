@@ -226,8 +226,8 @@ def study_cross(runs: str, results: str, settings=tuple(SETTING_ENV)) -> None:
             "",
             "Command: `python benchmarks/beyond_paper.py cross` (each row's own command is listed below).",
             "",
-            machine(),
-            " The ORCA-trained models are the shipped ones; the social-force models were trained here with the "
+            machine()
+            + " The ORCA-trained models are the shipped ones; the social-force models were trained here with the "
             "default recipe and `--human-model social_force`, selected on the val split (of social-force humans).",
             "",
         ],

@@ -1024,6 +1024,8 @@ def _run_batch(
             _add_state(states, venv.world)
         moved = np.linalg.norm(_end_positions(venv, info, before) - before, axis=1)
         a = active
+        # the paper's reward, whatever the env's training reward options (crowd_sim.world.shape_reward)
+        reward = info.get("paper_reward", reward)
         ret[a] += reward[a] * np.power(gamma, steps[a] * dt * v_pref[a])
         path[a] += moved[a]
         min_sep[a] = np.minimum(min_sep[a], info["min_dist"][a])

@@ -372,7 +372,10 @@ def selection_report(summary: Dict[str, Any]) -> list:
     ]
     setting = next((name for name, env_id in SETTINGS.items() if env_id == summary.get("env")), None)
     method = methods().get(summary.get("method") or "")
-    if setting is None or method is None or summary.get("env_kwargs"):
+    from crowd_sim.config import TRAINING_REWARD_FIELDS
+
+    world_kwargs = set(summary.get("env_kwargs") or {}) - set(TRAINING_REWARD_FIELDS)  # a shaped reward: same world
+    if setting is None or method is None or world_kwargs:
         return lines
     sign = {">=": "≥", "<=": "≤"}
     if method.name == "sarl":

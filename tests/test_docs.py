@@ -507,6 +507,24 @@ def test_env_step_ratios_of_the_sb3_algorithms():
     assert "2.6×" not in text
 
 
+def test_results_readme_cross_human_model_table_matches_its_json():
+    """The cross-human-model table of results/README.md: success (reward) of each row's json row."""
+    doc = load_json("cross_human_model.json")
+    body = section(read(RESULTS / "README.md"), "Obstacles and social-force humans")
+    (table,) = [t for t in tables(body) if cells(t[0])[:2] == ["setting", "trained on"]]
+    seen = 0
+    for row in table[2:]:
+        setting, trained, *tested = cells(row)
+        trained = "ORCA" if trained.startswith("ORCA") else trained
+        rows = dict((label, m) for label, m in doc[setting]["rows"])
+        for on, cell in zip(("ORCA", "social force"), tested):
+            m = rows[f"trained on {trained}, tested on {on}"]
+            s, r = re.fullmatch(r"(\d\.\d{3}) \((-?\d\.\d{4})\)", cell).groups()
+            assert (float(s), float(r)) == (round(m["success_rate"], 3), round(m["reward"], 4)), (setting, trained, on)
+            seen += 1
+    assert seen == 8
+
+
 def test_results_readme_tables_match_their_json():
     """The seeds table, the SARL study table and the variants table of results/README.md."""
     text = read(RESULTS / "README.md")

@@ -329,7 +329,14 @@ def test_registry_keeps_the_paper_row_and_its_order():
         "episodes",
     )
     assert RESULT_KEYS == ROW_KEYS[:-1]
-    assert VALIDATION_KEYS == ("success_rate", "collision_rate", "timeout_rate", "nav_time", "reward")
+    assert VALIDATION_KEYS == (
+        "success_rate",
+        "collision_rate",
+        "timeout_rate",
+        "nav_time",
+        "discomfort_freq",
+        "reward",
+    )
     m = summarize([_rec(0, "success", 10.0, 40, 0.5)])
     assert list(m) == [*METRICS, "records"]
     assert TABLE_HEADER.splitlines() == [

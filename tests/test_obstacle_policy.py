@@ -219,6 +219,7 @@ def test_the_lookahead_refuses_an_action_into_a_wall():
     # With V the straight-to-goal value, SARL's lookahead walks into the wall; SARL+obstacles' does not.
     for policy in (aware, blind):
         policy.value_net.forward = lambda o, p=policy: empty_crowd_value(o["robot"], config, p.gamma)
+        policy.value_net.lookahead_values = lambda *args: None  # SARL's broadcast path: through forward
     table = action_table(config)
     blind_action = int(blind.q_values(obs).argmax(1))
     aware_action = int(aware.q_values(obs).argmax(1))

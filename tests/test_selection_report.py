@@ -44,4 +44,6 @@ def test_other_methods_use_the_tolerance_of_their_paper_row():
 def test_no_line_outside_the_paper_settings():
     assert len(selection_report(summary(GOOD, env="CrowdNav/SquareCrossing-v0"))) == 1
     assert len(selection_report(summary(GOOD, env_kwargs={"human_model": "social_force"}))) == 1
+    shaped = selection_report(summary(GOOD, env_kwargs={"progress_reward_factor": 1.0}))  # same world, same line
+    assert shaped[1].endswith("cleared")
     assert "no validation ran" in selection_report(dict(selected=None))[0]

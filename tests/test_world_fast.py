@@ -114,6 +114,7 @@ def _numpy_step(world, robot_vel, robot_theta):
         world.human_mask,
     )
     result["time"] = state["time"].copy()
+    result["paper_reward"] = result["reward"]  # no training reward options in these configs
     return result, state
 
 

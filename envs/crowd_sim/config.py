@@ -52,7 +52,16 @@ LENGTH_FIELDS = (
 )
 SPEED_FIELDS = ("human_v_pref", "robot_v_pref")
 TIME_FIELDS = ("time_step", "time_limit", "orca_time_horizon", "time_horizon_obst")
-REWARD_FIELDS = ("success_reward", "collision_penalty", "discomfort_penalty_factor")
+REWARD_FIELDS = (
+    "success_reward",
+    "collision_penalty",
+    "discomfort_penalty_factor",
+    "progress_reward_factor",
+    "terminal_reward_scale",
+)
+#: Training reward options (crowd_sim.world.shape_reward): they change what a learner is paid,
+#: never the world, the episodes or the reported (paper) reward.
+TRAINING_REWARD_FIELDS = ("progress_reward_factor", "progress_discount", "terminal_reward_scale")
 #: Randomised humans draw their v_pref from U(0.5, 1.5) m/s (``randomize_attributes``).
 RANDOMIZED_MAX_V_PREF = 1.5
 
@@ -93,6 +102,12 @@ class CrowdNavConfig:
         discomfort_penalty_factor (0.5; the invisible-setting ids set it to 0 as Table I does).
         collision_check: ``"reference"`` (relative motion uses the humans' velocities from before
             the step, as the authors' code does) or ``"exact"`` (their applied velocities).
+        Training reward options, off by default (the reward is then the paper's; ``info`` and
+        ``result["paper_reward"]`` always carry the paper's, and every evaluation reports it):
+        progress_reward_factor (w, 0): adds w · (γ Φ(s') − Φ(s)), Φ = −distance to the goal, a
+        potential-based progress term; progress_discount (γ, 1.0): its per-step discount (the
+        learner's for the optimal policy to be unchanged); terminal_reward_scale (1.0):
+        multiplies the success and collision rewards (:func:`crowd_sim.world.shape_reward`).
     Humans
         human_model: the model that moves the humans, a name registered in
             :mod:`crowd_sim.humans` (``"orca"``, the default: RVO2's ORCA, as in the paper;
@@ -141,6 +156,9 @@ class CrowdNavConfig:
     obstacles: Tuple[Tuple[Tuple[float, float], ...], ...] = ()
     max_obstacle_segments: Optional[int] = None
     time_horizon_obst: float = 5.0
+    progress_reward_factor: float = 0.0
+    progress_discount: float = 1.0
+    terminal_reward_scale: float = 1.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "obstacles", _normalize_obstacles(self.obstacles))
@@ -210,9 +228,18 @@ class CrowdNavConfig:
         ):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("discomfort_dist", "discomfort_penalty_factor", "orca_radius_margin", "human_safety_space"):
+        for name in (
+            "discomfort_dist",
+            "discomfort_penalty_factor",
+            "orca_radius_margin",
+            "human_safety_space",
+            "progress_reward_factor",
+            "terminal_reward_scale",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0 < self.progress_discount <= 1:
+            raise ValueError(f"progress_discount must be in (0, 1], got {self.progress_discount}")
         if self.time_limit <= self.time_step:
             raise ValueError(f"time_limit ({self.time_limit}) must exceed time_step ({self.time_step})")
         for name in ("speed_samples", "rotation_samples", "orca_max_neighbors"):
@@ -334,6 +361,9 @@ _FIELD_TYPES = {
     "obstacles": tuple,
     "max_obstacle_segments": int,
     "time_horizon_obst": float,
+    "progress_reward_factor": float,
+    "progress_discount": float,
+    "terminal_reward_scale": float,
 }
 
 

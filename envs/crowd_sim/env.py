@@ -154,6 +154,7 @@ def _info(result: Dict[str, np.ndarray], i: int) -> Dict[str, Any]:
         "event": EVENT_NAMES[int(result["event"][i])],
         "min_dist": float(result["min_dist"][i]),
         "time": float(result["time"][i]),
+        "paper_reward": float(result["paper_reward"][i]),
     }
     if result["event"][i] == EVENT_COLLISION and "collision_with" in result:
         info["collision_with"] = COLLISION_WITH_NAMES[int(result["collision_with"][i])]
@@ -396,6 +397,8 @@ class CrowdNavVectorEnv(VectorEnv):
             "_min_dist": np.ones(n, bool),
             "time": result["time"],
             "_time": np.ones(n, bool),
+            "paper_reward": result["paper_reward"],
+            "_paper_reward": np.ones(n, bool),
             # A collision ends the episode: with autoreset its info is in final_info only, as
             # gymnasium's same-step autoreset reports an ended episode's info.
             **_collision_infos(result, ~done if self.autoreset else np.ones(n, bool)),
@@ -411,6 +414,8 @@ class CrowdNavVectorEnv(VectorEnv):
                 "_min_dist": done.copy(),
                 "time": result["time"].copy(),
                 "_time": done.copy(),
+                "paper_reward": result["paper_reward"].copy(),
+                "_paper_reward": done.copy(),
                 **_collision_infos(result, done),
             }
             infos["_final_info"] = done.copy()

@@ -134,6 +134,10 @@ class MultiRobotWorld:
     def __init__(self, config: CrowdNavConfig, n_robots: int, human_slots: int):
         if config.obstacles:
             raise ValueError("obstacles: the multi-robot env has no static obstacles yet; use a single-robot env")
+        if config.progress_reward_factor != 0.0 or config.terminal_reward_scale != 1.0:
+            raise ValueError(
+                "progress_reward_factor/terminal_reward_scale: the multi-robot env has the paper's reward only"
+            )
         self.config = config
         self.n_robots = R = int(n_robots)
         self.human_slots = H = int(human_slots)
@@ -430,6 +434,7 @@ class CrowdNavParallelEnv(ParallelEnv):
                 "event": EVENT_NAMES[int(result["event"][i])],
                 "min_dist": float(result["min_dist"][i]),
                 "time": float(result["time"]),
+                "paper_reward": float(result["reward"][i]),  # the only reward here (no training options)
             }
             if result["event"][i] == EVENT_COLLISION:  # as the single env, or another robot
                 infos[agent]["collision_with"] = ROBOT_COLLISION_WITH[int(result["collision_with"][i])]

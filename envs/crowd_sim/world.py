@@ -235,6 +235,43 @@ def step_outcome(
     }
 
 
+def shape_reward(
+    config: CrowdNavConfig,
+    result: Dict[str, np.ndarray],
+    robot_pos: np.ndarray,
+    robot_next_pos: np.ndarray,
+    robot_goal: np.ndarray,
+) -> Dict[str, np.ndarray]:
+    """The training reward of a step from its paper reward, in place; returns ``result``.
+
+    ``result["paper_reward"]`` always keeps the paper's reward (what every evaluation reports).
+    ``result["reward"]`` is the paper's with the config's training options (both off by
+    default, so that it equals the paper's):
+
+    - ``terminal_reward_scale`` multiplies the reward of a success or a collision;
+    - ``progress_reward_factor`` w adds the potential-based progress term (Ng et al., 1999)
+      w · (γ Φ(s') − Φ(s)) with Φ = −(distance from the robot to its goal) and
+      γ = ``progress_discount``: with γ the learner's per-step discount it leaves the optimal
+      policy unchanged; with γ = 1 it sums to w · (Φ(end) − Φ(start)) over an episode.
+
+    Shapes: ``robot_pos``, ``robot_next_pos`` (before and after the step), ``robot_goal``
+    ``[N, 2]``; ``result`` holds ``[N]`` arrays with ``reward`` and ``event``.
+    """
+    paper = result["reward"]
+    result["paper_reward"] = paper
+    scale, w = config.terminal_reward_scale, config.progress_reward_factor
+    if scale == 1.0 and w == 0.0:
+        return result
+    ends = (result["event"] == EVENT_SUCCESS) | (result["event"] == EVENT_COLLISION)
+    reward = np.where(ends, paper * scale, paper)
+    if w != 0.0:
+        before = np.sqrt(np.sum((robot_pos - robot_goal) ** 2, axis=-1))
+        after = np.sqrt(np.sum((robot_next_pos - robot_goal) ** 2, axis=-1))
+        reward = reward + w * (before - config.progress_discount * after)
+    result["reward"] = reward
+    return result
+
+
 def apply_obstacle_collisions(config: CrowdNavConfig, result: Dict[str, np.ndarray], hit: np.ndarray) -> None:
     """Make the steps whose robot hit an obstacle (``hit`` ``[N]`` bool) collisions, in place.
 
@@ -781,8 +818,13 @@ class CrowdWorld:
         (timeout), ``time`` (simulated time after the step), ``collision_with`` (codes,
         COLLISION_WITH_NAMES: what a collision was with).
         """
-        if self._compiled:
-            return self._compiled_step(robot_vel, robot_theta)
+        before = self.robot_pos
+        result = (
+            self._compiled_step(robot_vel, robot_theta) if self._compiled else self._numpy_step(robot_vel, robot_theta)
+        )
+        return shape_reward(self.config, result, before, self.robot_pos, self.robot_goal)
+
+    def _numpy_step(self, robot_vel: np.ndarray, robot_theta: np.ndarray) -> Dict[str, np.ndarray]:
         c = self.config
         check_vel = collision_check_velocities(c, self.human_vel, self.human_next_vel)
         result = step_outcome(
