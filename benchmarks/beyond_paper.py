@@ -44,7 +44,20 @@ OBSTACLE_GOAL = dict(success_rate=(">=", 0.95), collision_rate=("<=", 0.03), cpu
 #: Validation of SARL+obstacles costs ~4x SARL's (5 humans + 17 obstacle edges attended in each
 #: of the 81 lookahead states): 8 validations on 250 val cases instead of 16 on 500 keep the
 #: selection inside the 20-minute budget.
-OBSTACLE_TRAIN_ARGS = ("--val-cases", "250", "--val-freq", "15000")
+#: SARL+obstacles sized for the 20-minute budget (set before training, not tuned on any split):
+#: 40k env steps, 500 imitation episodes, 5 validations of 200 val cases, and the extractor attends
+#: to the 6 nearest edges (11 entities per lookahead state instead of 22).
+OBSTACLE_TRAIN_ARGS = (
+    "--timesteps",
+    "40000",
+    "--val-cases",
+    "200",
+    "--val-freq",
+    "8000",
+    "--hyperparams",
+    "il_episodes=500",
+    "policy_kwargs=dict(features_extractor_kwargs=dict(nearest_segments=6))",
+)
 KEYS = ("success_rate", "collision_rate", "timeout_rate", "nav_time", "discomfort_freq", "reward", "min_dist")
 
 
@@ -188,7 +201,11 @@ def study_obstacles(runs: str, results: str, train_policy: bool = False) -> None
             f"{(trained['cpu_s'] or 0) / 60:.1f} min CPU time ({trained['timesteps']} env steps; "
             f"imitation {trained['pretrain_s']:.0f} s), selected on the val cases (val success "
             f"{cell(trained['selected_val'].get('success_rate'))}). Goal: success >= 0.95, collision <= 0.03, "
-            f"trained within 20 minutes (CPU time, see above): **{'met' if ok else 'not met'}**.",
+            f"trained within 20 minutes (CPU time, see above): **{'met' if ok else 'not met'}**. "
+            "One run, seed 0; its settings (`OBSTACLE_TRAIN_ARGS` in the script: 40k env steps, 500 "
+            "imitation episodes, the 6 nearest edges) were set for the time budget before it ran and "
+            "not tuned on any split. It ran with `--out runs/obst14/k6` beside two other training jobs "
+            "and was copied into the study's folder, where the script reuses a finished run.",
             "",
         ]
     else:

@@ -49,6 +49,48 @@ def selection_score(point: Dict[str, Any]) -> tuple:
     return (SELECTION_SUCCESS_WEIGHT * point["success_rate"] + point["reward"], point["reward"])
 
 
+def stop_index(history: List[Dict[str, Any]], patience: Optional[int]) -> Optional[int]:
+    """The index of the validation after which a run with ``patience`` stops: the first one that
+    ends ``patience`` validations in a row without a better :func:`selection_score` than the best
+    before them (the point before RL, index 0, never counts as one of them). ``None``: it does not
+    stop within ``history`` (or ``patience`` is ``None``, no early stopping).
+
+    Computed from the curve alone, so a resumed run stops where an uninterrupted one would."""
+    if patience is None:
+        return None
+    best, since = None, 0
+    for i, point in enumerate(history):
+        if best is None or selection_score(point) > selection_score(best):
+            best, since = point, 0
+        elif i > 0:
+            since += 1
+        if since >= patience:
+            return i
+    return None
+
+
+def pooled_point(point: Dict[str, Any], confirmation: Dict[str, Any]) -> Dict[str, Any]:
+    """``point``'s validation metrics with its confirmation pass's (equal case counts), as one point
+    on all those cases: the means of the rates, the reward and (over successes) the time."""
+    out = dict(point)
+    for key in VALIDATION_KEYS:
+        a, b = point.get(key), confirmation.get(key)
+        out[key] = None if a is None or b is None else (a + b) / 2
+    return out
+
+
+def confirmed_choice(history: List[Dict[str, Any]], confirm, top: int) -> tuple:
+    """The confirmation pass: re-validate the ``top`` best points of ``history`` (by
+    :func:`selection_score`) with ``confirm(point)`` (their metrics on other val cases) and return
+    ``(chosen point, [pooled points])``, the chosen one the best on all the cases. Validation on
+    500 cases ranks models a case or two apart by noise; the pass spends more cases on the few that
+    could be selected."""
+    candidates = sorted(history, key=selection_score, reverse=True)[: max(int(top), 1)]
+    pooled = [pooled_point(p, confirm(p)) for p in candidates]
+    best = max(range(len(pooled)), key=lambda i: selection_score(pooled[i]))
+    return candidates[best], pooled
+
+
 class ValidationCallback(BaseCallback):
     """Evaluate on the reference validation cases every ``eval_freq`` env steps; keep the best.
 
@@ -69,6 +111,11 @@ class ValidationCallback(BaseCallback):
     in ``save_dir``) keeps the curve: no step already validated is validated again, and the clock
     continues from the model's ``wall_clock["run"]`` (the run's seconds when its checkpoint was
     saved, see :func:`sb3_crowd.training.train`) or else from the curve's last point.
+
+    ``patience``: stop training after that many validations in a row without a better model
+    (:func:`stop_index`; ``None``: train to the end). ``keep_top``: keep the models of the
+    ``keep_top`` best points in ``<save_dir>/candidates/`` (for the confirmation pass of
+    :func:`sb3_crowd.training.train`; 0: none kept).
     """
 
     def __init__(
@@ -79,9 +126,18 @@ class ValidationCallback(BaseCallback):
         save_dir: Optional[str] = None,
         snapshots: bool = False,
         verbose: int = 0,
+        patience: Optional[int] = None,
+        keep_top: int = 0,
         **env_overrides: Any,
     ):
         super().__init__(verbose)
+        if patience is not None and int(patience) < 1:
+            raise ValueError(f"patience must be >= 1 (or None: no early stopping), got {patience}")
+        if int(keep_top) < 0:
+            raise ValueError(f"keep_top must be >= 0, got {keep_top}")
+        self.patience = None if patience is None else int(patience)
+        self.keep_top = int(keep_top)
+        self.stopped_early = False
         self.snapshots = snapshots
         self.env_id = env_id
         self.eval_freq = int(eval_freq) if eval_freq is not None and eval_freq > 0 else 0  # 0: off
@@ -121,10 +177,19 @@ class ValidationCallback(BaseCallback):
     def _on_step(self) -> bool:
         if self.eval_freq and self.num_timesteps - self._last_eval >= self.eval_freq:
             self.validate()
+            if stop_index(self.history, self.patience) is not None:
+                self.stopped_early = True
+                if self.verbose:
+                    print(
+                        f"stopping: {self.patience} validations without a better model "
+                        f"(the best is at {self.best['timesteps']} steps)",
+                        flush=True,
+                    )
+                return False
         return True
 
     def _on_training_end(self) -> None:
-        if self.num_timesteps > self._last_eval or not self.history:
+        if not self.stopped_early and (self.num_timesteps > self._last_eval or not self.history):
             self.validate()
 
     def validate(self) -> Dict[str, Any]:
@@ -158,6 +223,8 @@ class ValidationCallback(BaseCallback):
         if self.save_dir:
             if improved:
                 atomic_save(self.model, os.path.join(self.save_dir, "model.zip"))
+            if self.keep_top:
+                self._keep_candidate(point)
             if self.snapshots:  # every validated model, for studies of the learning curve
                 point["snapshot"] = os.path.join(self.save_dir, "snapshots", f"step_{self.num_timesteps}.zip")
                 os.makedirs(os.path.dirname(point["snapshot"]), exist_ok=True)
@@ -172,6 +239,29 @@ class ValidationCallback(BaseCallback):
                 f"{'  *best*' if improved else ''}",
                 flush=True,
             )
+
+    def _keep_candidate(self, point: Dict[str, Any]) -> None:
+        """Save this point's model in ``candidates/`` if it is among the ``keep_top`` best so far,
+        and delete the model that drops out."""
+        ranked = sorted(self.history, key=selection_score, reverse=True)
+        keep = {p["timesteps"] for p in ranked[: self.keep_top]}
+        directory = os.path.join(self.save_dir, CANDIDATES)
+        os.makedirs(directory, exist_ok=True)
+        if point["timesteps"] in keep:
+            atomic_save(self.model, candidate_path(self.save_dir, point))
+        for name in os.listdir(directory):
+            step = name[len("step_") : -len(".zip")] if name.startswith("step_") and name.endswith(".zip") else None
+            if step is not None and step.isdigit() and int(step) not in keep:
+                os.remove(os.path.join(directory, name))
+
+
+#: The folder of a run where :class:`ValidationCallback` keeps the best few models.
+CANDIDATES = "candidates"
+
+
+def candidate_path(save_dir: str, point: Dict[str, Any]) -> str:
+    """Where a validation point's model is kept among the candidates of the confirmation pass."""
+    return os.path.join(save_dir, CANDIDATES, f"step_{int(point['timesteps'])}.zip")
 
 
 def _read_jsonl(path: str) -> List[Dict[str, Any]]:

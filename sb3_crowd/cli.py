@@ -273,6 +273,20 @@ def _add_train(sub) -> None:
         "validation, one at the end of training (model.zip is then the final model)",
     )
     p.add_argument("--val-cases", type=int, default=500, help="validation cases for model selection")
+    p.add_argument(
+        "--patience",
+        type=int,
+        default=None,
+        help="stop after N validations in a row without a better model (default: "
+        "sb3_crowd.training.DEFAULT_PATIENCE, 4); 0: train all n_timesteps",
+    )
+    p.add_argument(
+        "--confirm",
+        type=int,
+        default=None,
+        help="when the run ends, re-validate its best K models on --val-cases more val cases and keep the "
+        "best on all of them (default: sb3_crowd.training.DEFAULT_CONFIRM); 0: off",
+    )
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.add_argument(
         "--overwrite",
@@ -286,7 +300,7 @@ def _add_train(sub) -> None:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from sb3_crowd.training import train
+    from sb3_crowd.training import DEFAULT_CONFIRM, DEFAULT_PATIENCE, train
 
     overrides = dict(_parse_kv(kv) for kv in args.hyperparams)
     if args.timesteps is not None:
@@ -309,6 +323,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         progress_bar=not args.no_progress,
         verbose=args.verbose,
         overwrite=args.overwrite,
+        patience=DEFAULT_PATIENCE if args.patience is None else (args.patience or None),
+        confirm=DEFAULT_CONFIRM if args.confirm is None else args.confirm,
     )
     print(json.dumps({k: v for k, v in summary.items() if k != "history"}, indent=2))
     from sb3_crowd.training import selection_report

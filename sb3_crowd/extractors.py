@@ -165,6 +165,11 @@ class SARLObstaclesExtractor(SARLExtractor):
         ``obstacles_mask`` (a ``ValueError`` names the keys otherwise).
     :param obstacle_embedding_dims: φ_o hidden sizes (ReLU after the last layer too); ``None``:
         ``embedding_dims``. The last size must be ``embedding_dims[-1]``.
+    :param nearest_segments: attend to the first k slots of ``obs["obstacles"]`` only (the env
+        lists the edges nearest first; a lookahead state keeps the order of the state it was
+        observed in, a step of at most 0.25 m away); ``None``: every slot. Fewer entities make the
+        81-state lookahead proportionally cheaper; the lookahead's collision check still sees
+        every observed edge.
     :param kwargs: :class:`SARLExtractor`'s (``embedding_dims``, ``interaction_dims``,
         ``attention_dims``, ``holonomic``, ``local_map``, ``humans_key``).
 
@@ -177,11 +182,15 @@ class SARLObstaclesExtractor(SARLExtractor):
         self,
         observation_space: gym.spaces.Dict,
         obstacle_embedding_dims: Optional[Sequence[int]] = None,
+        nearest_segments: Optional[int] = None,
         **kwargs,
     ):
         _check_crowd_space(observation_space)
         if not set(OBSTACLE_KEYS) <= set(observation_space.spaces):
             raise obstacle_keys_error(observation_space.spaces)
+        if nearest_segments is not None and (isinstance(nearest_segments, bool) or int(nearest_segments) < 1):
+            raise ValueError(f"nearest_segments must be >= 1 (or None: every edge slot), got {nearest_segments!r}")
+        self.nearest_segments = None if nearest_segments is None else int(nearest_segments)
         super().__init__(observation_space, **kwargs)
         embedding_dims = tuple(m.out_features for m in self.embedding if isinstance(m, nn.Linear))
         dims = embedding_dims if obstacle_embedding_dims is None else tuple(obstacle_embedding_dims)
@@ -196,6 +205,13 @@ class SARLObstaclesExtractor(SARLExtractor):
     def forward(self, observations: Dict[str, th.Tensor]) -> th.Tensor:
         if not all(k in observations for k in OBSTACLE_KEYS):
             raise obstacle_keys_error(observations)
+        if self.nearest_segments is not None:  # the k nearest edges: the first k slots
+            k = self.nearest_segments
+            observations = {
+                **observations,
+                "obstacles": observations["obstacles"][:, :k],
+                "obstacles_mask": observations["obstacles_mask"][:, :k],
+            }
         humans = observation_joint_state(observations, self.humans_key, self.holonomic, self.local_map)
         obstacles = observation_obstacle_state(observations, self.holonomic)
         e = th.cat([self.embedding(humans), self.obstacle_embedding(obstacles)], dim=1)  # [b, h + o, 100]

@@ -124,6 +124,8 @@ def train(
     callbacks: Optional[List[Any]] = None,
     budget: Optional[Union[float, Any]] = None,
     overwrite: bool = False,
+    patience: Optional[int] = None,
+    confirm: int = 0,
 ) -> Dict[str, Any]:
     """Train (or resume) SB3 algorithm ``algo`` (:data:`MODEL_FREE_ALGOS`) with method ``policy``'s
     features extractor in ``out``; returns the summary written to ``summary.json``.
@@ -151,7 +153,7 @@ def train(
         ValidationCallback,
         recover_checkpoint,
         save_checkpoint,
-        selection_score,
+        stop_index,
         write_json_atomic,
     )
     from sb3_crowd.hyperparams import algorithm_class, config_path, read_entry
@@ -166,7 +168,12 @@ def train(
         _load_replay_buffer,
         _read_summary,
         check_resume,
+        check_stopping,
         clear_run,
+        confirm_selection,
+        selected_point,
+        stopped_early,
+        stopping_settings,
         validation_env_kwargs,
     )
     from sb3_crowd.vec_env import make_crowd_vec_env
@@ -177,6 +184,7 @@ def train(
     if policy is not None and policy not in methods():
         raise ValueError(f"unknown policy {policy!r} for {algo} (available: {', '.join(methods())})")
     _check_run_arguments(out, seed, val_freq, val_cases, threads, overrides)
+    check_stopping(patience, confirm, val_cases, budget)
     if budget is not None:
         budget = Budget.of(budget)  # checks it
     path = config_path(algo, config)
@@ -225,6 +233,7 @@ def train(
             **bc,
             val_freq=eval_freq,
             val_cases=int(val_cases),
+            **stopping_settings(patience, confirm),
         )
     )
     if os.path.isdir(out):
@@ -291,13 +300,22 @@ def train(
     model.set_logger(configure(os.path.join(out, "logs"), ["csv", "tensorboard"] + (["stdout"] if verbose > 1 else [])))
     validation_kwargs = dict(n_cases=val_cases, save_dir=out, snapshots=snapshots, verbose=verbose)
     validation = (
-        ValidationCallback(env_id, eval_freq=eval_freq, **validation_kwargs, **validation_env_kwargs(env_kwargs))
+        ValidationCallback(
+            env_id,
+            eval_freq=eval_freq,
+            patience=patience,
+            keep_top=confirm,
+            **validation_kwargs,
+            **validation_env_kwargs(env_kwargs),
+        )
         if budget is None
         else BudgetCallback(env_id, budget, **validation_kwargs, **validation_env_kwargs(env_kwargs))
     )
     checkpoints = AtomicCheckpointCallback(out, save_freq=checkpoint_freq)
     counter = [] if off_policy else [EpisodeCounter()]
     remaining = max(n_timesteps - model.num_timesteps, 0)
+    if resumed and stopped_early(out, patience):
+        remaining = 0  # it stopped: nothing left to gain
     if remaining > 0 or not resumed:
         # the clock is before the checkpoint callback: each checkpoint holds the run's seconds
         model.learn(
@@ -311,6 +329,7 @@ def train(
     else:  # killed after its last checkpoint: nothing to train, read the curve back for the summary
         validation.init_callback(model)
     history = validation.history
+    confirmation = confirm_selection(out, history, confirm, env_id, val_cases, env_kwargs, verbose)
     summary = {
         "env": env_id,
         "algo": algo,
@@ -323,7 +342,9 @@ def train(
         "wall_clock_s": clock.seconds()[0],
         "pretrain_s": model.wall_clock.get("pretrain") or previous.get("pretrain_s", 0.0),
         "behaviour_cloning": getattr(model, "behaviour_cloning", None),
-        "selected": max(history, key=selection_score) if history else None,
+        "selected": selected_point(history, confirmation),
+        "stopped_early": stop_index(history, patience) is not None,
+        "confirmation": confirmation,
         "model": os.path.join(out, "model.zip"),
         "history": history,
     }

@@ -34,6 +34,16 @@ if TYPE_CHECKING:
 #: checkpoints, so frequent validation on all 500 val cases is what makes selection reliable.
 VALIDATIONS_PER_RUN = 16
 
+#: ``sb3-crowd train``'s early stopping (``--patience``): stop after this many validations in a row
+#: without a better model (:func:`sb3_crowd.callbacks.stop_index`). Chosen on a development split
+#: (results/selection_study_invisible.md): on the dev-seed runs it picked a model at least as good
+#: as running to the end, sooner. :func:`train` itself runs to the end unless given ``patience``.
+DEFAULT_PATIENCE: Optional[int] = 4
+#: ``sb3-crowd train``'s confirmation pass (``--confirm``): off. Re-validating the best 3 models on
+#: val cases 500-999 picked a model with a lower success rate on the development split on each dev
+#: seed (results/selection_study_invisible.md).
+DEFAULT_CONFIRM = 0
+
 #: Names that moved to :mod:`sb3_crowd.hyperparams` / :mod:`sb3_crowd.methods`, still importable
 #: from here for one release (with a ``DeprecationWarning``).
 _MOVED = {
@@ -92,6 +102,8 @@ def train(
     callbacks: Optional[list] = None,
     budget: Optional[float | Budget] = None,
     overwrite: bool = False,
+    patience: Optional[int] = None,
+    confirm: int = 0,
 ) -> Dict[str, Any]:
     """Train (or resume) a run in ``out``; returns the summary written to ``summary.json``.
 
@@ -113,6 +125,12 @@ def train(
     ``val_freq`` steps, and ``budget.json`` records how the budget was spent. The recipe's
     ``n_timesteps`` still caps the run.
 
+    ``patience``: stop after that many validations in a row without a better model
+    (:func:`sb3_crowd.callbacks.stop_index`; ``None``: run all ``n_timesteps``); rerunning a run
+    that stopped does not train on. ``confirm``: when the run ends, re-validate its best
+    ``confirm`` models on ``val_cases`` more val cases and keep the best on all of them
+    (:func:`confirm_selection`; 0: off). Neither applies to a ``budget`` run.
+
     ``summary.json``'s ``wall_clock_s`` is the training seconds that led to the final model: a run
     resumed after a kill counts the seconds up to the checkpoint it resumed from (kept in the
     checkpoint) plus its own; the work lost after that checkpoint is not counted.
@@ -125,7 +143,7 @@ def train(
         AtomicCheckpointCallback,
         ValidationCallback,
         recover_checkpoint,
-        selection_score,
+        stop_index,
         write_json_atomic,
     )
     from sb3_crowd.dvl import DVL
@@ -160,6 +178,8 @@ def train(
             callbacks=callbacks,
             budget=budget,
             overwrite=overwrite,
+            patience=patience,
+            confirm=confirm,
         )
     if policy is None:
         policy = entry_method(algo, env_id, config)
@@ -167,6 +187,7 @@ def train(
         raise ValueError(f"unknown policy {policy!r} for dvl (available: {', '.join(methods())})")
     get_method(policy)
     _check_run_arguments(out, seed, val_freq, val_cases, threads, overrides)
+    check_stopping(patience, confirm, val_cases, budget)
     if budget is not None:
         from sb3_crowd.budget import Budget
 
@@ -200,6 +221,7 @@ def train(
             **params,
             val_freq=eval_freq,
             val_cases=int(val_cases),
+            **stopping_settings(patience, confirm),
         )
     )
     from crowd_sim.env import env_config
@@ -253,6 +275,8 @@ def train(
             save_dir=out,
             snapshots=snapshots,
             verbose=verbose,
+            patience=patience,
+            keep_top=confirm,
             **validation_env_kwargs(env_kwargs),
         )
         if budget is None
@@ -269,6 +293,8 @@ def train(
     clock = RunClock(*_clock_base(model, previous, out) if resumed else (0.0, 0.0))
     checkpoints = AtomicCheckpointCallback(out, save_freq=checkpoint_freq)
     remaining = max(n_timesteps - model.num_timesteps, 0)
+    if resumed and stopped_early(out, patience):
+        remaining = 0  # it stopped: nothing left to gain
     if remaining > 0 or not resumed:
         # the clock is before the checkpoint callback: each checkpoint holds the run's seconds
         model.learn(
@@ -282,6 +308,7 @@ def train(
     else:  # killed after its last checkpoint: nothing to train, read the curve back for the summary
         validation.init_callback(model)
     history = validation.history
+    confirmation = confirm_selection(out, history, confirm, env_id, val_cases, env_kwargs, verbose)
     summary = {
         "env": env_id,
         "policy": policy_name,
@@ -292,7 +319,9 @@ def train(
         "episodes": int(model._episode_num),
         "wall_clock_s": clock.seconds()[0],
         "pretrain_s": model.wall_clock["pretrain"] or previous.get("pretrain_s", 0.0),
-        "selected": max(history, key=selection_score) if history else None,
+        "selected": selected_point(history, confirmation),
+        "stopped_early": stop_index(history, patience) is not None,
+        "confirmation": confirmation,
         "model": os.path.join(out, "model.zip"),
         "history": history,
     }
@@ -316,12 +345,16 @@ RUN_FILES = (
     "summary.json.tmp",
     "validation.jsonl.tmp",
     "hyperparameters.json.tmp",
+    "confirmation.json",
+    "confirmation.json.tmp",
 )
+#: The confirmation pass's evaluations in a run directory (:func:`confirm_selection`).
+CONFIRMATION = "confirmation.json"
 #: The directories ``train()`` writes into a run directory (deleted with it, never counted as a run).
-RUN_DIRS = ("logs", "snapshots")
+RUN_DIRS = ("logs", "snapshots", "candidates")
 #: Settings a resume may change: the config file's path (its values are compared) and the
 #: validation cadence (a curve with another spacing is still one curve).
-NOT_COMPARED = ("config", "val_freq", "extended_from")
+NOT_COMPARED = ("config", "val_freq", "extended_from", "patience")
 #: DVL settings a checkpoint holds as plain JSON, compared before resuming it.
 CHECKPOINT_KEYS = (
     "seed",
@@ -394,6 +427,119 @@ def selection_report(summary: Dict[str, Any]) -> list:
     lines.append(f"{what} on the val split: {verdict}")
     lines.append(f"the 500 test cases report it: sb3-crowd eval --model {summary['model']} --env {summary['env']}")
     return lines
+
+
+def check_stopping(patience: Optional[int], confirm: int, val_cases: int, budget: Any) -> None:
+    """The early-stopping arguments of :func:`train`: one ``ValueError``/``TypeError`` each."""
+    from crowd_sim.config import SPLIT_SIZE
+
+    for name, value in (("patience", patience), ("confirm", confirm)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, numbers.Integral)):
+            raise TypeError(f"{name} must be an integer, got {value!r}")
+    if patience is not None and patience < 1:
+        raise ValueError(f"patience must be >= 1 validation (or None: train to the end), got {patience}")
+    if confirm is None or confirm < 0:
+        raise ValueError(f"confirm must be >= 0 models (0: no confirmation pass), got {confirm}")
+    if confirm and val_cases * 2 > SPLIT_SIZE["val"]:
+        raise ValueError(
+            f"confirm needs as many more val cases as val_cases: {val_cases} + {val_cases} > {SPLIT_SIZE['val']} "
+            "(use val_cases <= 500, or confirm=0)"
+        )
+    if budget is not None and (patience is not None or confirm):
+        raise ValueError("patience and confirm are not for a budget run (its validations are spaced over the budget)")
+
+
+def stopping_settings(patience: Optional[int], confirm: int) -> Dict[str, Any]:
+    """The early-stopping settings a run records in ``hyperparameters.json`` (none when off, so a
+    run made before they existed resumes with the defaults)."""
+    return {
+        **({"patience": int(patience)} if patience is not None else {}),
+        **({"confirm": int(confirm)} if confirm else {}),
+    }
+
+
+def stopped_early(out: str, patience: Optional[int]) -> bool:
+    """Whether the curve in ``out/validation.jsonl`` already stops a run with ``patience``."""
+    from sb3_crowd.callbacks import _read_jsonl, stop_index
+
+    path = os.path.join(out, "validation.jsonl")
+    return os.path.exists(path) and stop_index(_read_jsonl(path), patience) is not None
+
+
+def selected_point(history: list, confirmation: Optional[Dict[str, Any]]) -> Optional[Dict[str, Any]]:
+    """The point of the model in ``model.zip``: the confirmation pass's choice (its metrics on all
+    the val cases it saw), else the best of ``history`` (``None`` without a validation)."""
+    from sb3_crowd.callbacks import selection_score
+
+    if confirmation is not None:
+        return confirmation["chosen"]
+    return max(history, key=selection_score) if history else None
+
+
+def confirm_selection(
+    out: str,
+    history: list,
+    top: int,
+    env_id: str,
+    val_cases: int,
+    env_kwargs: Dict[str, Any],
+    verbose: int = 1,
+) -> Optional[Dict[str, Any]]:
+    """The confirmation pass at the end of a run in ``out``: re-validate the ``top`` best points of
+    ``history`` on val cases ``val_cases .. 2 val_cases - 1`` (their models are in
+    ``out/candidates/``), copy the best on all ``2 val_cases`` cases to ``model.zip``, and return
+    the record (``chosen``: its pooled point; ``candidates``: every pooled point); ``None`` with
+    ``top`` 0 or no history. The pass's evaluations are kept in ``confirmation.json``, so a run
+    killed during it does not redo them."""
+    import shutil
+
+    from sb3_crowd.callbacks import candidate_path, confirmed_choice, write_json_atomic
+    from sb3_crowd.evaluation import VALIDATION_KEYS, evaluate
+    from sb3_crowd.models import load_model
+
+    if not top or not history:
+        return None
+    cache_path = os.path.join(out, CONFIRMATION)
+    cache = _read_summary(cache_path) if os.path.exists(cache_path) else {}
+    cache.setdefault("points", {})
+
+    def confirm(point: Dict[str, Any]) -> Dict[str, Any]:
+        key = str(int(point["timesteps"]))
+        if key not in cache["points"]:
+            path = candidate_path(out, point)
+            if not os.path.exists(path):
+                raise FileNotFoundError(f"{path}: the candidate model of the confirmation pass is missing")
+            metrics = evaluate(
+                load_model(path),
+                env_id,
+                val_cases,
+                split="val",
+                first_case=val_cases,
+                progress=False,
+                **validation_env_kwargs(env_kwargs),
+            )
+            cache["points"][key] = {k: metrics[k] for k in VALIDATION_KEYS}
+            write_json_atomic(cache_path, cache, indent=1)
+        return cache["points"][key]
+
+    chosen, pooled = confirmed_choice(history, confirm, top)
+    shutil.copyfile(candidate_path(out, chosen), os.path.join(out, "model.tmp.zip"))
+    os.replace(os.path.join(out, "model.tmp.zip"), os.path.join(out, "model.zip"))
+    pooled_chosen = next(p for p in pooled if p["timesteps"] == chosen["timesteps"])
+    record = dict(
+        cases=dict(split="val", first_case=int(val_cases), n_cases=int(val_cases)),
+        candidates=pooled,
+        chosen=pooled_chosen,
+    )
+    cache["result"] = record
+    write_json_atomic(cache_path, cache, indent=1)
+    if verbose:
+        print(
+            f"confirmation pass: {len(pooled)} best models re-validated on val cases {val_cases}-{2 * val_cases - 1}; "
+            f"kept the one of {chosen['timesteps']} env steps",
+            flush=True,
+        )
+    return record
 
 
 def _check_run_arguments(out, seed, val_freq, val_cases, threads, overrides) -> None:

@@ -92,9 +92,11 @@ def resolve_policy(spec: str, safety_space: float = 0.0, label: Optional[str] = 
 
         name = "ORCA" + (f" (safety {safety_space:g} m)" if safety_space else "")
         return PolicySpec(ORCAPolicy(safety_space=safety_space), label or name, {"action_type": "velocity"}, "orca")
-    from sb3_crowd.models import load_model
+    from sb3_crowd.models import load_model, model_env_kwargs
 
-    return PolicySpec(load_model(spec, device="cpu"), label or _label_of_path(spec))
+    model = load_model(spec, device="cpu")
+    # SAC (velocity actions) is drawn in an env that takes velocities
+    return PolicySpec(model, label or _label_of_path(spec), model_env_kwargs(model))
 
 
 def _sb3_policy(policy: Any):

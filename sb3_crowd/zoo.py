@@ -480,6 +480,48 @@ def build_argv(command: str, argv: Sequence[str]) -> List[str]:
     return argv
 
 
+def conf_without_cloning(conf: str, folder: str) -> str:
+    """``conf`` itself, or, when its entries hold ``sb3-crowd train``'s behaviour-cloning keys
+    (:data:`sb3_crowd.hyperparams.BC_KEYS`, e.g. the PPO recipe's ORCA cloning), a copy without
+    them written into ``folder``: rl-zoo3 would pass them to the algorithm's constructor. rl-zoo3
+    then runs the rest of the recipe, without the cloning."""
+    import yaml
+
+    from sb3_crowd.hyperparams import BC_KEYS, read_table
+
+    table = read_table(conf)
+    if not any(isinstance(e, dict) and set(e) & set(BC_KEYS) for e in table.values()):
+        return conf
+    stripped = {
+        env_id: {k: v for k, v in entry.items() if k not in BC_KEYS} if isinstance(entry, dict) else entry
+        for env_id, entry in table.items()
+    }
+    os.makedirs(folder, exist_ok=True)
+    copy = os.path.join(os.path.abspath(folder), os.path.basename(conf).rsplit(".", 1)[0] + "_without_cloning.yml")
+    with open(copy, "w") as f:
+        f.write(f"# {conf} without sb3-crowd train's behaviour-cloning keys ({', '.join(BC_KEYS)})\n")
+        yaml.safe_dump(stripped, f, sort_keys=False)
+    return copy
+
+
+def without_cloning(argv: Sequence[str]) -> List[str]:
+    """``argv`` with its ``-conf`` YAML through :func:`conf_without_cloning` (the copy in the log
+    folder), and a note on stderr when the cloning keys were dropped."""
+    argv = list(argv)
+    conf = _option(argv, _CONF_FLAGS)
+    if conf is None or not conf.endswith((".yml", ".yaml")) or not os.path.isfile(conf):
+        return argv
+    copy = conf_without_cloning(conf, _option(argv, _LOG_FLAGS) or "logs")
+    if copy == conf:
+        return argv
+    print(
+        f"sb3_crowd.zoo: {conf}: rl-zoo3 does not run the behaviour cloning of its bc_* keys "
+        f"(sb3-crowd train does); training with {copy}",
+        file=sys.stderr,
+    )
+    return _replace_option(argv, _CONF_FLAGS, copy)
+
+
 def check_conf(argv: Sequence[str]) -> None:
     """Validate the ``-conf`` YAML entry of ``--env`` the way ``sb3-crowd train`` does
     (:func:`sb3_crowd.hyperparams.validate_entry`), so both paths reject the same mistakes with the
@@ -678,6 +720,7 @@ def run(command: str, argv: Sequence[str]) -> int:
         return 2
     if command == "train" and "-h" not in full and "--help" not in full:
         try:
+            full = without_cloning(full)
             check_conf(full)
         except (ValueError, FileNotFoundError) as exc:
             print(f"sb3_crowd.zoo: error: {exc}", file=sys.stderr)

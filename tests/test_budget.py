@@ -296,7 +296,7 @@ def test_train_sb3_trains_ppo_under_a_budget(tmp_path, fake_time):
         ENV_ID,
         str(out),
         Budget(6.0, validations=2, follow_schedule=True),
-        overrides=dict(n_envs=2, n_steps=4, batch_size=8, n_epochs=1),
+        overrides=dict(n_envs=2, n_steps=4, batch_size=8, n_epochs=1, bc_episodes=0),
         n_timesteps=10**9,
         val_cases=2,
         callbacks=[tick],

@@ -283,6 +283,8 @@ def test_train_cli_writes_run_and_resumes(tmp_path):
         "8",
         "--val-cases",
         "8",
+        "--patience",
+        "0",  # a run that stopped early would not train on when extended
         "--hyperparams",
         "il_episodes=10",
         "il_epochs=1",

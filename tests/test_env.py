@@ -580,3 +580,145 @@ def test_vector_env_without_autoreset_leaves_ended_worlds_alone():
             break
     assert ended.all()  # the timeout ends them; no world was given a new scene
     assert (obs["robot"][:, ROBOT.pos] == venv.world.robot_pos).all()
+
+
+# -- the fast paths of step (docs/environments.md "Performance") --------------------------------
+def _mostly_go(rng):
+    """Actions that often run into the crowd: toward the goal 60% of the time, else random."""
+    return GO if rng.random() < 0.6 else int(rng.integers(81))
+
+
+@pytest.mark.parametrize("env_id", ["CrowdNav/CircleCrossing-v0", "CrowdNav/CircleCrossingVisible-v0"])
+def test_single_env_fast_step_equals_the_general_step(env_id):
+    """An int action of a one-world compiled env takes the scalar step (``CrowdWorld._step_one``);
+    it gives what the general path (``check_actions``, ``step_and_observe``, ``_info``) gives:
+    observations, rewards, flags and infos, with the same types."""
+    from crowd_sim.env import StepInfo
+
+    fast, slow = gym.make(env_id).unwrapped, gym.make(env_id).unwrapped
+    assert fast.world._fast_one and fast._action_rows is not None
+    slow.world._fast_one, slow._action_rows = False, None
+    rng = np.random.default_rng(7)
+    events = set()
+    for episode in range(8):
+        start = {"seed": episode} if episode % 2 else {"options": {"split": "test", "case": episode}}
+        _assert_obs_equal(fast.reset(**start)[0], slow.reset(**start)[0])
+        for t in range(200):
+            a = _mostly_go(rng)
+            a = np.int64(a) if t % 3 == 0 else a
+            (oa, ra, ta, ua, ia), (ob, rb, tb, ub, ib) = fast.step(a), slow.step(a)
+            _assert_obs_equal(oa, ob)
+            assert all(oa[k].dtype == ob[k].dtype and oa[k].shape == ob[k].shape for k in oa)
+            assert (ra, ta, ua) == (rb, tb, ub)
+            assert type(ra) is type(rb) is float and type(ta) is type(ua) is bool
+            assert type(ia) is type(ib) is StepInfo and ia == ib
+            assert [type(v) for v in ia.values()] == [type(v) for v in ib.values()]
+            events.add(ia["event"])
+            if ta or ua:
+                break
+    assert "collision" in events and "discomfort" in events  # collision_with and the penalty were compared
+
+
+def test_step_info_deep_copy_is_a_deep_copy():
+    """SB3's DummyVecEnv deep-copies the infos of all envs at every step: the cheap copy of a
+    StepInfo is what copy.deepcopy of the dict gives (values, independence, shared references)."""
+    import copy
+    import pickle
+
+    from crowd_sim.env import StepInfo
+
+    env = CrowdNavEnv()
+    env.reset(seed=0)
+    obs, *_, info = env.step(GO)
+    assert type(info) is StepInfo and isinstance(info, dict)
+    plain = copy.deepcopy(info)
+    assert type(plain) is StepInfo and plain == info and plain is not info
+    shared = [1.0, 2.0]
+    info.update(
+        {"TimeLimit.truncated": False, "terminal_observation": obs, "episode": {"r": 1.0}, "a": shared, "b": shared}
+    )
+    other = StepInfo(event="none", terminal_observation=obs)  # a second env's info holding the same arrays
+    got = copy.deepcopy([info, other])
+    want = copy.deepcopy([dict(info), dict(other)])  # the ordinary deep copy of the same content
+    for g, w in zip(got, want):
+        assert type(g) is StepInfo and list(g) == list(w)
+        for k in w:
+            if k == "terminal_observation":
+                _assert_obs_equal(g[k], w[k])
+            else:
+                assert g[k] == w[k]
+    copied = got[0]["terminal_observation"]
+    assert all(copied[k] is not obs[k] for k in obs)  # arrays copied, not shared with the env's
+    assert got[1]["terminal_observation"] is copied  # the memo keeps the sharing between infos
+    assert got[0]["a"] is got[0]["b"] and got[0]["a"] is not shared
+    got[0]["episode"]["r"] = 5.0
+    copied["robot"][:] = 0.0
+    assert info["episode"]["r"] == 1.0 and obs["robot"][ROBOT.radius] > 0  # the original is untouched
+    back = pickle.loads(pickle.dumps(info))
+    assert type(back) is StepInfo and back["event"] == info["event"] and back["a"] == shared
+
+
+def test_vector_env_infos_equal_the_single_envs():
+    """The vector env's infos (events, distances, collision_with and its mask, final_info with
+    autoreset) are, world by world, the infos of single envs on the same scenes."""
+    n, seed = 4, 11
+    for autoreset in (False, True):
+        venv = CrowdNavVectorEnv(n, autoreset=autoreset)
+        venv.reset(seed=seed)
+        envs = [CrowdNavEnv() for _ in range(n)]
+        for i, env in enumerate(envs):
+            env.reset(seed=seed + i)
+        running = np.ones(n, bool)
+        rng = np.random.default_rng(3)
+        collided = 0
+        for _ in range(150):
+            actions = np.array([_mostly_go(rng) for _ in range(n)])
+            _, rewards, terminated, truncated, infos = venv.step(actions)
+            done = terminated | truncated
+            for i, env in enumerate(envs):
+                if not running[i]:
+                    continue
+                _, r, term, trunc, info = env.step(int(actions[i]))
+                assert (rewards[i], terminated[i], truncated[i]) == (r, term, trunc)
+                where = infos["final_info"] if autoreset and done[i] else infos
+                assert where["event"][i] == info["event"] and where["min_dist"][i] == info["min_dist"]
+                assert where["time"][i] == info["time"] and where["paper_reward"][i] == info["paper_reward"]
+                if "collision_with" in info:
+                    collided += 1
+                    assert where["collision_with"][i] == info["collision_with"] and where["_collision_with"][i]
+                elif "collision_with" in where:
+                    assert where["collision_with"][i] == "" and not where["_collision_with"][i]
+                if term or trunc:
+                    running[i] = False  # its vector world goes on (a new scene, or an ended one)
+            for k in ("event", "collision_with"):
+                if k in infos:
+                    assert infos[k].dtype == object
+            if not running.any():
+                break
+        assert collided > 0
+
+
+def test_envs_call_a_replaced_world_step(monkeypatch):
+    """The compiled one-call paths stand in for CrowdWorld's own step, observation and
+    compute_human_velocities only: a replaced one (a patch, a test double) is what runs."""
+    from crowd_sim.world import CrowdWorld
+
+    calls = []
+    for name in ("step", "observation", "compute_human_velocities"):
+        original = getattr(CrowdWorld, name)
+
+        def counted(self, *args, _name=name, _original=original, **kwargs):
+            calls.append((_name, self.n_worlds))
+            return _original(self, *args, **kwargs)
+
+        monkeypatch.setattr(CrowdWorld, name, counted)
+    env = CrowdNavEnv()
+    env.reset(seed=0)
+    assert calls == [("compute_human_velocities", 1), ("observation", 1)]
+    env.step(GO)
+    assert calls[2:] == [("step", 1), ("observation", 1)]
+    venv = CrowdNavVectorEnv(3)
+    venv.reset(seed=0)
+    del calls[:]
+    venv.step(np.zeros(3, dtype=np.int64))
+    assert calls == [("step", 3), ("observation", 3)]

@@ -27,7 +27,7 @@ ENV_ID = "CrowdNav/CircleCrossing-v0"
 CLASSES = {"ppo": sb3.PPO, "a2c": sb3.A2C, "dqn": sb3.DQN, "sac": sb3.SAC}
 #: A few dozen env steps' worth of each algorithm, with updates within them.
 TINY = {
-    "ppo": dict(n_envs=2, n_steps=16, batch_size=16, n_epochs=1),
+    "ppo": dict(n_envs=2, n_steps=16, batch_size=16, n_epochs=1, bc_episodes=0),  # the recipe clones 1,000
     "a2c": dict(n_envs=2, n_steps=4),
     "dqn": dict(n_envs=2, batch_size=16, learning_starts=16, buffer_size=400, target_update_interval=20),
     "sac": dict(n_envs=2, batch_size=16, learning_starts=16, buffer_size=400),
@@ -78,7 +78,8 @@ def test_train_learns_saves_loads_and_resumes(algo, tmp_path):
     assert (out / "replay_buffer.pkl").is_file() == (algo in ("dqn", "sac"))
     hyper = json.loads((out / "hyperparameters.json").read_text())
     assert hyper["algo"] == algo and hyper["n_timesteps"] == 64 and hyper["bc_episodes"] == 0
-    assert hyper["env_kwargs"] == ({"action_type": "velocity"} if algo == "sac" else {})
+    recipe_env_kwargs = {"progress_reward_factor": 1.0, "progress_discount": 1.0} if algo == "ppo" else {}
+    assert hyper["env_kwargs"] == ({"action_type": "velocity"} if algo == "sac" else recipe_env_kwargs)
 
     # the safe loader reads every file of the run, as the algorithm that wrote it
     final = load_model(out / "checkpoint.zip", trusted=False)
@@ -109,7 +110,7 @@ def test_train_learns_saves_loads_and_resumes(algo, tmp_path):
 
 def test_behaviour_cloning_runs_first_and_only_once(tmp_path):
     out = tmp_path / "ppo_bc"
-    overrides = dict(n_timesteps=32, bc_episodes=8, bc_epochs=2, bc_batch_size=64, **TINY["ppo"])
+    overrides = {**TINY["ppo"], "n_timesteps": 32, "bc_episodes": 8, "bc_epochs": 2, "bc_batch_size": 64}
     summary = train("ppo", "sarl", ENV_ID, str(out), overrides=overrides, **RUN)
     bc = summary["behaviour_cloning"]
     assert bc["kind"] == "discrete" and bc["epochs"] == 2 and len(bc["losses"]) == 2
@@ -303,3 +304,19 @@ def test_a_budget_stops_the_run(tmp_path):
     assert spent["stopped_by_budget"] and spent["train_seconds"] >= 2.0
     assert 0 < summary["timesteps"] < 10**6
     assert [p["timesteps"] for p in summary["history"]] == [0, summary["timesteps"]]
+
+
+def test_sac_models_render_and_report_with_velocity_actions(tmp_path):
+    from sb3_crowd.cli import main
+    from sb3_crowd.report import make_report
+    from sb3_crowd.visualize import resolve_policy
+
+    out = tmp_path / "sac"
+    train("sac", "sarl", ENV_ID, str(out), overrides=dict(n_timesteps=32, **TINY["sac"]), **RUN)
+    model = str(out / "model.zip")
+    assert resolve_policy(model).overrides == {"action_type": "velocity"}
+    picture = tmp_path / "sac.png"
+    assert main(["render", "--model", model, "--out", str(picture)]) == 0
+    assert picture.stat().st_size > 0
+    report = make_report([model], ENV_ID, tmp_path / "report", episodes=2, worst=1, animation=False, progress=False)
+    assert (tmp_path / "report" / "index.html").is_file() and report["runs"]

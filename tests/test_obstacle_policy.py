@@ -125,6 +125,24 @@ def test_extractor_is_invariant_to_the_order_of_the_edges():
         assert not th.allclose(ex(moved), out, atol=1e-4)
 
 
+def test_nearest_segments_attends_to_the_nearest_edges_only():
+    obs = _obs(n=3, seed=2)
+    k = 4
+    few = _extractor(nearest_segments=k)
+    every = _extractor()  # the same weights (same seed)
+    nearest = dict(obs, obstacles=obs["obstacles"][:, :k], obstacles_mask=obs["obstacles_mask"][:, :k])
+    with th.no_grad():
+        out = few(obs)
+        assert few.obstacle_attention_weights.shape == (3, k)
+        assert th.allclose(out, every(nearest), atol=1e-6)  # the first k slots, the k nearest edges
+        assert not th.allclose(out, every(obs), atol=1e-4)  # the farther edges are not read
+    # the env lists the edges nearest first: the first k are the k nearest of all
+    d = obs["obstacles"].shape[1]
+    assert d > k
+    with pytest.raises(ValueError, match="nearest_segments must be >= 1"):
+        _extractor(nearest_segments=0)
+
+
 def test_an_env_without_obstacles_is_a_clear_error():
     with pytest.raises(ValueError, match="needs an env with static obstacles.*'obstacles'"):
         SARLObstaclesExtractor(gym.make("CrowdNav/CircleCrossing-v0").observation_space)

@@ -283,3 +283,179 @@ def test_human_num_changes_the_number_of_humans():
     # the first humans of a case do not depend on how many follow
     s3 = sample_humans(reference_rng("test", 0), CrowdNavConfig(human_num=3))
     np.testing.assert_allclose(s3.position, CHECK_VALUES["test", 0][:3], atol=5e-5)
+
+
+# -- the sampler's draws, against a plain transcription of the reference code's ---------------
+def _reference_scene(rng, config):
+    """The humans of one episode as the authors' ``CrowdSim.generate_*_human`` place them: a
+    direct transcription (numpy scalars, an agent list scanned for every candidate), the
+    oracle of the faster sampler."""
+    from crowd_sim.obstacles import as_polygons, disc_overlaps
+    from crowd_sim.scenarios import (
+        CORRIDOR_WIDTH,
+        MIXED_DYNAMIC_HUMAN_NUM,
+        MIXED_STATIC_AREA,
+        MIXED_STATIC_HUMAN_NUM,
+        MIXED_STATIC_PROB,
+    )
+
+    polygons = as_polygons(config.obstacles) if config.obstacles else None
+
+    def blocked(x, y, r):
+        return polygons is not None and bool(disc_overlaps(np.array([x, y]), r, polygons))
+
+    (rx, ry), (gx0, gy0) = robot_start(config)
+    agents = [(rx, ry, gx0, gy0, config.robot_radius, config.robot_v_pref)]  # px, py, gx, gy, r, v
+
+    def close(x, y, r, goal_side):
+        return any(
+            np.hypot(x - a[2 * goal_side], y - a[2 * goal_side + 1]) < r + a[4] + config.discomfort_dist for a in agents
+        )
+
+    def attributes():
+        if config.randomize_attributes:
+            v = rng.uniform(0.5, 1.5)
+            return float(rng.uniform(0.3, 0.5)), float(v)
+        return config.human_radius, config.human_v_pref
+
+    def circle():
+        r, v = attributes()
+        while True:
+            angle = rng.random() * np.pi * 2
+            nx, ny = (rng.random() - 0.5) * v, (rng.random() - 0.5) * v
+            px, py = config.circle_radius * np.cos(angle) + nx, config.circle_radius * np.sin(angle) + ny
+            if not (close(px, py, r, 0) or close(px, py, r, 1) or blocked(px, py, r) or blocked(-px, -py, r)):
+                return (float(px), float(py), float(-px), float(-py), r, v)
+
+    def two_sided(start, goal):
+        """A start (``start()``: x, y of a candidate) clear of the starts, then a goal clear of the goals."""
+        r, v = attributes()
+        sign = -1 if rng.random() > 0.5 else 1
+        while True:
+            px, py = start(sign, r)
+            if not (close(px, py, r, 0) or blocked(px, py, r)):
+                break
+        while True:
+            gx, gy = goal(sign, r)
+            if not (close(gx, gy, r, 1) or blocked(gx, gy, r)):
+                return (float(px), float(py), float(gx), float(gy), r, v)
+
+    w = config.square_width
+    far = config.circle_radius + 1.0
+
+    def square():
+        return two_sided(
+            lambda s, r: (rng.random() * w * 0.5 * s, (rng.random() - 0.5) * w),
+            lambda s, r: (rng.random() * w * 0.5 * -s, (rng.random() - 0.5) * w),
+        )
+
+    def corridor():
+        half = lambda r: max(CORRIDOR_WIDTH / 2 - r, 0.0)  # noqa: E731
+        return two_sided(
+            lambda s, r: ((rng.random() * 2 - 1) * half(r), -s * (1.0 + rng.random() * (far - 1.0))),
+            lambda s, r: ((rng.random() * 2 - 1) * half(r), s * (1.0 + rng.random() * (far - 1.0))),
+        )
+
+    if config.scenario == "mixed":
+        static = rng.random() < MIXED_STATIC_PROB
+        prob, count = rng.random(), None
+        table = MIXED_STATIC_HUMAN_NUM if static else MIXED_DYNAMIC_HUMAN_NUM
+        for key, value in sorted(table.items()):
+            if prob - value <= 0:
+                count = key
+                break
+            prob -= value
+        count = max(table) if count is None else count
+        if static and count == 0:
+            agents.append((0.0, -10.0, 0.0, -10.0, config.human_radius, config.human_v_pref))
+        for i in range(count):
+            if static:
+                sw, sh = MIXED_STATIC_AREA
+                sign = -1 if rng.random() > 0.5 else 1
+                while True:
+                    px, py = rng.random() * sw * 0.5 * sign, (rng.random() - 0.5) * sh
+                    if not (close(px, py, config.human_radius, 0) or blocked(px, py, config.human_radius)):
+                        break
+                agents.append((float(px), float(py), float(px), float(py), config.human_radius, config.human_v_pref))
+            else:
+                agents.append(circle() if i < 2 else square())
+    else:
+        make = {"circle_crossing": circle, "square_crossing": square, "corridor": corridor}[config.scenario]
+        for _ in range(config.human_num):
+            agents.append(make())
+    return np.array(agents[1:], dtype=np.float64).reshape(-1, 6)
+
+
+def _generator_state(rng):
+    return rng.bit_generator.state if isinstance(rng, np.random.Generator) else rng.get_state(legacy=False)
+
+
+def _same_state(a, b):
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_same_state(a[k], b[k]) for k in a)
+    return np.array_equal(a, b)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(),
+        dict(randomize_attributes=True),
+        dict(scenario="square_crossing", randomize_attributes=True),
+        dict(scenario="mixed", max_humans=7),
+        dict(scenario="mixed", max_humans=7, randomize_attributes=True),
+        dict(scenario="corridor", randomize_attributes=True),
+        dict(human_num=12, max_humans=12),
+        dict(scenario="circle_crossing", obstacles="circle"),
+        dict(scenario="corridor", obstacles="corridor"),
+    ],
+)
+def test_sampler_draws_what_the_reference_code_draws(kwargs):
+    """Every scene equals the transcription's, float for float, and leaves the generator where
+    the transcription leaves it (the same draws consumed): reference cases (legacy
+    RandomState), seeded Generators, several scenes in a row from one generator."""
+    from crowd_sim.scenarios import corridor_walls, random_convex_obstacles
+
+    kwargs = dict(kwargs)
+    obstacles = kwargs.pop("obstacles", None)
+    if obstacles == "circle":
+        kwargs["obstacles"] = random_convex_obstacles(2)
+    elif obstacles == "corridor":
+        kwargs["obstacles"] = corridor_walls()
+    config = CrowdNavConfig(**kwargs)
+    cases = 12 if obstacles else 40
+    for k in range(cases):
+        for make in (
+            lambda k=k: reference_rng(("val", "test", "train")[k % 3], k),
+            lambda k=k: np.random.default_rng(k),
+            lambda k=k: np.random.RandomState(k + 5000),
+        ):
+            mine, theirs = make(), make()
+            for _ in range(3):
+                spec = sample_humans(mine, config)
+                want = _reference_scene(theirs, config)
+                got = np.column_stack([spec.position, spec.goal, spec.radius, spec.v_pref])
+                np.testing.assert_array_equal(got, want)
+                for a in (spec.position, spec.goal, spec.radius, spec.v_pref):
+                    assert a.dtype == np.float64 and a.flags.c_contiguous
+                assert _same_state(_generator_state(mine), _generator_state(theirs))
+
+
+def test_reference_rng_is_the_seeded_legacy_generator():
+    """reference_rng builds its RandomState cheaply; its state is RandomState(seed)'s exactly
+    (the 624 words, the position and the Gaussian cache), so are its draws."""
+    from crowd_sim.config import SPLIT_SEED_OFFSET
+    from crowd_sim.scenarios import legacy_random_state
+
+    for split, case in [("val", 0), ("val", 499), ("test", 0), ("test", 377), ("train", 0), ("train", 3999)]:
+        got, want = reference_rng(split, case), np.random.RandomState(SPLIT_SEED_OFFSET[split] + case)
+        assert type(got) is np.random.RandomState
+        assert _same_state(got.get_state(legacy=False), want.get_state(legacy=False))
+        np.testing.assert_array_equal(got.random_sample(50), want.random_sample(50))
+        assert got.standard_normal() == want.standard_normal() and got.uniform(0.3, 0.5) == want.uniform(0.3, 0.5)
+    for seed in [0, 1, 12345, 2**32 - 1, np.int64(77)]:
+        assert _same_state(
+            legacy_random_state(seed).get_state(legacy=False), np.random.RandomState(seed).get_state(legacy=False)
+        )
+    with pytest.raises(ValueError):
+        legacy_random_state(-1)

@@ -253,3 +253,119 @@ def test_matches_rvo2_at_200_humans():
     assert same == n
     assert (np.abs(out - ref).max(-1) <= 1e-3).mean() >= 0.99
     np.testing.assert_array_equal(out, orca_velocities(pos, vel, pref, rad, ms))
+
+
+_WORLD_ARRAYS = (
+    "time",
+    "robot_pos",
+    "robot_vel",
+    "robot_goal",
+    "robot_theta",
+    "robot_radius",
+    "robot_v_pref",
+    "human_pos",
+    "human_vel",
+    "human_next_vel",
+    "human_goal",
+    "human_radius",
+    "human_v_pref",
+    "human_mask",
+)
+
+
+def _assert_same_worlds(a, b):
+    for k in _WORLD_ARRAYS:
+        x, y = getattr(a, k), getattr(b, k)
+        np.testing.assert_array_equal(x, y, err_msg=k)
+        assert x.dtype == y.dtype, k
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(),
+        dict(lookahead="linear", robot_visible=True, discomfort_penalty_factor=0.5, randomize_attributes=True),
+        dict(collision_check="exact", human_num=3, max_humans=6, kinematics="unicycle"),
+    ],
+)
+def test_step_and_observe_equals_step_then_observation(kwargs):
+    """The fused compiled call (and, for one world, the scalar step of the single env) gives the
+    results, new state and observation of step() then observation()."""
+    config = CrowdNavConfig(**kwargs)
+    for B in (1, 5):
+        worlds = [CrowdWorld(config, B) for _ in range(3)]
+        specs = [sample_humans(reference_rng("val", k), config) for k in range(B)]
+        for w in worlds:
+            w.reset_worlds(np.arange(B), specs)
+        rng = np.random.default_rng(B)
+        for _ in range(40):
+            vel = rng.uniform(-0.5, 0.5, (B, 2)) + (0.0, 0.6)
+            theta = rng.uniform(0, 2 * np.pi, B)
+            want = worlds[0].step(vel, theta)
+            want_obs = worlds[0].observation()
+            got, obs = worlds[1].step_and_observe(vel, theta)
+            assert list(got) == list(want)
+            for k in want:
+                np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+                assert got[k].dtype == want[k].dtype and got[k].shape == want[k].shape, k
+            assert list(obs) == list(want_obs)
+            for k in want_obs:
+                np.testing.assert_array_equal(obs[k], want_obs[k], err_msg=k)
+                assert obs[k].dtype == want_obs[k].dtype, k
+            _assert_same_worlds(worlds[0], worlds[1])
+            if B == 1 and worlds[2]._fast_one:
+                scalars, one = worlds[2]._step_one(vel, theta)
+                names = ("reward", "min_dist", "time", "event", "collision_with", "terminated", "truncated")
+                assert scalars == tuple(want[k].item() for k in names)
+                for k in want_obs:
+                    np.testing.assert_array_equal(one[k], want_obs[k][0], err_msg=k)
+                    assert one[k].dtype == want_obs[k].dtype and one[k].shape == want_obs[k].shape[1:], k
+                _assert_same_worlds(worlds[0], worlds[2])
+            else:
+                worlds[2].step(vel, theta)
+
+
+def test_compiled_reset_equals_the_per_world_reset():
+    """reset_worlds in one compiled call sets what the per-world numpy assignments set (then the
+    humans' next velocities): any number of humans, repeated and negative world indices, specs
+    that broadcast, worlds that were mid-episode."""
+    from crowd_sim.scenarios import HumanSpec
+
+    config = CrowdNavConfig(human_num=4, max_humans=6, randomize_attributes=True, robot_visible=True)
+    B, H = 5, config.max_humans
+    fast, slow = CrowdWorld(config, B), CrowdWorld(config, B)
+    assert fast._compiled
+    slow._compiled = False  # the per-world loop and compute_human_velocities
+    rng = np.random.default_rng(4)
+    for w in (fast, slow):
+        w.reset_worlds(np.arange(B), [sample_humans(np.random.default_rng(s), config) for s in range(B)])
+    for _ in range(5):
+        for w in (fast, slow):
+            w.step(np.full((B, 2), 0.4), w.robot_theta)
+    _assert_same_worlds(fast, slow)
+    broadcast = 0
+    for worlds in ([2], [0, 3], [4, 1, 4], [-1, 0], list(range(B))):
+        specs = []
+        for _ in worlds:
+            k = int(rng.integers(0, H + 1))
+            spec = HumanSpec(
+                position=rng.uniform(-4, 4, (k, 2)),
+                goal=rng.uniform(-4, 4, (k, 2)),
+                radius=rng.uniform(0.2, 0.5, k),
+                v_pref=rng.uniform(0.5, 1.5, k),
+            )
+            if k and rng.random() < 0.3:  # one value for every human, as numpy's assignment broadcasts it
+                spec.position, spec.v_pref = spec.position[:1].copy(), np.array([1.1])
+                broadcast += 1
+            specs.append(spec)
+        fast.reset_worlds(worlds, specs)
+        slow.reset_worlds(worlds, specs)
+        _assert_same_worlds(fast, slow)
+        for w in (fast, slow):
+            w.step(np.full((B, 2), 0.3), w.robot_theta)
+        _assert_same_worlds(fast, slow)
+    assert broadcast
+    with pytest.raises(ValueError, match="max_humans"):
+        fast.reset_worlds([0], [sample_humans(np.random.default_rng(0), config.replace(human_num=7, max_humans=7))])
+    with pytest.raises(IndexError):
+        fast.reset_worlds([B], [specs[0]])

@@ -208,6 +208,7 @@ def test_every_entry_builds_in_rl_zoo3(tmp_path, capsys):
     zoo.register()
     for (name, method), path in _entry_files().items():
         algo = name.split("_")[0]
+        path = zoo.conf_without_cloning(path, str(tmp_path))  # the bc_* keys are sb3-crowd train's
         with open(path) as f:
             env_ids = list(yaml.safe_load(f))
         extra = {"policy": METHODS[method]["policy"]} if name == "dvl_paper" else {}
@@ -323,6 +324,29 @@ def test_train_then_enjoy(name, method, env_id, tmp_path, capsys):
     assert rc == 0
     out = capsys.readouterr().out
     assert "Episode Length" in out  # at least one episode finished (timeouts at 97 steps)
+
+
+def test_the_bridge_drops_the_cloning_keys_for_rl_zoo3(tmp_path, capsys):
+    conf = tmp_path / "ppo.yml"
+    conf.write_text(
+        f"{ENV_ID}: &ppo\n  policy: 'MultiInputPolicy'\n  n_timesteps: !!float 1e3\n  bc_episodes: 50\n"
+        "  env_kwargs: {progress_reward_factor: 1.0}\nCrowdNav/Mixed-v0:\n  <<: *ppo\n"
+    )
+    argv = zoo.without_cloning(["--algo", "ppo", "--env", ENV_ID, "-conf", str(conf), "-f", str(tmp_path / "logs")])
+    copy = argv[argv.index("-conf") + 1]
+    assert copy != str(conf) and "rl-zoo3 does not run the behaviour cloning" in capsys.readouterr().err
+    with open(copy) as f:
+        table = yaml.safe_load(f)
+    for env_id in (ENV_ID, "CrowdNav/Mixed-v0"):
+        assert table[env_id] == {
+            "policy": "MultiInputPolicy",
+            "n_timesteps": 1000.0,
+            "env_kwargs": {"progress_reward_factor": 1.0},
+        }
+    zoo.check_conf(argv)  # what rl-zoo3 gets passes the bridge's own check
+    # a file without them is passed on as it is
+    plain = ["--algo", "dvl", "-conf", zoo.default_config("dvl"), "-f", str(tmp_path)]
+    assert zoo.without_cloning(plain) == plain
 
 
 def test_register():

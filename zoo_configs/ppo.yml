@@ -3,11 +3,20 @@
 # `python -m sb3_crowd.zoo train --algo ppo --env ...` (or `sb3-crowd zoo train ...`), which
 # makes `SARLExtractor` resolvable in policy_kwargs.
 # The robot acts with the 81 discrete moves of the env; gamma 0.98 per 0.25 s step is close to
-# the paper's 0.9 per second. A modest budget: PPO needs far more steps than DVL, which plans
-# with the known dynamics.
+# the paper's 0.9 per second. PPO needs far more steps than DVL, which plans with the known
+# dynamics, and a denser reward than +1 at the goal: the recipe trains on the paper's reward plus
+# the progress term (env_kwargs, docs/settings.md "Training reward options"; with
+# progress_discount 1: a discount below 1 pays the robot for lingering far from its goal) after
+# cloning 1,000 ORCA episodes (bc_*, run by `sb3-crowd train` only; rl-zoo3 drops them). Chosen on
+# the val split: results/ppo_recipe.md. Validation and every evaluation report the paper's reward.
 CrowdNav/CircleCrossing-v0: &ppo
   policy: 'MultiInputPolicy'
-  n_timesteps: !!float 2e5
+  n_timesteps: !!float 4e5
+  env_kwargs:
+    progress_reward_factor: 1.0
+    progress_discount: 1.0
+  bc_episodes: 1000
+  bc_epochs: 10
   n_envs: 8
   n_steps: 256
   batch_size: 256

@@ -7,6 +7,7 @@ call (numpy, no subprocesses) and is every registered id's ``vector_entry_point`
 
 from __future__ import annotations
 
+import copy
 from typing import Any, Dict, Optional, Sequence, Tuple, Union
 
 import gymnasium as gym
@@ -18,11 +19,44 @@ from gymnasium.vector.utils import batch_space
 from crowd_sim.config import OBSERVATION_BOUND, SPLIT_SIZE, SPLITS, CrowdNavConfig
 from crowd_sim.fields import HUMAN, ROBOT
 from crowd_sim.scenarios import HumanSpec, reference_rng, sample_humans
-from crowd_sim.world import COLLISION_WITH_NAMES, EVENT_COLLISION, EVENT_NAMES, CrowdWorld
+from crowd_sim.world import COLLIDED_NONE, COLLISION_WITH_NAMES, EVENT_COLLISION, EVENT_NAMES, CrowdWorld
 
 _BIG = np.float32(OBSERVATION_BOUND)
 #: Scalar action types that need no array checks (bool, also an int, is refused by the full check).
 _INT_TYPES = frozenset({int, np.int64, np.int32})
+#: EVENT_NAMES and COLLISION_WITH_NAMES as object arrays: the vector env's ``infos["event"]`` and
+#: ``infos["collision_with"]`` are takes from them.
+_EVENT_NAME_ARRAY = np.array(EVENT_NAMES, dtype=object)
+_COLLISION_WITH_NAME_ARRAY = np.array(COLLISION_WITH_NAMES, dtype=object)
+#: Immutable value types a deep copy may share (what ``copy.deepcopy`` returns as they are).
+_ATOMIC = frozenset({str, float, int, bool, type(None)})
+
+
+class StepInfo(dict):
+    """The single env's step ``info``: a plain ``dict`` (same keys and values) whose deep copy is cheap.
+
+    SB3's ``DummyVecEnv`` deep-copies every env's info at every step, and ``copy.deepcopy`` of a
+    dict walks it item by item (several µs per env and step, a large share of a step). This
+    copy shares the immutable values (str, float, int, bool, None), which ``deepcopy`` would return
+    unchanged anyway, and deep-copies anything else added later (``terminal_observation``,
+    Monitor's ``episode``) with the same ``memo``, so the copy is what ``deepcopy`` would give.
+    """
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict) -> "StepInfo":
+        for key, value in self.items():
+            if type(key) not in _ATOMIC or type(value) not in _ATOMIC:
+                break
+        else:
+            return StepInfo(self)
+        out = StepInfo()
+        memo[id(self)] = out
+        for key, value in self.items():
+            out[key if type(key) in _ATOMIC else copy.deepcopy(key, memo)] = (
+                value if type(value) in _ATOMIC else copy.deepcopy(value, memo)
+            )
+        return out
 
 
 def make_spaces(config: CrowdNavConfig) -> Tuple[spaces.Dict, spaces.Space]:
@@ -72,6 +106,8 @@ class CaseSource:
         ``options``: the reset options ``split`` and ``case``; without a split (here or in the
         config's ``case_split``) the episode comes from ``np_random``.
         """
+        if not options and self.config.case_split is None:  # the common case: a generator's episode
+            return sample_humans(np_random, self.config), {}
         options = dict(options or {})
         unknown = set(options) - {"split", "case"}
         if unknown:
@@ -133,7 +169,7 @@ def check_actions(config: CrowdNavConfig, action_space: spaces.Space, actions: n
                 a = a.astype(np.int64)
             else:
                 raise TypeError(f"discrete actions must be integers in [0, {action_space.n}), got {actions!r}")
-        if (a < 0).any() or (a >= action_space.n).any():
+        if a.size and (a.min() < 0 or a.max() >= action_space.n):
             raise ValueError(f"action out of range: must be in [0, {action_space.n}), got {actions!r}")
         return a.reshape(-1) if batched else a.reshape(1)
     a = np.asarray(actions, dtype=np.float64)
@@ -149,26 +185,26 @@ def check_actions(config: CrowdNavConfig, action_space: spaces.Space, actions: n
     return a.reshape(-1, 2)
 
 
-def _info(result: Dict[str, np.ndarray], i: int) -> Dict[str, Any]:
-    info = {
-        "event": EVENT_NAMES[int(result["event"][i])],
-        "min_dist": float(result["min_dist"][i]),
-        "time": float(result["time"][i]),
-        "paper_reward": float(result["paper_reward"][i]),
-    }
-    if result["event"][i] == EVENT_COLLISION and "collision_with" in result:
-        info["collision_with"] = COLLISION_WITH_NAMES[int(result["collision_with"][i])]
+def _info(result: Dict[str, np.ndarray], i: int) -> StepInfo:
+    event = int(result["event"].item(i))
+    info = StepInfo(
+        event=EVENT_NAMES[event],
+        min_dist=float(result["min_dist"].item(i)),
+        time=float(result["time"].item(i)),
+        paper_reward=float(result["paper_reward"].item(i)),
+    )
+    if event == EVENT_COLLISION and "collision_with" in result:
+        info["collision_with"] = COLLISION_WITH_NAMES[int(result["collision_with"].item(i))]
     return info
 
 
-def _collision_infos(result: Dict[str, np.ndarray], rows: np.ndarray) -> Dict[str, np.ndarray]:
-    """The vector env's ``collision_with`` info (and its ``_collision_with`` mask) where ``rows``
-    collided; ``{}`` when none did."""
-    collided = rows & (result["event"] == EVENT_COLLISION)
-    if not collided.any():
+def _collision_infos(result: Dict[str, np.ndarray], collided: np.ndarray) -> Dict[str, np.ndarray]:
+    """The vector env's ``collision_with`` info (and its ``_collision_with`` mask) of the rows
+    ``collided`` (bool, rows whose step was a collision); ``{}`` when there are none."""
+    if not np.count_nonzero(collided):
         return {}
-    names = np.array([COLLISION_WITH_NAMES[int(c)] if m else "" for c, m in zip(result["collision_with"], collided)])
-    return {"collision_with": names.astype(object), "_collision_with": collided}
+    names = _COLLISION_WITH_NAME_ARRAY[np.where(collided, result["collision_with"], COLLIDED_NONE)]
+    return {"collision_with": names, "_collision_with": collided}
 
 
 class CrowdNavEnv(gym.Env):
@@ -239,6 +275,13 @@ class CrowdNavEnv(gym.Env):
         self.observation_space, self.action_space = make_spaces(config)
         self.metadata = dict(self.metadata, render_fps=int(round(1.0 / config.time_step)))
         self.world = CrowdWorld(config, 1)
+        # A holonomic robot's discrete actions: each one's velocity row [1, 2] (the step reads it,
+        # never writes it), so that an int action needs no array checks or lookups.
+        self._action_rows = (
+            [self.world._action_vel[i : i + 1] for i in range(self.action_space.n)]
+            if config.action_type == "discrete" and self.world._action_vel is not None
+            else None
+        )
         self._cases = CaseSource(config)
         self._needs_reset = True
         self._renderer = None
@@ -256,16 +299,30 @@ class CrowdNavEnv(gym.Env):
     def step(self, action):
         if self._needs_reset:
             raise RuntimeError("call reset() before step() (the episode has ended or never started)")
-        a = check_actions(self.config, self.action_space, action, batched=False)
-        vel, theta = self.world.robot_action_velocity(
-            a if self.config.action_type == "discrete" else a.reshape(1, 2), self.config.action_type
-        )
-        result = self.world.step(vel, theta)
-        terminated, truncated = bool(result["terminated"][0]), bool(result["truncated"][0])
+        rows = self._action_rows
+        if rows is not None and type(action) in _INT_TYPES and 0 <= action < len(rows):
+            vel, theta = rows[action], self.world.robot_theta  # the step copies both
+        else:
+            a = check_actions(self.config, self.action_space, action, batched=False)
+            vel, theta = self.world.robot_action_velocity(
+                a if self.config.action_type == "discrete" else a.reshape(1, 2), self.config.action_type
+            )
+        if self.world._fast_one and self.world._own_step():
+            (reward, d_min, sim_time, event, hit, terminated, truncated), obs = self.world._step_one(vel, theta)
+            # _info's dict, from the scalars (the paper's reward is the reward here)
+            info = StepInfo(event=EVENT_NAMES[event], min_dist=d_min, time=sim_time, paper_reward=reward)
+            if event == EVENT_COLLISION:
+                info["collision_with"] = COLLISION_WITH_NAMES[hit]
+        else:
+            result, obs = self.world.step_and_observe(vel, theta)
+            reward = float(result["reward"].item(0))
+            terminated, truncated = bool(result["terminated"].item(0)), bool(result["truncated"].item(0))
+            obs = {k: v[0] for k, v in obs.items()}
+            info = _info(result, 0)
         self._needs_reset = terminated or truncated
         if self.render_mode == "human":
             self.render()
-        return self._obs(), float(result["reward"][0]), terminated, truncated, _info(result, 0)
+        return obs, reward, terminated, truncated, info
 
     def _obs(self) -> Dict[str, np.ndarray]:
         return {k: v[0] for k, v in self.world.observation().items()}
@@ -320,6 +377,7 @@ class CrowdNavVectorEnv(VectorEnv):
         if not self.autoreset:
             self.metadata = dict(self.metadata, autoreset_mode=AutoresetMode.DISABLED)
         self.num_envs = check_num_envs(num_envs)
+        self._every = np.ones(self.num_envs, bool)  # copied for the info masks of every world
         self.world = CrowdWorld(config, self.num_envs)
         self.render_mode = render_mode
         self.single_observation_space, self.single_action_space = make_spaces(config)
@@ -386,26 +444,28 @@ class CrowdNavVectorEnv(VectorEnv):
         if len(a) != self.num_envs:
             raise ValueError(f"expected {self.num_envs} actions, got {len(a)}")
         vel, theta = self.world.robot_action_velocity(a, self.config.action_type)
-        result = self.world.step(vel, theta)
-        obs = self.world.observation()
-        n = self.num_envs
+        result, obs = self.world.step_and_observe(vel, theta)
         done = result["terminated"] | result["truncated"]
+        collided = result["event"] == EVENT_COLLISION
+        any_collided = bool(np.count_nonzero(collided))
+        every = self._every
         infos: Dict[str, Any] = {
-            "event": np.array([EVENT_NAMES[e] for e in result["event"]], dtype=object),
-            "_event": np.ones(n, bool),
+            "event": _EVENT_NAME_ARRAY[result["event"]],
+            "_event": every.copy(),
             "min_dist": result["min_dist"],
-            "_min_dist": np.ones(n, bool),
+            "_min_dist": every.copy(),
             "time": result["time"],
-            "_time": np.ones(n, bool),
+            "_time": every.copy(),
             "paper_reward": result["paper_reward"],
-            "_paper_reward": np.ones(n, bool),
+            "_paper_reward": every.copy(),
+        }
+        if any_collided:
             # A collision ends the episode: with autoreset its info is in final_info only, as
             # gymnasium's same-step autoreset reports an ended episode's info.
-            **_collision_infos(result, ~done if self.autoreset else np.ones(n, bool)),
-        }
-        if done.any() and self.autoreset:
+            infos.update(_collision_infos(result, collided & ~done if self.autoreset else collided))
+        if self.autoreset and np.count_nonzero(done):
             ended = np.flatnonzero(done)
-            infos["final_obs"] = {k: v.copy() for k, v in obs.items()}
+            infos["final_obs"] = obs  # its own arrays: the returned observation is a new one
             infos["_final_obs"] = done.copy()
             infos["final_info"] = {
                 "event": infos["event"].copy(),
@@ -416,7 +476,7 @@ class CrowdNavVectorEnv(VectorEnv):
                 "_time": done.copy(),
                 "paper_reward": result["paper_reward"].copy(),
                 "_paper_reward": done.copy(),
-                **_collision_infos(result, done),
+                **(_collision_infos(result, collided & done) if any_collided else {}),
             }
             infos["_final_info"] = done.copy()
             opts = {"split": self._split} if self._split else None

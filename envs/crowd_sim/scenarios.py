@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import List, Protocol, Sequence, Tuple
 
 import numpy as np
+from numpy.random.bit_generator import ISeedSequence
 
 from crowd_sim.config import CrowdNavConfig
 from crowd_sim.obstacles import as_polygons, disc_overlaps
@@ -70,14 +71,25 @@ class HumanSpec:
         return len(self.radius)
 
 
-@dataclass
-class _Agent:
-    px: float
-    py: float
-    gx: float
-    gy: float
-    radius: float
-    v_pref: float
+class _Scene:
+    """The agents placed so far (the robot first): their starts and goals as (x, y, radius)
+    triples, which the separation rule scans, and the humans as (px, py, gx, gy, radius, v_pref).
+
+    Python floats throughout: the same IEEE operations as numpy scalars give, at a fraction of
+    the cost per operation (a scene is drawn at every reset)."""
+
+    __slots__ = ("starts", "goals", "humans")
+
+    def __init__(self, config: CrowdNavConfig):
+        (rx, ry), (rgx, rgy) = robot_start(config)
+        self.starts: List[Tuple[float, float, float]] = [(rx, ry, config.robot_radius)]
+        self.goals: List[Tuple[float, float, float]] = [(rgx, rgy, config.robot_radius)]
+        self.humans: List[Tuple[float, float, float, float, float, float]] = []
+
+    def add(self, px: float, py: float, gx: float, gy: float, radius: float, v_pref: float) -> None:
+        self.starts.append((px, py, radius))
+        self.goals.append((gx, gy, radius))
+        self.humans.append((px, py, gx, gy, radius, v_pref))
 
 
 def robot_start(config: CrowdNavConfig) -> Tuple[Tuple[float, float], Tuple[float, float]]:
@@ -87,28 +99,27 @@ def robot_start(config: CrowdNavConfig) -> Tuple[Tuple[float, float], Tuple[floa
 
 def sample_humans(rng: RandomLike, config: CrowdNavConfig) -> HumanSpec:
     """Draw the humans of one episode of ``config.scenario`` (the robot is placed first)."""
-    (rx, ry), (rgx, rgy) = robot_start(config)
-    agents: List[_Agent] = [_Agent(rx, ry, rgx, rgy, config.robot_radius, config.robot_v_pref)]
+    scene = _Scene(config)
     blocked = _obstacle_check(config)
     if config.scenario == "circle_crossing":
         for _ in range(config.human_num):
-            agents.append(_circle_crossing_human(rng, config, agents, blocked))
+            _circle_crossing_human(rng, config, scene, blocked)
     elif config.scenario == "square_crossing":
         for _ in range(config.human_num):
-            agents.append(_square_crossing_human(rng, config, agents, blocked))
+            _square_crossing_human(rng, config, scene, blocked)
     elif config.scenario == "mixed":
-        _mixed_humans(rng, config, agents, blocked)
+        _mixed_humans(rng, config, scene, blocked)
     elif config.scenario == "corridor":
         for _ in range(config.human_num):
-            agents.append(_corridor_human(rng, config, agents, blocked))
+            _corridor_human(rng, config, scene, blocked)
     else:  # pragma: no cover - the config validates the scenario
         raise ValueError(f"unknown scenario {config.scenario!r}")
-    humans = agents[1:]
+    table = np.array(scene.humans, dtype=np.float64).reshape(-1, 6)
     return HumanSpec(
-        position=np.array([[h.px, h.py] for h in humans], dtype=np.float64).reshape(-1, 2),
-        goal=np.array([[h.gx, h.gy] for h in humans], dtype=np.float64).reshape(-1, 2),
-        radius=np.array([h.radius for h in humans], dtype=np.float64),
-        v_pref=np.array([h.v_pref for h in humans], dtype=np.float64),
+        position=table[:, 0:2].copy(),
+        goal=table[:, 2:4].copy(),
+        radius=table[:, 4].copy(),
+        v_pref=table[:, 5].copy(),
     )
 
 
@@ -121,55 +132,59 @@ def _attributes(rng: RandomLike, config: CrowdNavConfig) -> Tuple[float, float]:
     return config.human_radius, config.human_v_pref
 
 
-def _too_close(x: float, y: float, radius: float, agents: Sequence[_Agent], margin: float, against_goal: bool) -> bool:
-    for a in agents:
-        ax, ay = (a.gx, a.gy) if against_goal else (a.px, a.py)
-        if math.hypot(x - ax, y - ay) < radius + a.radius + margin:
+def _too_close(x: float, y: float, radius: float, points: Sequence[Tuple[float, float, float]], margin: float) -> bool:
+    """Whether a disc of ``radius`` at (x, y) is closer than ``margin`` to one of ``points``
+    ((x, y, radius) discs)."""
+    hypot = math.hypot
+    for ax, ay, ar in points:
+        if hypot(x - ax, y - ay) < radius + ar + margin:
             return True
     return False
 
 
 def _obstacle_check(config: CrowdNavConfig):
-    """``blocked(x, y, radius)``: whether a human's disc there overlaps an obstacle (always False,
-    without drawing anything, when the config has none)."""
+    """``blocked(x, y, radius)``: whether a human's disc there overlaps an obstacle; ``None``
+    (nothing to check, nothing drawn) when the config has none."""
     if not config.obstacles:
-        return lambda x, y, radius: False
+        return None
     polygons = as_polygons(config.obstacles)
     return lambda x, y, radius: bool(disc_overlaps(np.array([x, y]), radius, polygons))
 
 
-def _give_up(config: CrowdNavConfig, agents: Sequence[_Agent], what: str) -> ValueError:
+def _give_up(config: CrowdNavConfig, scene: _Scene, what: str) -> ValueError:
     obstacles = f" and {len(config.obstacles)} obstacles" if config.obstacles else ""
     return ValueError(
-        f"scenario {config.scenario!r}: no free {what} for human {len(agents) - 1} (0-based) after "
+        f"scenario {config.scenario!r}: no free {what} for human {len(scene.humans)} (0-based) after "
         f"{MAX_SAMPLING_ATTEMPTS} attempts; the scene is too crowded for human_num={config.human_num}{obstacles} "
         f"(circle_radius={config.circle_radius}, square_width={config.square_width}, "
         f"human_radius={config.human_radius}): use fewer humans, fewer obstacles or a larger scene"
     )
 
 
-def _circle_crossing_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequence[_Agent], blocked) -> _Agent:
+def _circle_crossing_human(rng: RandomLike, config: CrowdNavConfig, scene: _Scene, blocked) -> None:
     radius, v_pref = _attributes(rng, config)
     margin = config.discomfort_dist
+    circle = config.circle_radius
+    starts, goals = scene.starts, scene.goals
     for _ in range(MAX_SAMPLING_ATTEMPTS):
         angle = rng.random() * np.pi * 2
         px_noise = (rng.random() - 0.5) * v_pref
         py_noise = (rng.random() - 0.5) * v_pref
-        px = config.circle_radius * np.cos(angle) + px_noise
-        py = config.circle_radius * np.sin(angle) + py_noise
+        # numpy's cos and sin (not math's, which may round differently on some platforms)
+        px = circle * float(np.cos(angle)) + px_noise
+        py = circle * float(np.sin(angle)) + py_noise
         if not (
-            _too_close(px, py, radius, agents, margin, against_goal=False)
-            or _too_close(px, py, radius, agents, margin, against_goal=True)
-            or blocked(px, py, radius)
-            or blocked(-px, -py, radius)
+            _too_close(px, py, radius, starts, margin)
+            or _too_close(px, py, radius, goals, margin)
+            or (blocked is not None and (blocked(px, py, radius) or blocked(-px, -py, radius)))
         ):
             break
     else:
-        raise _give_up(config, agents, "start")
-    return _Agent(float(px), float(py), float(-px), float(-py), radius, v_pref)
+        raise _give_up(config, scene, "start")
+    scene.add(px, py, -px, -py, radius, v_pref)
 
 
-def _square_crossing_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequence[_Agent], blocked) -> _Agent:
+def _square_crossing_human(rng: RandomLike, config: CrowdNavConfig, scene: _Scene, blocked) -> None:
     radius, v_pref = _attributes(rng, config)
     margin = config.discomfort_dist
     width = config.square_width
@@ -177,18 +192,18 @@ def _square_crossing_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequ
     for _ in range(MAX_SAMPLING_ATTEMPTS):
         px = rng.random() * width * 0.5 * sign
         py = (rng.random() - 0.5) * width
-        if not (_too_close(px, py, radius, agents, margin, against_goal=False) or blocked(px, py, radius)):
+        if not (_too_close(px, py, radius, scene.starts, margin) or (blocked is not None and blocked(px, py, radius))):
             break
     else:
-        raise _give_up(config, agents, "start")
+        raise _give_up(config, scene, "start")
     for _ in range(MAX_SAMPLING_ATTEMPTS):
         gx = rng.random() * width * 0.5 * -sign
         gy = (rng.random() - 0.5) * width
-        if not (_too_close(gx, gy, radius, agents, margin, against_goal=True) or blocked(gx, gy, radius)):
+        if not (_too_close(gx, gy, radius, scene.goals, margin) or (blocked is not None and blocked(gx, gy, radius))):
             break
     else:
-        raise _give_up(config, agents, "goal")
-    return _Agent(float(px), float(py), float(gx), float(gy), radius, v_pref)
+        raise _give_up(config, scene, "goal")
+    scene.add(float(px), float(py), float(gx), float(gy), radius, v_pref)
 
 
 def _draw_count(rng: RandomLike, table: dict) -> int:
@@ -200,7 +215,7 @@ def _draw_count(rng: RandomLike, table: dict) -> int:
     return max(table)  # float round-off: the last bin
 
 
-def _mixed_humans(rng: RandomLike, config: CrowdNavConfig, agents: List[_Agent], blocked) -> None:
+def _mixed_humans(rng: RandomLike, config: CrowdNavConfig, scene: _Scene, blocked) -> None:
     """The reference code's ``rule='mixed'``: a static crowd (20%) or circle + square crossers."""
     static = rng.random() < MIXED_STATIC_PROB
     human_num = _draw_count(rng, MIXED_STATIC_HUMAN_NUM if static else MIXED_DYNAMIC_HUMAN_NUM)
@@ -208,7 +223,7 @@ def _mixed_humans(rng: RandomLike, config: CrowdNavConfig, agents: List[_Agent],
         width, height = MIXED_STATIC_AREA
         if human_num == 0:
             x, y = MIXED_DUMMY_POSITION
-            agents.append(_Agent(x, y, x, y, config.human_radius, config.human_v_pref))
+            scene.add(x, y, x, y, config.human_radius, config.human_v_pref)
         for _ in range(human_num):
             # The reference code does not randomise the attributes of static humans.
             radius, v_pref = config.human_radius, config.human_v_pref
@@ -217,20 +232,20 @@ def _mixed_humans(rng: RandomLike, config: CrowdNavConfig, agents: List[_Agent],
                 px = rng.random() * width * 0.5 * sign
                 py = (rng.random() - 0.5) * height
                 if not (
-                    _too_close(px, py, radius, agents, config.discomfort_dist, against_goal=False)
-                    or blocked(px, py, radius)
+                    _too_close(px, py, radius, scene.starts, config.discomfort_dist)
+                    or (blocked is not None and blocked(px, py, radius))
                 ):
                     break
             else:
-                raise _give_up(config, agents, "position")
-            agents.append(_Agent(float(px), float(py), float(px), float(py), radius, v_pref))
+                raise _give_up(config, scene, "position")
+            scene.add(float(px), float(py), float(px), float(py), radius, v_pref)
     else:
         for i in range(human_num):
             make = _circle_crossing_human if i < 2 else _square_crossing_human
-            agents.append(make(rng, config, agents, blocked))
+            make(rng, config, scene, blocked)
 
 
-def _corridor_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequence[_Agent], blocked) -> _Agent:
+def _corridor_human(rng: RandomLike, config: CrowdNavConfig, scene: _Scene, blocked) -> None:
     """A human walking along the corridor (x within ``CORRIDOR_WIDTH / 2 - radius`` of the robot's
     path): a direction (up or down), a start in one half, a goal in the other."""
     radius, v_pref = _attributes(rng, config)
@@ -241,18 +256,18 @@ def _corridor_human(rng: RandomLike, config: CrowdNavConfig, agents: Sequence[_A
     for _ in range(MAX_SAMPLING_ATTEMPTS):
         px = (rng.random() * 2 - 1) * half
         py = -sign * (1.0 + rng.random() * (far - 1.0))
-        if not (_too_close(px, py, radius, agents, margin, against_goal=False) or blocked(px, py, radius)):
+        if not (_too_close(px, py, radius, scene.starts, margin) or (blocked is not None and blocked(px, py, radius))):
             break
     else:
-        raise _give_up(config, agents, "start")
+        raise _give_up(config, scene, "start")
     for _ in range(MAX_SAMPLING_ATTEMPTS):
         gx = (rng.random() * 2 - 1) * half
         gy = sign * (1.0 + rng.random() * (far - 1.0))
-        if not (_too_close(gx, gy, radius, agents, margin, against_goal=True) or blocked(gx, gy, radius)):
+        if not (_too_close(gx, gy, radius, scene.goals, margin) or (blocked is not None and blocked(gx, gy, radius))):
             break
     else:
-        raise _give_up(config, agents, "goal")
-    return _Agent(float(px), float(py), float(gx), float(gy), radius, v_pref)
+        raise _give_up(config, scene, "goal")
+    scene.add(float(px), float(py), float(gx), float(gy), radius, v_pref)
 
 
 def random_convex_obstacles(
@@ -321,4 +336,34 @@ def reference_rng(split: str, case: int) -> np.random.RandomState:
         raise ValueError(f"split must be one of {sorted(SPLIT_SEED_OFFSET)}, got {split!r}")
     if not (0 <= int(case) < SPLIT_SIZE[split]):
         raise ValueError(f"case must be in [0, {SPLIT_SIZE[split]}) for split {split!r}, got {case}")
-    return np.random.RandomState(SPLIT_SEED_OFFSET[split] + int(case))
+    return legacy_random_state(SPLIT_SEED_OFFSET[split] + int(case))
+
+
+class _Overwritten(ISeedSequence):
+    """The seed sequence of a bit generator whose state is set right after it is made: its
+    initial words are never used, so they are zeros, and cheap."""
+
+    def generate_state(self, n_words, dtype=np.uint32):
+        # A list: MT19937 copies the words one by one, and indexing a list is far cheaper than
+        # indexing an array (and no entropy is drawn from the OS).
+        return [0] * n_words
+
+
+_OVERWRITTEN = _Overwritten()
+
+
+def legacy_random_state(seed: int) -> np.random.RandomState:
+    """``numpy.random.RandomState(seed)``, in the same state, made ~20x faster.
+
+    ``RandomState(seed)`` first seeds its MT19937 from OS entropy through a SeedSequence (most of
+    its ~0.2 ms), then overwrites that state with the legacy seeding of ``seed``. Here the first
+    state comes from a seed sequence of zeros and ``RandomState.seed(seed)`` (the same legacy
+    seeding) sets the state: the same 624 words, position and Gaussian cache
+    (tests/test_scenarios.py compares the states).
+    """
+    try:
+        rs = np.random.RandomState(np.random.MT19937(_OVERWRITTEN))
+    except (TypeError, ValueError, AttributeError):  # a numpy that builds its state otherwise
+        return np.random.RandomState(seed)
+    rs.seed(seed)
+    return rs

@@ -430,13 +430,23 @@ def observation_dict(
 # operations and order, so its results are bit for bit theirs (tests/test_world_fast.py checks
 # it on random states). CrowdWorld uses it when its humans are the built-in ORCA model and there
 # are no obstacles; every other world runs the numpy functions.
-# Slots of the packed scalar settings (``_step_settings``).
+# Slots of the packed scalar settings (``_step_settings``): the reward's and the collision
+# check's, then (for the compiled step) the ORCA humans' scalars of human_orca_settings.
 _P_DT, _P_TIMEOUT, _P_DISCOMFORT, _P_FACTOR, _P_COLLISION, _P_SUCCESS, _P_EXACT = range(7)
+_P_VISIBLE, _P_MARGIN, _P_HORIZON, _P_ORCA_DT, _P_NEIGHBOR_DIST, _P_MAX_NEIGHBORS, _P_HORIZON_OBST = range(7, 14)
+_P_LINEAR = 14  # 1.0 for ``lookahead="linear"`` (the observation's humans_next)
+_N_SETTINGS = 15
+# Rows of the compiled step's result buffers (float64, int64 and bool).
+_F_REWARD, _F_DMIN, _F_TIME = range(3)
+_I_EVENT, _I_COLLISION_WITH = range(2)
+_B_TERMINATED, _B_TRUNCATED = range(2)
 
 
-def _step_settings(config: CrowdNavConfig) -> np.ndarray:
-    """The reward's and the collision check's settings, packed for :func:`_step_kernel`."""
-    p = np.zeros(7)
+def _step_settings(config: CrowdNavConfig, orca: Optional[tuple] = None) -> np.ndarray:
+    """The reward's and the collision check's settings, packed for the kernels; with ``orca``
+    (:func:`crowd_sim.humans.orca.human_orca_settings` of a world without obstacles) also the
+    ORCA humans' scalars, for :func:`_step_kernel`."""
+    p = np.zeros(_N_SETTINGS)
     p[_P_DT] = config.time_step
     p[_P_TIMEOUT] = config.timeout_time
     p[_P_DISCOMFORT] = config.discomfort_dist
@@ -444,6 +454,18 @@ def _step_settings(config: CrowdNavConfig) -> np.ndarray:
     p[_P_COLLISION] = config.collision_penalty
     p[_P_SUCCESS] = config.success_reward
     p[_P_EXACT] = 1.0 if config.collision_check == "exact" else 0.0
+    p[_P_LINEAR] = 1.0 if config.lookahead == "linear" else 0.0
+    if orca is not None:
+        visible, margin, horizon, dt, neighbor_dist, max_neighbors, n_obst, horizon_obst = orca[:8]
+        if n_obst:
+            raise ValueError("the compiled step serves worlds without obstacles")
+        p[_P_VISIBLE] = 1.0 if visible else 0.0
+        p[_P_MARGIN] = margin
+        p[_P_HORIZON] = horizon
+        p[_P_ORCA_DT] = dt
+        p[_P_NEIGHBOR_DIST] = neighbor_dist
+        p[_P_MAX_NEIGHBORS] = max_neighbors  # a small int: exact as a float
+        p[_P_HORIZON_OBST] = horizon_obst
     return p
 
 
@@ -509,10 +531,21 @@ def _reward_kernel(
         d_min[b] = dmin
 
 
+# The ORCA kernel's obstacle arrays for a world without obstacles (crowd_sim.humans.orca's
+# _NO_OBSTACLES): compile-time constants of _step_kernel and _reset_kernel, never written.
+_NO_OB_POINT = np.zeros((1, 2))
+_NO_OB_DIRECTION = np.zeros((1, 2))
+_NO_OB_NEXT = np.zeros(1, dtype=np.int64)
+_NO_OB_PREV = np.zeros(1, dtype=np.int64)
+_NO_OB_CONVEX = np.zeros(1, dtype=np.uint8)
+_NO_OB_TREE_OBST = np.zeros(1, dtype=np.int64)
+_NO_OB_TREE_LEFT = np.full(1, -1, dtype=np.int64)
+_NO_OB_TREE_RIGHT = np.full(1, -1, dtype=np.int64)
+
+
 @njit(cache=True, error_model="numpy")
 def _step_kernel(
     prm,
-    orca,
     time,
     robot_pos,
     robot_vel,
@@ -525,17 +558,31 @@ def _step_kernel(
     human_radius,
     human_v_pref,
     human_mask,
+    res_f,
+    res_i,
+    res_b,
+    new_time,
+    new_robot_pos,
+    new_robot_vel,
+    new_human_pos,
+    new_human_vel,
 ):
     """:meth:`CrowdWorld.step` after the robots' velocities: the outcome, the move, and the humans'
-    next ORCA velocities (``orca``: :func:`crowd_sim.humans.orca.human_orca_settings`), written
-    to ``human_next_vel`` in place. Returns the result arrays, the new state arrays and whether
-    every new velocity is finite."""
+    next ORCA velocities (settings in ``prm``, :func:`_step_settings`; no obstacles), written to
+    ``human_next_vel`` in place.
+
+    Everything goes to arrays the caller allocated (returning arrays from a compiled function
+    costs more than the step itself for one world): the results to the rows of ``res_f``
+    (float64 ``[3, B]``: reward, d_min, time), ``res_i`` (int64 ``[2, B]``: event,
+    collision_with) and ``res_b`` (bool ``[2, B]``: terminated, truncated), the new state to
+    ``new_*``. Returns whether every new velocity is finite (if not, ``human_next_vel`` is left
+    as it was)."""
     B = robot_pos.shape[0]
     H = human_pos.shape[1]
     dt = prm[_P_DT]
-    reward = np.empty(B)
-    event = np.empty(B, dtype=np.int64)
-    d_min = np.empty(B)
+    reward = res_f[_F_REWARD]
+    d_min = res_f[_F_DMIN]
+    event = res_i[_I_EVENT]
     check = human_next_vel if prm[_P_EXACT] != 0.0 else human_vel
     _reward_kernel(
         prm,
@@ -550,20 +597,13 @@ def _step_kernel(
         human_mask,
         (reward, event, d_min),
     )
-    terminated = np.empty(B, dtype=np.bool_)
-    truncated = np.empty(B, dtype=np.bool_)
-    collision_with = np.empty(B, dtype=np.int64)
-    new_time = np.empty(B)
-    new_robot_pos = np.empty((B, 2))
-    new_robot_vel = np.empty((B, 2))
-    new_human_pos = np.empty((B, H, 2))
-    new_human_vel = np.empty((B, H, 2))
     for b in range(B):
         e = event[b]
-        terminated[b] = e == EVENT_COLLISION or e == EVENT_SUCCESS
-        truncated[b] = e == EVENT_TIMEOUT
-        collision_with[b] = COLLIDED_HUMAN if e == EVENT_COLLISION else COLLIDED_NONE
+        res_b[_B_TERMINATED, b] = e == EVENT_COLLISION or e == EVENT_SUCCESS
+        res_b[_B_TRUNCATED, b] = e == EVENT_TIMEOUT
+        res_i[_I_COLLISION_WITH, b] = COLLIDED_HUMAN if e == EVENT_COLLISION else COLLIDED_NONE
         new_time[b] = time[b] + dt
+        res_f[_F_TIME, b] = new_time[b]
         for k in range(2):
             new_robot_pos[b, k] = robot_pos[b, k] + robot_vel[b, k] * dt
             new_robot_vel[b, k] = robot_vel[b, k]
@@ -594,15 +634,288 @@ def _step_kernel(
         human_v_pref,
         human_mask,
         np.arange(B),
-        *orca,
+        prm[_P_VISIBLE] != 0.0,
+        prm[_P_MARGIN],
+        prm[_P_HORIZON],
+        prm[_P_ORCA_DT],
+        prm[_P_NEIGHBOR_DIST],
+        int(prm[_P_MAX_NEIGHBORS]),
+        0,
+        prm[_P_HORIZON_OBST],
+        _NO_OB_POINT,
+        _NO_OB_DIRECTION,
+        _NO_OB_NEXT,
+        _NO_OB_PREV,
+        _NO_OB_CONVEX,
+        _NO_OB_TREE_OBST,
+        _NO_OB_TREE_LEFT,
+        _NO_OB_TREE_RIGHT,
         new_next_vel,
     )
     if finite:  # otherwise the caller raises and the world keeps its velocities
         human_next_vel[...] = new_next_vel
-    return (
-        (reward, event, d_min, terminated, truncated, new_time, collision_with),
-        (new_time, new_robot_pos, new_robot_vel, new_human_pos, new_human_vel),
-        finite,
+    return finite
+
+
+@njit(cache=True, error_model="numpy")
+def _step_observation_kernel(
+    prm,
+    time,
+    robot_pos,
+    robot_vel,
+    robot_goal,
+    robot_radius,
+    human_pos,
+    human_vel,
+    human_next_vel,
+    human_goal,
+    human_radius,
+    human_v_pref,
+    human_mask,
+    res_f,
+    res_i,
+    res_b,
+    new_time,
+    new_robot_pos,
+    new_robot_vel,
+    new_human_pos,
+    new_human_vel,
+    robot_v_pref,
+    new_robot_theta,
+    robot_cols,
+    human_cols,
+    robot,
+    humans,
+    mask,
+    humans_next,
+):
+    """:func:`_step_kernel`, then (if the new velocities are finite) the observation of the new
+    state (:func:`_observation_kernel`, headings ``new_robot_theta``) in the same call."""
+    finite = _step_kernel(
+        prm,
+        time,
+        robot_pos,
+        robot_vel,
+        robot_goal,
+        robot_radius,
+        human_pos,
+        human_vel,
+        human_next_vel,
+        human_goal,
+        human_radius,
+        human_v_pref,
+        human_mask,
+        res_f,
+        res_i,
+        res_b,
+        new_time,
+        new_robot_pos,
+        new_robot_vel,
+        new_human_pos,
+        new_human_vel,
+    )
+    if finite:
+        _observation_kernel(
+            prm[_P_DT],
+            new_robot_pos,
+            new_robot_vel,
+            robot_radius,
+            robot_goal,
+            robot_v_pref,
+            new_robot_theta,
+            new_human_pos,
+            new_human_vel,
+            human_radius,
+            human_mask,
+            new_human_vel if prm[_P_LINEAR] != 0.0 else human_next_vel,
+            robot_cols,
+            human_cols,
+            robot,
+            humans,
+            mask,
+            humans_next,
+        )
+    return finite
+
+
+@njit(cache=True, error_model="numpy")
+def _reset_kernel(
+    prm,
+    reset_prm,
+    rows,
+    counts,
+    position,
+    goal,
+    radius,
+    v_pref,
+    time,
+    robot_pos,
+    robot_vel,
+    robot_goal,
+    robot_theta,
+    robot_radius,
+    human_pos,
+    human_vel,
+    human_next_vel,
+    human_goal,
+    human_radius,
+    human_v_pref,
+    human_mask,
+):
+    """:meth:`CrowdWorld.reset_worlds` of the worlds ``rows`` in one call: world ``rows[q]`` gets
+    the ``counts[q]`` humans that follow in ``position``, ``goal`` (``[n, 2]``), ``radius`` and
+    ``v_pref`` (``[n]``), in order (a world listed twice keeps its last scene); ``reset_prm``:
+    the robot's start and goal and the padded slots' radius and v_pref. Then the humans' next
+    ORCA velocities of those rows (settings in ``prm``), as ``_orca_into``. Returns whether they
+    are finite (if not, ``human_next_vel`` is left as it was)."""
+    B = human_pos.shape[0]
+    H = human_pos.shape[1]
+    o = 0
+    for q in range(rows.shape[0]):
+        w = rows[q]
+        k = counts[q]
+        robot_pos[w, 0] = reset_prm[0]
+        robot_pos[w, 1] = reset_prm[1]
+        robot_goal[w, 0] = reset_prm[2]
+        robot_goal[w, 1] = reset_prm[3]
+        robot_vel[w, 0] = 0.0
+        robot_vel[w, 1] = 0.0
+        robot_theta[w] = np.pi / 2
+        time[w] = 0.0
+        for h in range(H):
+            present = h < k
+            human_mask[w, h] = present
+            for j in range(2):
+                human_pos[w, h, j] = position[o + h, j] if present else 0.0
+                human_goal[w, h, j] = goal[o + h, j] if present else 0.0
+                human_vel[w, h, j] = 0.0
+            human_radius[w, h] = radius[o + h] if present else reset_prm[4]
+            human_v_pref[w, h] = v_pref[o + h] if present else reset_prm[5]
+        o += k
+    # The humans' model sees one robot per world: [B, 1, ...] copies (any input layout works).
+    rp = np.empty((B, 1, 2))
+    rv = np.empty((B, 1, 2))
+    rr = np.empty((B, 1))
+    for b in range(B):
+        rr[b, 0] = robot_radius[b]
+        for j in range(2):
+            rp[b, 0, j] = robot_pos[b, j]
+            rv[b, 0, j] = robot_vel[b, j]
+    out = np.empty((B, H, 2))
+    finite = _human_orca_kernel(
+        rp,
+        rv,
+        rr,
+        np.ones((B, 1), dtype=np.bool_),
+        human_pos,
+        human_vel,
+        human_goal,
+        human_radius,
+        human_v_pref,
+        human_mask,
+        rows,
+        prm[_P_VISIBLE] != 0.0,
+        prm[_P_MARGIN],
+        prm[_P_HORIZON],
+        prm[_P_ORCA_DT],
+        prm[_P_NEIGHBOR_DIST],
+        int(prm[_P_MAX_NEIGHBORS]),
+        0,
+        prm[_P_HORIZON_OBST],
+        _NO_OB_POINT,
+        _NO_OB_DIRECTION,
+        _NO_OB_NEXT,
+        _NO_OB_PREV,
+        _NO_OB_CONVEX,
+        _NO_OB_TREE_OBST,
+        _NO_OB_TREE_LEFT,
+        _NO_OB_TREE_RIGHT,
+        out,
+    )
+    if finite:
+        for q in range(rows.shape[0]):
+            w = rows[q]
+            for h in range(H):
+                for j in range(2):
+                    human_next_vel[w, h, j] = out[w, h, j]
+    return finite
+
+
+@njit(cache=True, error_model="numpy")
+def _step_one_kernel(
+    prm,
+    time,
+    robot_pos,
+    robot_vel,
+    robot_goal,
+    robot_radius,
+    human_pos,
+    human_vel,
+    human_next_vel,
+    human_goal,
+    human_radius,
+    human_v_pref,
+    human_mask,
+    new_time,
+    new_robot_pos,
+    new_robot_vel,
+    new_human_pos,
+    new_human_vel,
+    robot_v_pref,
+    new_robot_theta,
+    robot_cols,
+    human_cols,
+    robot,
+    humans,
+    mask,
+    humans_next,
+):
+    """:func:`_step_observation_kernel` of one world, its results returned as scalars:
+    ``(finite, reward, d_min, time, event, collision_with, terminated, truncated)``; the
+    observation goes to unbatched arrays (``robot`` ``[9]``, ``humans`` ``[H, 5]``, ...)."""
+    H = human_pos.shape[1]
+    res_f = np.empty((3, 1))
+    res_i = np.empty((2, 1), dtype=np.int64)
+    res_b = np.empty((2, 1), dtype=np.bool_)
+    finite = _step_observation_kernel(
+        prm,
+        time,
+        robot_pos,
+        robot_vel,
+        robot_goal,
+        robot_radius,
+        human_pos,
+        human_vel,
+        human_next_vel,
+        human_goal,
+        human_radius,
+        human_v_pref,
+        human_mask,
+        res_f,
+        res_i,
+        res_b,
+        new_time,
+        new_robot_pos,
+        new_robot_vel,
+        new_human_pos,
+        new_human_vel,
+        robot_v_pref,
+        new_robot_theta,
+        robot_cols,
+        human_cols,
+        robot.reshape((1, robot.shape[0])),
+        humans.reshape((1, H, humans.shape[1])),
+        mask.reshape((1, H)),
+        humans_next.reshape((1, H, humans_next.shape[1])),
+    )
+    return finite, (
+        res_f[_F_REWARD, 0],
+        res_f[_F_DMIN, 0],
+        res_f[_F_TIME, 0],
+        res_i[_I_EVENT, 0],
+        res_i[_I_COLLISION_WITH, 0],
+        res_b[_B_TERMINATED, 0],
+        res_b[_B_TRUNCATED, 0],
     )
 
 
@@ -722,8 +1035,18 @@ class CrowdWorld:
         # The compiled step (_step_kernel) serves the built-in ORCA humans without obstacles;
         # a subclass of ORCAHumans may change velocities(), so it takes the numpy path.
         self._compiled = type(self.human_model) is ORCAHumans and not config.obstacles
-        self._step_prm = _step_settings(config)
         self._orca_args = human_orca_settings(config) if type(self.human_model) is ORCAHumans else None
+        self._step_prm = _step_settings(config, self._orca_args if self._compiled else None)
+        (sx, sy), (gx, gy) = robot_start(config)
+        self._reset_prm = np.array([sx, sy, gx, gy, config.human_radius, config.human_v_pref], dtype=np.float64)
+        # One compiled world whose training reward is the paper's: _step_one serves its step.
+        self._fast_one = (
+            self._compiled
+            and _FAST_LAYOUTS
+            and B == 1
+            and config.terminal_reward_scale == 1.0
+            and config.progress_reward_factor == 0.0
+        )
         # A holonomic robot's discrete actions do not depend on its heading: their velocities
         # once, from action_velocities itself (row i is what it gives for action i alone).
         self._action_vel = (
@@ -744,6 +1067,13 @@ class CrowdWorld:
         if len(worlds) != len(specs):
             raise ValueError(f"{len(worlds)} worlds but {len(specs)} human specs")
         H = self.config.max_humans
+        if (
+            self._compiled
+            and type(self).compute_human_velocities is _OWN_COMPUTE
+            and "compute_human_velocities" not in self.__dict__
+        ):
+            self._compiled_reset(worlds, specs)
+            return
         (sx, sy), (gx, gy) = robot_start(self.config)
         for w, spec in zip(worlds, specs):
             k = spec.n
@@ -766,6 +1096,52 @@ class CrowdWorld:
             self.human_v_pref[w] = self.config.human_v_pref
             self.human_v_pref[w, :k] = spec.v_pref
         self.compute_human_velocities(worlds)
+
+    def _compiled_reset(self, worlds: np.ndarray, specs: Sequence[HumanSpec]) -> None:
+        """:meth:`reset_worlds` in one compiled call (the state, then the humans' next velocities)."""
+        rows = np.arange(self.n_worlds)[worlds]  # negative indices as numpy's, IndexError past the end
+        if rows.size == 0:
+            return
+        H = self.config.max_humans
+        counts = np.empty(len(specs), dtype=np.int64)
+        parts: Tuple[list, list, list, list] = ([], [], [], [])
+        for q, spec in enumerate(specs):
+            k = spec.n
+            if k > H:
+                raise ValueError(f"episode has {k} humans but max_humans is {H}")
+            counts[q] = k
+            # as assigning them to the world's slots would: broadcast to [k, 2] and [k]
+            for part, value, shape in zip(
+                parts, (spec.position, spec.goal, spec.radius, spec.v_pref), ((k, 2), (k, 2), (k,), (k,))
+            ):
+                value = np.asarray(value, dtype=np.float64)
+                part.append(value if value.shape == shape else np.broadcast_to(value, shape))
+        position, goal, radius, v_pref = (np.concatenate(part) for part in parts)
+        ok = _reset_kernel(
+            self._step_prm,
+            self._reset_prm,
+            rows,
+            counts,
+            position,
+            goal,
+            radius,
+            v_pref,
+            self.time,
+            self.robot_pos,
+            self.robot_vel,
+            self.robot_goal,
+            self.robot_theta,
+            self.robot_radius,
+            self.human_pos,
+            self.human_vel,
+            self.human_next_vel,
+            self.human_goal,
+            self.human_radius,
+            self.human_v_pref,
+            self.human_mask,
+        )
+        if not ok:
+            raise ValueError(f"human model {self.human_model.name!r} returned non-finite velocities")
 
     # -- the humans' model ------------------------------------------------------------------
     def compute_human_velocities(self, worlds: Optional[np.ndarray] = None) -> None:
@@ -807,7 +1183,9 @@ class CrowdWorld:
         ``kind="velocity"``: ``[B, 2]``, (vx, vy) for holonomic, (v, rotation) for unicycle.
         """
         if kind == "discrete" and self._action_vel is not None:
-            return self._action_vel[np.asarray(actions, dtype=np.int64)], self.robot_theta.astype(np.float64)
+            return np.take(self._action_vel, np.asarray(actions, dtype=np.int64), axis=0), self.robot_theta.astype(
+                np.float64
+            )
         return actions_to_velocities(self.config, self._actions, actions, self.robot_theta, kind)
 
     def step(self, robot_vel: np.ndarray, robot_theta: np.ndarray) -> Dict[str, np.ndarray]:
@@ -819,10 +1197,102 @@ class CrowdWorld:
         COLLISION_WITH_NAMES: what a collision was with).
         """
         before = self.robot_pos
-        result = (
-            self._compiled_step(robot_vel, robot_theta) if self._compiled else self._numpy_step(robot_vel, robot_theta)
-        )
+        if self._compiled:
+            result = self._compiled_step(robot_vel, robot_theta, None)
+        else:
+            result = self._numpy_step(robot_vel, robot_theta)
         return shape_reward(self.config, result, before, self.robot_pos, self.robot_goal)
+
+    def step_and_observe(
+        self, robot_vel: np.ndarray, robot_theta: np.ndarray, dtype=np.float32
+    ) -> Tuple[Dict[str, np.ndarray], Dict[str, np.ndarray]]:
+        """:meth:`step`, then :meth:`observation` of the new state: ``(result, observation)``.
+
+        The same arrays as the two calls; the built-in ORCA worlds without obstacles do both in
+        one compiled call (what the environments' ``step`` uses).
+        """
+        if not (self._compiled and _FAST_LAYOUTS and dtype is np.float32 and self._own_step()):
+            result = self.step(robot_vel, robot_theta)
+            return result, self.observation(dtype)
+        before = self.robot_pos
+        B, H = self.human_mask.shape
+        obs = {
+            "robot": np.empty((B, _N_ROBOT), dtype=dtype),
+            "humans": np.empty((B, H, _N_HUMAN), dtype=dtype),
+            "humans_mask": np.empty((B, H), dtype=dtype),
+            "humans_next": np.empty((B, H, _N_HUMAN), dtype=dtype),
+        }
+        result = self._compiled_step(robot_vel, robot_theta, obs)
+        return shape_reward(self.config, result, before, self.robot_pos, self.robot_goal), obs
+
+    def _own_step(self) -> bool:
+        """Whether :meth:`step` and :meth:`observation` are CrowdWorld's own (not overridden or
+        patched): only then may one compiled call do their work in their stead."""
+        cls, mine = type(self), self.__dict__
+        return (
+            cls.step is _OWN_STEP
+            and cls.observation is _OWN_OBSERVATION
+            and "step" not in mine
+            and "observation" not in mine
+        )
+
+    def _step_one(self, robot_vel: np.ndarray, robot_theta: np.ndarray):
+        """:meth:`step_and_observe` of a one-world compiled world whose training reward is the
+        paper's (``_fast_one``, and ``_own_step()``), with the results as scalars: ``(reward, d_min, time, event,
+        collision_with, terminated, truncated), observation`` (the single env's step), the
+        observation as one world's arrays (``robot`` ``[9]``, ``humans`` ``[H, 5]``, ...)."""
+        H = self.human_mask.shape[1]
+        theta = np.array(robot_theta, dtype=np.float64)
+        time = np.empty(1)
+        robot_pos = np.empty((1, 2))
+        robot_vel_new = np.empty((1, 2))
+        human_pos = np.empty((1, H, 2))
+        human_vel = np.empty((1, H, 2))
+        obs = {
+            "robot": np.empty(_N_ROBOT, dtype=np.float32),
+            "humans": np.empty((H, _N_HUMAN), dtype=np.float32),
+            "humans_mask": np.empty(H, dtype=np.float32),
+            "humans_next": np.empty((H, _N_HUMAN), dtype=np.float32),
+        }
+        finite, results = _step_one_kernel(
+            self._step_prm,
+            self.time,
+            self.robot_pos,
+            np.asarray(robot_vel, dtype=np.float64),
+            self.robot_goal,
+            self.robot_radius,
+            self.human_pos,
+            self.human_vel,
+            self.human_next_vel,
+            self.human_goal,
+            self.human_radius,
+            self.human_v_pref,
+            self.human_mask,
+            time,
+            robot_pos,
+            robot_vel_new,
+            human_pos,
+            human_vel,
+            self.robot_v_pref,
+            theta,
+            _ROBOT_COLS,
+            _HUMAN_COLS,
+            obs["robot"],
+            obs["humans"],
+            obs["humans_mask"],
+            obs["humans_next"],
+        )
+        self.time, self.robot_pos, self.robot_vel, self.human_pos, self.human_vel = (
+            time,
+            robot_pos,
+            robot_vel_new,
+            human_pos,
+            human_vel,
+        )
+        self.robot_theta = theta
+        if not finite:
+            raise ValueError(f"human model {self.human_model.name!r} returned non-finite velocities")
+        return results, obs
 
     def _numpy_step(self, robot_vel: np.ndarray, robot_theta: np.ndarray) -> Dict[str, np.ndarray]:
         c = self.config
@@ -913,12 +1383,26 @@ class CrowdWorld:
             raise ValueError(f"human model {self.human_model.name!r} returned non-finite velocities")
         self.human_next_vel[rows] = out[rows]
 
-    def _compiled_step(self, robot_vel: np.ndarray, robot_theta: np.ndarray) -> Dict[str, np.ndarray]:
+    def _compiled_step(
+        self, robot_vel: np.ndarray, robot_theta: np.ndarray, obs: Optional[Dict[str, np.ndarray]]
+    ) -> Dict[str, np.ndarray]:
+        """The step in one compiled call; with ``obs`` (float32 arrays of :meth:`observation`'s
+        shapes) it also writes the new state's observation there."""
         robot_vel = np.asarray(robot_vel, dtype=np.float64)
         theta = np.array(robot_theta, dtype=np.float64)
-        (reward, event, d_min, terminated, truncated, time, collision_with), state, finite = _step_kernel(
+        B, H = self.human_mask.shape
+        # New arrays for the new state (a step never writes to the arrays it replaces) and one
+        # buffer per dtype for the results, whose rows are the returned arrays.
+        res_f = np.empty((3, B))
+        res_i = np.empty((2, B), dtype=np.int64)
+        res_b = np.empty((2, B), dtype=np.bool_)
+        time = np.empty(B)
+        robot_pos = np.empty((B, 2))
+        new_robot_vel = np.empty((B, 2))
+        human_pos = np.empty((B, H, 2))
+        human_vel = np.empty((B, H, 2))
+        args = (
             self._step_prm,
-            self._orca_args,
             self.time,
             self.robot_pos,
             robot_vel,
@@ -931,19 +1415,47 @@ class CrowdWorld:
             self.human_radius,
             self.human_v_pref,
             self.human_mask,
+            res_f,
+            res_i,
+            res_b,
+            time,
+            robot_pos,
+            new_robot_vel,
+            human_pos,
+            human_vel,
         )
-        self.time, self.robot_pos, self.robot_vel, self.human_pos, self.human_vel = state
+        if obs is None:
+            finite = _step_kernel(*args)
+        else:
+            finite = _step_observation_kernel(
+                *args,
+                self.robot_v_pref,
+                theta,
+                _ROBOT_COLS,
+                _HUMAN_COLS,
+                obs["robot"],
+                obs["humans"],
+                obs["humans_mask"],
+                obs["humans_next"],
+            )
+        self.time, self.robot_pos, self.robot_vel, self.human_pos, self.human_vel = (
+            time,
+            robot_pos,
+            new_robot_vel,
+            human_pos,
+            human_vel,
+        )
         self.robot_theta = theta
         if not finite:  # as the numpy path: the world has moved, human_next_vel is unchanged
             raise ValueError(f"human model {self.human_model.name!r} returned non-finite velocities")
         return {
-            "reward": reward,
-            "event": event,
-            "min_dist": d_min,
-            "terminated": terminated,
-            "truncated": truncated,
-            "collision_with": collision_with,
-            "time": time.copy(),
+            "reward": res_f[_F_REWARD],
+            "event": res_i[_I_EVENT],
+            "min_dist": res_f[_F_DMIN],
+            "terminated": res_b[_B_TERMINATED],
+            "truncated": res_b[_B_TRUNCATED],
+            "collision_with": res_i[_I_COLLISION_WITH],
+            "time": res_f[_F_TIME],
         }
 
     def _compiled_observation(self, next_vel: np.ndarray, dtype) -> Dict[str, np.ndarray]:
@@ -973,3 +1485,7 @@ class CrowdWorld:
             humans_next,
         )
         return {"robot": robot, "humans": humans, "humans_mask": mask, "humans_next": humans_next}
+
+
+#: CrowdWorld's own methods, which its compiled calls stand in for while they are not replaced.
+_OWN_STEP, _OWN_OBSERVATION, _OWN_COMPUTE = CrowdWorld.step, CrowdWorld.observation, CrowdWorld.compute_human_velocities

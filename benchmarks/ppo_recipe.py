@@ -1,0 +1,170 @@
+"""How the PPO+SARL recipe (zoo_configs/ppo.yml) was chosen: candidate runs compared on the val split.
+
+Each candidate is one `sb3-crowd train --algo ppo` command (seed 0, 200 val cases, one torch
+thread); the choice is made on their validation curves (val cases 0-199) only. The test cases
+then report the chosen recipe's run, once (``--report``).
+
+    python benchmarks/ppo_recipe.py --train            # run (or resume) every candidate
+    python benchmarks/ppo_recipe.py --report           # + the chosen run on the 500 test cases
+
+Without ``--train`` the script reads the run directories it finds and says which candidates were
+stopped early (a killed run shows its curve up to where it was stopped).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import subprocess
+import sys
+
+ROOT = "runs/ppo15"
+BASE = (
+    "sb3-crowd train --algo ppo --policy sarl --env CrowdNav/CircleCrossing-v0 --threads 1 --val-cases 200 "
+    "--no-progress"
+)
+#: name -> (what changes, extra arguments, run directory)
+CANDIDATES = {
+    "progress γ 0.98": (
+        "1,000 cloned ORCA episodes; progress term w = 1 with γ = 0.98 (the learner's own γ)",
+        "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 "
+        "'env_kwargs={progress_reward_factor: 1.0, progress_discount: 0.98}'",
+        "runs/ppo_shaped_bc",
+    ),
+    "progress γ 1": (
+        "the same with γ = 1 (pure progress, d − d')",
+        "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 "
+        "'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0}'",
+        f"{ROOT}/a_g1",
+    ),
+    "progress γ 1, terminal × 4": (
+        "γ = 1 and the success and collision rewards × 4",
+        "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 "
+        "'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0, terminal_reward_scale: 4.0}'",
+        f"{ROOT}/b_t4",
+    ),
+    "progress γ 1, 800k steps": (
+        "γ = 1 over 800k env steps (the learning rate decays over 800k)",
+        "--timesteps 800000 --hyperparams bc_episodes=1000 bc_epochs=10 "
+        "'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0}'",
+        f"{ROOT}/c_800k",
+    ),
+}
+
+
+def command(name: str) -> str:
+    _, extra, out = CANDIDATES[name]
+    return f"{BASE} --out {out} {extra}"
+
+
+def curve(out: str) -> list:
+    path = os.path.join(out, "validation.jsonl")
+    if not os.path.exists(path):
+        return []
+    return [json.loads(line) for line in open(path) if line.strip()]
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--train", action="store_true", help="run (or resume) every candidate first")
+    parser.add_argument("--report", action="store_true", help="evaluate the chosen run on the 500 test cases")
+    parser.add_argument("--chosen", default="progress γ 1", choices=sorted(CANDIDATES))
+    parser.add_argument("--results", default="results")
+    args = parser.parse_args(argv)
+    from sb3_crowd.callbacks import selection_score
+
+    if args.train:
+        for name in CANDIDATES:
+            subprocess.run(shlex.split(command(name)), check=True)
+    rows = {}
+    for name, (what, _, out) in CANDIDATES.items():
+        points = curve(out)
+        summary_path = os.path.join(out, "summary.json")
+        finished = os.path.exists(summary_path)
+        summary = json.load(open(summary_path)) if finished else {}
+        best = max(points, key=selection_score) if points else None
+        rows[name] = dict(
+            what=what,
+            command=command(name),
+            finished=finished,
+            last_step=points[-1]["timesteps"] if points else 0,
+            wall_clock_s=summary.get("wall_clock_s"),
+            best=best,
+            curve=[
+                {k: p[k] for k in ("timesteps", "wall_clock", "success_rate", "collision_rate", "nav_time", "reward")}
+                for p in points
+            ],
+        )
+    report = dict(chosen=args.chosen, candidates=rows, test=None)
+    if args.report:
+        from sb3_crowd.evaluation import RESULT_KEYS, evaluate
+        from sb3_crowd.models import load_model
+
+        out = CANDIDATES[args.chosen][2]
+        metrics = evaluate(
+            load_model(os.path.join(out, "model.zip")), "CrowdNav/CircleCrossing-v0", 500, progress=False
+        )
+        report["test"] = dict(
+            model=os.path.join(out, "model.zip"),
+            command=f"sb3-crowd eval --model {out}/model.zip --env CrowdNav/CircleCrossing-v0",
+            **{k: metrics[k] for k in RESULT_KEYS},
+        )
+    os.makedirs(args.results, exist_ok=True)
+    with open(os.path.join(args.results, "ppo_recipe.json"), "w") as f:
+        json.dump(report, f, indent=1)
+    with open(os.path.join(args.results, "ppo_recipe.md"), "w") as f:
+        f.write(markdown(report))
+    print(markdown(report))
+    return 0
+
+
+def fmt(point) -> str:
+    if point is None:
+        return "–"
+    t = "n/a" if point["nav_time"] is None else f"{point['nav_time']:.2f}"
+    return f"{point['success_rate']:.3f} / {point['collision_rate']:.3f} / {t} / {point['reward']:.3f}"
+
+
+def markdown(report: dict) -> str:
+    rows = report["candidates"]
+    lines = [
+        "# The PPO+SARL recipe, chosen on the val split",
+        "",
+        "Command: `python benchmarks/ppo_recipe.py --report` (reads the candidates' run directories; "
+        "`--train` runs them first). Every candidate is one run, seed 0, of the command in its row; "
+        "all were run beside other training jobs on the 2 cores, so their seconds are long. The choice "
+        "reads the validation curves only (200 val cases; success / collision / time (s) / paper "
+        "reward, the best point by the selection score, success + reward).",
+        "",
+        "| candidate | what changes | best val point (env steps) | its val metrics | its score | val at 200k steps | run |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, r in rows.items():
+        at_200k = next((p for p in r["curve"] if p["timesteps"] >= 200_000), None)
+        state = "finished" if r["finished"] else f"stopped at {r['last_step']:,} steps"
+        best_step = f"{r['best']['timesteps']:,}" if r["best"] else "–"
+        score = f"{r['best']['success_rate'] + r['best']['reward']:.3f}" if r["best"] else "–"
+        lines.append(f"| {name} | {r['what']} | {best_step} | {fmt(r['best'])} | {score} | {fmt(at_200k)} | {state} |")
+    lines += ["", "Commands:", ""]
+    lines += [f"- {name}: `{r['command']}`" for name, r in rows.items()]
+    lines += [
+        "",
+        f"Chosen: **{report['chosen']}** (zoo_configs/ppo.yml), the highest score of a best val point. "
+        "The two stopped runs were behind it on val at equal steps when they were stopped.",
+    ]
+    test = report.get("test")
+    if test:
+        t = "n/a" if test["nav_time"] is None else f"{test['nav_time']:.2f}"
+        lines += [
+            "",
+            f"Its selected model on the 500 test cases (reporting only; `{test['command']}`): success "
+            f"{test['success_rate']:.3f}, collision {test['collision_rate']:.3f}, time {t} s, paper reward "
+            f"{test['reward']:.3f}.",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
