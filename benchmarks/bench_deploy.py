@@ -75,6 +75,117 @@ def export_quietly(model: str, out: Path) -> Path:
         return export_onnx(model, out)
 
 
+def _single_min_ms(fn, calls: int) -> float:
+    """The fastest of ``calls`` single calls (ms): the time of a call the other processes did not
+    interrupt, the closest a shared machine gets to one idle core."""
+    best = float("inf")
+    for _ in range(calls):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return best * 1e3
+
+
+def network_floor(policy, humans: int, calls: int) -> dict:
+    """What one decision's value network costs at least here: its matrix products (81 actions ×
+    ``humans`` rows per per-human layer, 81 rows per per-action layer), their FLOPs, the same
+    products alone in onnxruntime (one Gemm + ReLU node each, one thread) and in numpy, and
+    onnxruntime's cost per extra small node."""
+    import numpy as np
+    import onnxruntime as ort
+    import torch as th
+    from onnx import TensorProto, helper, numpy_helper
+
+    from sb3_crowd.deploy import session_options
+
+    ex, planning = policy.value_net.features_extractor, policy.value_net.planning
+    n_a = policy.action_speed.shape[0]
+    rows = n_a * humans
+
+    def dims(seq):
+        return [(m.in_features, m.out_features) for m in seq if isinstance(m, th.nn.Linear)]
+
+    d = dims(ex.embedding)[-1][1]
+    shapes = [(rows, i, o) for i, o in dims(ex.embedding) + dims(ex.interaction)[:-1]]
+    shapes += [(rows, d, dims(ex.attention)[0][1]), (n_a, d, dims(ex.attention)[0][1])]
+    shapes += [(rows, i, o) for i, o in dims(ex.attention)[1:]]
+    last = dims(ex.interaction)[-1]
+    plan = dims(planning)
+    shapes += [(n_a, last[0] + plan[0][0] - last[1] + 1, plan[0][1])] + [(n_a, i, o) for i, o in plan[1:]]
+    macs = sum(r * i * o for r, i, o in shapes)
+    rng = np.random.default_rng(0)
+    nodes, inits, inputs, outputs, feed = [], [], [], [], {}
+    for k, (r, i, o) in enumerate(shapes):
+        inputs.append(helper.make_tensor_value_info(f"x{k}", TensorProto.FLOAT, [r, i]))
+        feed[f"x{k}"] = rng.standard_normal((r, i)).astype(np.float32)
+        inits.append(numpy_helper.from_array(rng.standard_normal((o, i)).astype(np.float32), f"w{k}"))
+        inits.append(numpy_helper.from_array(np.zeros(o, np.float32), f"b{k}"))
+        nodes.append(helper.make_node("Gemm", [f"x{k}", f"w{k}", f"b{k}"], [f"g{k}"], transB=1))
+        nodes.append(helper.make_node("Relu", [f"g{k}"], [f"y{k}"]))
+        outputs.append(helper.make_tensor_value_info(f"y{k}", TensorProto.FLOAT, [r, o]))
+    opset = [helper.make_opsetid("", 18)]
+    model = helper.make_model(helper.make_graph(nodes, "gemms", inputs, outputs, inits), opset_imports=opset)
+    gemms = ort.InferenceSession(model.SerializeToString(), session_options(1), providers=["CPUExecutionProvider"])
+    gemm_ms = _single_min_ms(lambda: gemms.run(None, feed), calls)
+    x, w = rng.standard_normal((rows, 150)).astype(np.float32), rng.standard_normal((150, 100)).astype(np.float32)
+    numpy_ms = _single_min_ms(lambda: x @ w, calls)
+    # onnxruntime's fixed cost per node: 50 chained tiny Adds against one Identity.
+    value = helper.make_tensor_value_info("a", TensorProto.FLOAT, [n_a, humans])
+    out = helper.make_tensor_value_info("t", TensorProto.FLOAT, [n_a, humans])
+    chain = [
+        helper.make_node("Add", ["a" if k == 0 else f"t{k - 1}", "one"], ["t" if k == 49 else f"t{k}"])
+        for k in range(50)
+    ]
+    one = [numpy_helper.from_array(np.ones(1, np.float32), "one")]
+    plain = session_options(1)
+    plain.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+    adds = ort.InferenceSession(
+        helper.make_model(
+            helper.make_graph(chain, "adds", [value], [out], one), opset_imports=opset
+        ).SerializeToString(),
+        plain,
+        providers=["CPUExecutionProvider"],
+    )
+    ident = ort.InferenceSession(
+        helper.make_model(
+            helper.make_graph([helper.make_node("Identity", ["a"], ["t"])], "id", [value], [out]), opset_imports=opset
+        ).SerializeToString(),
+        plain,
+        providers=["CPUExecutionProvider"],
+    )
+    a = np.zeros((n_a, humans), np.float32)
+    adds_ms = _single_min_ms(lambda: adds.run(None, {"a": a}), calls)
+    run_ms = _single_min_ms(lambda: ident.run(None, {"a": a}), calls)
+    return {
+        "products": [list(x) for x in shapes],
+        "mflop": 2 * macs / 1e6,
+        "gemms_ms": gemm_ms,
+        "gemms_gflops": 2 * macs / gemm_ms / 1e6,
+        "numpy_gemm_gflops": 2 * rows * 150 * 100 / numpy_ms / 1e6,
+        "node_us": (adds_ms - run_ms) / 49 * 1e3,
+        "run_fixed_us": run_ms * 1e3,
+    }
+
+
+def graph_nodes(path) -> dict:
+    """Node counts of an exported file: as written and after onnxruntime's optimisations."""
+    import onnx
+    import onnxruntime as ort
+
+    from sb3_crowd.deploy import session_options
+
+    options = session_options(1)
+    optimized = str(path) + ".optimized.onnx"
+    options.optimized_model_filepath = optimized
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    kinds = {}
+    for node in onnx.load(optimized).graph.node:
+        kinds[node.op_type] = kinds.get(node.op_type, 0) + 1
+    return {"written": len(onnx.load(str(path)).graph.node), "optimized": sum(kinds.values()), "optimized_ops": kinds}
+
+
 def speed(args) -> int:
     import numpy as np
     import torch as th
@@ -132,7 +243,10 @@ def speed(args) -> int:
                 for _ in range(args.calls):
                     fn()
                 times[name].append((time.perf_counter() - start) / args.calls * 1e3)
+        single = {name: _single_min_ms(fn, 20 * args.calls) for name, fn in variants.items()}
         load_after = machine_load()
+        floor = network_floor(model.policy, humans, 20 * args.calls)
+        nodes = graph_nodes(path)
     median = {name: statistics.median(v) for name, v in times.items()}
     torch_ms = median["torch DVL.predict"]
     command = "python benchmarks/bench_deploy.py " + " ".join(sys.argv[1:])
@@ -146,6 +260,9 @@ def speed(args) -> int:
         "median_ms": median,
         "all_ms": times,
         "ratio_to_torch": {name: m / torch_ms for name, m in median.items()},
+        "single_call_min_ms": single,
+        "floor": floor,
+        "graph_nodes": nodes,
         "same_action": a_torch == a_onnx,
         "export_seconds": export_seconds,
         "machine_before": load_before,
@@ -163,15 +280,30 @@ def speed(args) -> int:
         f"one thread each (torch `set_num_threads(1)`, onnxruntime `intra_op_num_threads=1`); median over "
         f"{args.rounds} alternating rounds of {args.calls} calls).",
         "",
-        "| what | one decision | ratio to torch |",
-        "|---|---|---|",
+        "| what | one decision (median) | ratio to torch | fastest single call |",
+        "|---|---|---|---|",
     ]
     for name, m in median.items():
-        lines.append(f"| {name} | {m:.3f} ms | {m / torch_ms:.2f} |")
+        lines.append(f"| {name} | {m:.3f} ms | {m / torch_ms:.2f} | {single[name]:.3f} ms |")
+    ops = ", ".join(f"{k} {v}" for k, v in sorted(nodes["optimized_ops"].items(), key=lambda kv: -kv[1])[:8])
     lines += [
         "",
         f"Both chose the same action on this state: {result['same_action']}. Export took "
-        f"{export_seconds:.0f} s (torch.export and the ONNX translation).",
+        f"{export_seconds:.0f} s (torch.export and the ONNX translation). The fastest single call "
+        f"is the least of {20 * args.calls} calls of each, measured after the rounds: a call that "
+        "nothing else on the machine interrupted.",
+        "",
+        "## The floor on this CPU",
+        "",
+        f"The value network on the {floor['products'][0][0]} per-human rows (and 81 per-action "
+        f"rows) of one decision is {len(floor['products'])} matrix products, {floor['mflop']:.1f} MFLOP "
+        "(the graph's arrangement: ψ_h's last layer folded into f_v's first). Those products alone, one "
+        "Gemm + ReLU node each in onnxruntime on one thread, take "
+        f"{floor['gemms_ms']:.3f} ms (fastest single call, {floor['gemms_gflops']:.1f} GFLOP/s; numpy's "
+        f"{floor['products'][1][0]}×150×100 product runs at {floor['numpy_gemm_gflops']:.1f} GFLOP/s). "
+        f"Every further node costs about {floor['node_us']:.2f} µs, a session.run call "
+        f"{floor['run_fixed_us']:.1f} µs. The exported graph has {nodes['written']} nodes, "
+        f"{nodes['optimized']} after onnxruntime's optimisations ({ops}, ...).",
         "",
         "## The machine during the run",
         "",

@@ -14,6 +14,11 @@ default recipe and add its row. The ORCA row of ``CrowdNav/Corridor-v0`` is repo
 social-force humans (trained here with ``--human-model social_force``), each tested on both human
 models, in both settings of ``robot_visible``. Writes ``results/cross_human_model.{json,md}``.
 
+``crowds``: SARL trained beyond the paper's training crowd, each with the default recipe, seed 0,
+selected on the five-human val cases: on a unicycle robot (``kinematics="unicycle"``, tested on
+the 500 test cases) and on crowds of 1-20 humans (``human_num=20, min_humans=1``), tested among 5,
+10 and 20 humans next to the shipped SARL trained on five. Writes ``results/crowd_variants.{json,md}``.
+
 ``figures``: a trajectory figure and an animation of each new scenario (obstacles, corridor,
 social-force humans) into ``results/figures/``.
 
@@ -101,6 +106,7 @@ def train(runs: str, name: str, env_id: str, policy: str, *extra: str) -> dict:
         cpu_s=s["history"][-1]["cpu_time"] if s["history"] else None,
         pretrain_s=s["pretrain_s"],
         timesteps=s["timesteps"],
+        stopped_early=bool(s.get("stopped_early")),
         selected_val=s["selected"],
     )
 
@@ -284,6 +290,100 @@ def study_cross(runs: str, results: str, settings=tuple(SETTING_ENV)) -> None:
     write(results, "cross_human_model", doc, lines)
 
 
+#: SARL on a unicycle robot: success on the 500 test cases (invisible).
+UNICYCLE_GOAL = dict(success_rate=(">=", 0.95))
+#: SARL trained on crowds of 1-20 humans: success among 20 humans, per setting.
+VARIED_GOAL = {"invisible": dict(success_rate=(">=", 0.80)), "visible": dict(success_rate=(">=", 0.95))}
+VARIED_KWARGS = "env_kwargs={human_num: 20, min_humans: 1}"
+CROWD_SIZES = (5, 10, 20)
+
+
+def study_crowds(runs: str, results: str, settings=tuple(SETTING_ENV)) -> None:
+    from sb3_crowd.paper import SARL_LINE, line_misses
+
+    lines = [
+        "# SARL beyond the paper's training crowd: a unicycle robot, crowds of 1-20 humans",
+        "",
+        "Command: `python benchmarks/beyond_paper.py crowds"
+        + (f" --settings {' '.join(settings)}".rstrip() if tuple(settings) != tuple(SETTING_ENV) else "")
+        + "` (each row's own command is listed below).",
+        "",
+        machine().replace("The obstacle and cross-human-model studies ran", "The training runs ran"),
+        "",
+        "Each model: the default recipe (`zoo_configs/dvl.yml`), seed 0, one run, selected on the val split's "
+        "five-human cases (as every run); the test cases are evaluated once per row, for reporting.",
+        "",
+    ]
+    doc, commands = {}, []
+    uni = train(
+        runs,
+        "sarl_unicycle_invisible",
+        SETTING_ENV["invisible"],
+        "sarl",
+        "--hyperparams",
+        "env_kwargs={kinematics: unicycle}",
+    )
+    uni_row = evaluate(runs, "unicycle_invisible", uni["model"], SETTING_ENV["invisible"])
+    holo = evaluate(runs, "unicycle_reference_holonomic", "sarl-invisible", SETTING_ENV["invisible"])
+    ok = meets(uni_row, UNICYCLE_GOAL)
+    lines += [
+        f'## A unicycle robot (`{SETTING_ENV["invisible"]}`, `kinematics="unicycle"`), 500 test cases',
+        "",
+        "The unicycle's 81 actions: stop, and 5 speeds times 16 rotations in [-π/4, π/4] per 0.25 s step "
+        "(it turns, then drives along its new heading), as in the authors' code. Its imitation learning runs "
+        "the holonomic ORCA robot's paths with the heading of motion as the robot's heading.",
+        "",
+        *table(
+            [("SARL, unicycle (trained here)", uni_row), ("SARL, holonomic (shipped sarl-invisible)", holo)], "robot"
+        ),
+        "",
+        f"Trained in {uni['wall_clock_s'] / 60:.1f} min wall-clock, {(uni['cpu_s'] or 0) / 60:.1f} min CPU time "
+        f"({uni['timesteps']} env steps"
+        + ("; it stopped early, after four validations without a better model" if uni["stopped_early"] else "")
+        + "). "
+        f"Goal: success >= 0.95: **{'met' if ok else 'not met'}**. It ran as `--out runs/uni17/s0 --seed 0` "
+        "beside another training job and was copied into the study's folder, where the script reuses a "
+        "finished run.",
+        "",
+    ]
+    commands += [f"- unicycle training: `{uni['command']}`", f"- unicycle test: `{uni_row['command']}`"]
+    doc["unicycle"] = dict(goal=UNICYCLE_GOAL, goal_met=ok, training=uni, row=uni_row, holonomic=holo)
+    for setting in settings:
+        env_id = SETTING_ENV[setting]
+        varied = train(runs, f"sarl_varied_{setting}", env_id, "sarl", "--hyperparams", VARIED_KWARGS)
+        commands.append(f"- varied crowd training ({setting}): `{varied['command']}`")
+        rows, per_size = [], {}
+        for size in CROWD_SIZES:
+            for label, model in (
+                ("1-20 humans (trained here)", varied["model"]),
+                ("5 humans (shipped)", f"sarl-{setting}"),
+            ):
+                tag = "varied" if model == varied["model"] else "shipped"
+                m = evaluate(runs, f"crowd_{setting}_{tag}_{size}", model, env_id, "--human-num", str(size))
+                rows.append((f"{size} humans, trained on {label}", m))
+                per_size[f"{tag}_{size}"] = m
+                commands.append(f"- {setting}, {size} humans, trained on {label}: `{m['command']}`")
+        at20 = meets(per_size["varied_20"], VARIED_GOAL[setting])
+        at5 = line_misses(per_size["varied_5"], SARL_LINE[setting])
+        goal = ", ".join(f"{k.split('_')[0]} {op} {v}" for k, (op, v) in VARIED_GOAL[setting].items())
+        lines += [
+            f"## Crowds of 1-20 humans, {setting} robot (`{env_id}`), 500 test cases per crowd size",
+            "",
+            *table(rows, "SARL"),
+            "",
+            f"The varied model trained in {varied['wall_clock_s'] / 60:.1f} min wall-clock, "
+            f"{(varied['cpu_s'] or 0) / 60:.1f} min CPU time ({varied['timesteps']} env steps). Goal among 20 "
+            f"humans, {goal}: **{'met' if at20 else 'not met'}**; among 5 humans, the paper's SARL line: "
+            f"**{'met' if not at5 else 'not met (' + '; '.join(at5) + ')'}**.",
+            "",
+        ]
+        doc[f"varied_{setting}"] = dict(
+            goal=VARIED_GOAL[setting], goal_met_20=at20, line_misses_5=at5, training=varied, rows=rows
+        )
+    lines += ["## Commands", "", *commands, ""]
+    write(results, "crowd_variants", doc, lines)
+
+
 def figures(runs: str, results: str) -> None:
     out = os.path.join(results, "figures")
     model = os.path.join(runs, "sarl_obstacles", "model.zip")
@@ -310,7 +410,7 @@ def figures(runs: str, results: str) -> None:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("parts", nargs="+", choices=["obstacles", "cross", "figures"])
+    parser.add_argument("parts", nargs="+", choices=["obstacles", "cross", "crowds", "figures"])
     parser.add_argument("--runs", default="runs/study14", help="training runs and cached evaluations")
     parser.add_argument("--results", default="results")
     parser.add_argument(
@@ -318,10 +418,10 @@ def main(argv=None) -> int:
     )
     parser.add_argument(
         "--settings",
-        nargs="+",
+        nargs="*",
         choices=sorted(SETTING_ENV),
         default=sorted(SETTING_ENV),
-        help="cross: the settings run",
+        help="cross, crowds: the settings run (crowds: none, the unicycle row only)",
     )
     args = parser.parse_args(argv)
     os.makedirs(args.runs, exist_ok=True)
@@ -330,6 +430,8 @@ def main(argv=None) -> int:
             study_obstacles(args.runs, args.results, args.train_obstacle_policy)
         elif part == "cross":
             study_cross(args.runs, args.results, args.settings)
+        elif part == "crowds":
+            study_crowds(args.runs, args.results, args.settings)
         else:
             figures(args.runs, args.results)
     return 0

@@ -51,6 +51,13 @@ CANDIDATES = {
         "'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0}'",
         f"{ROOT}/c_800k",
     ),
+    "progress γ 1, next states": (
+        "γ = 1 (today's zoo_configs/ppo.yml) with each human's next state in its entity "
+        "(`SARLExtractor(with_next=True)`: what DVL's lookahead sees)",
+        "--patience 0 --timesteps 400000 --hyperparams 'policy_kwargs=dict(features_extractor_class=SARLExtractor, "
+        "features_extractor_kwargs=dict(with_next=True), net_arch=dict(pi=[150, 100], vf=[150, 100]))'",
+        "runs/ppo17/next",
+    ),
 }
 
 
@@ -120,6 +127,28 @@ def main(argv=None) -> int:
     return 0
 
 
+def _stopped_behind(rows: dict, chosen: str) -> str:
+    """Whether each candidate stopped early was behind the chosen one on val (selection score) at
+    its last validation, compared with the chosen run's validation at the same env steps."""
+    from sb3_crowd.callbacks import selection_score
+
+    ref = rows[chosen]["curve"]
+    parts = []
+    for name, r in rows.items():
+        if r["finished"] or not r["curve"] or name == chosen:
+            continue
+        last = r["curve"][-1]
+        same = next((p for p in ref if p["timesteps"] >= last["timesteps"]), ref[-1] if ref else None)
+        behind = same is not None and selection_score(last) < selection_score(same)
+        parts.append(f"{name} ({'behind' if behind else 'not behind'} at {last['timesteps']:,} steps)")
+    if not parts:
+        return ""
+    return (
+        "Stopped early, each by its score at its last validation against the chosen run's at the same env "
+        "steps (its last, for a run longer than it): " + "; ".join(parts) + "."
+    )
+
+
 def fmt(point) -> str:
     if point is None:
         return "–"
@@ -152,7 +181,7 @@ def markdown(report: dict) -> str:
     lines += [
         "",
         f"Chosen: **{report['chosen']}** (zoo_configs/ppo.yml), the highest score of a best val point. "
-        "The two stopped runs were behind it on val at equal steps when they were stopped.",
+        + _stopped_behind(rows, report["chosen"]),
     ]
     test = report.get("test")
     if test:

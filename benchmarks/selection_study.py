@@ -42,7 +42,8 @@ def run_dir(root: str, setting: str, seed: int) -> str:
     return os.path.join(root, f"{setting}_s{seed}")
 
 
-def train_seeds(setting: str, seeds: list, root: str, threads: int) -> None:
+def train_seeds(setting: str, seeds: list, root: str, threads: int, overrides: dict = None) -> None:
+    """Train the default recipe (with ``overrides``, a candidate's changes) on each seed into ``root``."""
     from sb3_crowd.training import train
 
     for seed in seeds:
@@ -61,6 +62,7 @@ def train_seeds(setting: str, seeds: list, root: str, threads: int) -> None:
             progress_bar=False,
             snapshots=True,
             verbose=1,
+            overrides=overrides or None,
         )
         print(f"{out}: trained in {time.perf_counter() - started:.0f} s", flush=True)
 
@@ -100,7 +102,7 @@ def replay(history: list, rule: dict, confirm) -> tuple:
     stop = stop_index(history, rule["patience"])
     stop = len(history) - 1 if stop is None else stop
     seen = history[: stop + 1]
-    if rule.get("last"):
+    if rule.get("last") or rule.get("average"):  # the average is of the last models
         return seen[-1], stop, 0
     if not rule["confirm"]:
         return max(seen, key=selection_score), stop, 0
@@ -117,7 +119,25 @@ RULES = {
     "patience 4, confirm top 3": dict(patience=4, confirm=3),
     "patience 6, confirm top 3": dict(patience=6, confirm=3),
     "last model": dict(patience=None, confirm=0, last=True),
+    "weight average of the last 4 models": dict(patience=None, confirm=0, average=4),
 }
+
+
+def averaged_snapshot(out: str, points: list, k: int) -> str:
+    """A model whose value network is the mean of the value networks of the ``k`` validated models
+    ``points[-k:]`` (their snapshots), saved once as ``<run>/averaged_last<k>.zip``."""
+    path = os.path.join(out, f"averaged_last{k}.zip")
+    if not os.path.exists(path):
+        from sb3_crowd.dvl import DVL
+
+        models = [DVL.load(p["snapshot"], device="cpu") for p in points[-k:]]
+        state = models[-1].policy.value_net.state_dict()
+        for key, value in state.items():
+            if value.dtype.is_floating_point:
+                state[key] = sum(m.policy.value_net.state_dict()[key] for m in models) / len(models)
+        models[-1].policy.value_net.load_state_dict(state)
+        models[-1].save(path)
+    return path
 
 
 def study(setting: str, seeds: list, root: str, results: str, note: str = "") -> dict:
@@ -142,7 +162,8 @@ def study(setting: str, seeds: list, root: str, results: str, note: str = "") ->
         rows = {}
         for name, rule in RULES.items():
             chosen, stop, confirmed = replay(history, rule, confirm)
-            dev = cache.evaluate(chosen["snapshot"], env_id, "train", DEV_FIRST_CASE, DEV_CASES)
+            model = averaged_snapshot(out, history, rule["average"]) if rule.get("average") else chosen["snapshot"]
+            dev = cache.evaluate(model, env_id, "train", DEV_FIRST_CASE, DEV_CASES)
             ranked = sorted(history[: stop + 1], key=selection_score, reverse=True)
             confirm_s = sum(confirm(p)["eval_seconds"] for p in ranked[:confirmed])
             rows[name] = dict(
@@ -194,6 +215,98 @@ def study(setting: str, seeds: list, root: str, results: str, note: str = "") ->
         json.dump(report, f, indent=1)
     with open(os.path.join(results, f"selection_study_{setting}.md"), "w") as f:
         f.write(markdown(report))
+    return report
+
+
+def compare(setting: str, seeds: list, roots: list, names: list, results: str, note: str = "") -> dict:
+    """Candidate recipes side by side, paired by seed: each root's runs (one per seed, the same
+    seeds), the model the default stopping rule picks (patience :data:`DEFAULT_PATIENCE`), judged
+    on the development split. Writes ``results/recipe_candidates_<setting>.{md,json}``."""
+    from sb3_crowd.training import DEFAULT_PATIENCE
+
+    env_id = SETTINGS[setting]
+    line = SARL_LINE[setting]
+    rule = dict(patience=DEFAULT_PATIENCE, confirm=0)
+    table = {}
+    for name, root in zip(names, roots):
+        for seed in seeds:
+            out = run_dir(root, setting, seed)
+            path = os.path.join(out, "summary.json")
+            if not os.path.exists(path):
+                print(f"{out}: not trained yet, skipped", flush=True)
+                continue
+            summary = json.load(open(path))
+            history = summary["history"]
+            chosen, stop, _ = replay(history, rule, None)
+            dev = Cache(os.path.join(out, "evals.json")).evaluate(
+                chosen["snapshot"], env_id, "train", DEV_FIRST_CASE, DEV_CASES
+            )
+            table.setdefault(name, {})[seed] = dict(
+                root=root,
+                hyperparams=json.load(open(os.path.join(out, "hyperparameters.json"))),
+                model_step=chosen["timesteps"],
+                stopped_at_step=history[stop]["timesteps"],
+                cpu_time=history[stop]["cpu_time"],
+                wall_clock=history[stop]["wall_clock"],
+                dev=dev,
+                misses=line_misses(dev, line),
+            )
+    report = dict(setting=setting, env=env_id, line=line, rule=rule, seeds=seeds, note=note, candidates=table)
+    report["command"] = (
+        f"python benchmarks/selection_study.py compare --setting {setting} --seeds {' '.join(map(str, seeds))} "
+        f"--roots {' '.join(roots)} --names {' '.join(names)}"
+    )
+    lines = [
+        f"# Candidate recipes for SARL ({setting}), paired by seed, judged on the development split",
+        "",
+        f"Command: `{report['command']}` (each root's runs: `python benchmarks/selection_study.py train "
+        "--root ROOT --hyperparams ...`, the candidate's changes to the default recipe).",
+        "",
+        f"Each run's model is the one the default stopping rule picks (patience {DEFAULT_PATIENCE}, on the val "
+        f"split); it is judged on {DEV_CASES} train-split scenes from case {DEV_FIRST_CASE} on, which no run "
+        "draws. No test case is used. The line: " + ", ".join(f"{k} {op} {v}" for k, (op, v) in line.items()) + ".",
+        "",
+        "| candidate | seeds meeting the line on dev | mean dev success | mean dev collision | mean dev time (s) "
+        "| mean dev reward | median CPU time to the stop (s) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, rows in table.items():
+        r = list(rows.values())
+        lines.append(
+            f"| {name} | {sum(not x['misses'] for x in r)} / {len(r)} | "
+            f"{statistics.mean(x['dev']['success_rate'] for x in r):.3f} | "
+            f"{statistics.mean(x['dev']['collision_rate'] for x in r):.3f} | "
+            f"{statistics.mean(x['dev']['nav_time'] for x in r):.2f} | "
+            f"{statistics.mean(x['dev']['reward'] for x in r):.3f} | "
+            f"{statistics.median(x['cpu_time'] for x in r):.0f} |"
+        )
+    lines += [
+        "",
+        "| candidate | seed | model step | stopped at step | dev success / collision / time / reward | misses |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, rows in table.items():
+        for seed, x in rows.items():
+            d = x["dev"]
+            lines.append(
+                f"| {name} | {seed} | {x['model_step']} | {x['stopped_at_step']} | {d['success_rate']:.3f} / "
+                f"{d['collision_rate']:.3f} / {d['nav_time']:.2f} / {d['reward']:.3f} | {'; '.join(x['misses']) or '-'} |"
+            )
+    lines += ["", "Each candidate's changes (its runs' `hyperparameters.json` against the first candidate's):", ""]
+    base = next(iter(table.values()), {})
+    base_hp = next(iter(base.values()))["hyperparams"] if base else {}
+    for name, rows in table.items():
+        hp = next(iter(rows.values()))["hyperparams"]
+        diff = {k: hp.get(k) for k in sorted(set(hp) | set(base_hp)) if hp.get(k) != base_hp.get(k) and k != "seed"}
+        lines.append(f"- {name}: {json.dumps(diff) if diff else 'the default recipe'}")
+    if note:
+        lines += ["", f"Machine: {note}"]
+    os.makedirs(results, exist_ok=True)
+    with open(os.path.join(results, f"recipe_candidates_{setting}.json"), "w") as f:
+        json.dump(report, f, indent=1)
+    with open(os.path.join(results, f"recipe_candidates_{setting}.md"), "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print("\n".join(lines))
     return report
 
 
@@ -269,16 +382,31 @@ def markdown(report: dict) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("phase", choices=["train", "rules"])
+    parser.add_argument("phase", choices=["train", "rules", "compare"])
     parser.add_argument("--setting", choices=sorted(SETTINGS), default="invisible")
     parser.add_argument("--seeds", type=int, nargs="+", default=[100, 101, 102])
     parser.add_argument("--root", default="runs/selection")
+    parser.add_argument("--roots", nargs="+", default=None, help="compare: each candidate's --root")
+    parser.add_argument("--names", nargs="+", default=None, help="compare: each candidate's name")
     parser.add_argument("--results", default="results")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--note", default="", help="what ran beside the training runs, for the report")
+    parser.add_argument(
+        "--hyperparams",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="train: a candidate recipe's changes, as for sb3-crowd train (use its own --root)",
+    )
     args = parser.parse_args(argv)
     if args.phase == "train":
-        train_seeds(args.setting, args.seeds, args.root, args.threads)
+        from sb3_crowd.cli import _parse_kv
+
+        train_seeds(args.setting, args.seeds, args.root, args.threads, dict(map(_parse_kv, args.hyperparams)))
+    elif args.phase == "compare":
+        if not args.roots or len(args.roots) != len(args.names or []):
+            parser.error("compare needs --roots and as many --names")
+        compare(args.setting, args.seeds, args.roots, args.names, args.results, args.note)
     else:
         study(args.setting, args.seeds, args.root, args.results, args.note)
     return 0

@@ -55,7 +55,7 @@ from crowd_sim.fields import HUMAN, ROBOT
 from crowd_sim.world import EVENT_COLLISION, EVENT_DISCOMFORT, EVENT_NONE, EVENT_SUCCESS, EVENT_TIMEOUT, action_table
 from sb3_crowd.dvl.policies import MaximinValueNetwork, ValuePolicy
 from sb3_crowd.extractors import JointStateExtractor, LSTMRLExtractor, SARLExtractor
-from sb3_crowd.state import JOINT_STATE, joint_state, local_maps, self_state
+from sb3_crowd.state import JOINT_STATE, SELF_STATE_DIM, joint_state, local_maps, self_state
 
 #: The ONNX opset the exporter writes by default (onnxruntime ≥ 1.14 runs it), and the lowest
 #: it takes (torch's exporter writes opset 18 and later).
@@ -157,6 +157,41 @@ def step_reward_torch(
     return reward, event, d_min
 
 
+def _lookahead_reward(
+    config: CrowdNavConfig, robot: th.Tensor, humans: th.Tensor, present: th.Tensor, vel: th.Tensor
+) -> Tuple[th.Tensor, th.Tensor]:
+    """R(s, a) ``[B, A]`` (float32) and the terminal flags of every action: :func:`step_reward_torch`
+    at time 0 with the humans' current velocities, in float64, in fewer operations (no event
+    codes; the humans' relative positions once per human, not per action). ``vel``: ``[A, 2]``
+    or ``[B, A, 2]``."""
+    dt = config.time_step
+    r64, h64, v64 = robot.double(), humans.double(), vel.double()
+    rel_pos = h64[:, None, :, HUMAN.pos] - r64[:, None, None, ROBOT.pos]  # [B, 1, H, 2]
+    seg = (h64[:, None, :, HUMAN.vel] - v64[..., None, :]) * dt  # [B, A, H, 2]
+    seg_sq = (seg * seg).sum(-1)
+    moving = seg_sq > 0
+    u = th.clamp(-(rel_pos * seg).sum(-1) / th.where(moving, seg_sq, th.ones_like(seg_sq)), 0.0, 1.0)
+    closest = rel_pos + th.where(moving, u, th.zeros_like(u))[..., None] * seg
+    gap = th.sqrt((closest * closest).sum(-1)) - h64[:, None, :, HUMAN.radius] - r64[:, None, ROBOT.radius, None]
+    d_min = th.where(present[:, None], gap, th.full_like(gap, math.inf)).amin(-1)  # [B, A] (H >= 1)
+    end = r64[:, None, ROBOT.pos] + v64 * dt - r64[:, None, ROBOT.goal]
+    collision = d_min < 0
+    success = th.sqrt((end * end).sum(-1)) < r64[:, None, ROBOT.radius]
+    penalty = th.where(
+        d_min < config.discomfort_dist,
+        (d_min - config.discomfort_dist) * config.discomfort_penalty_factor * dt,
+        th.zeros_like(d_min),
+    )
+    reward = th.where(
+        collision,
+        th.full_like(d_min, config.collision_penalty),
+        th.where(success, th.full_like(d_min, config.success_reward), penalty),
+    )
+    if 0.0 >= config.timeout_time:  # the lookahead's time 0 is already a timeout: no reward, no end
+        return th.zeros_like(reward).to(robot.dtype), th.zeros_like(collision)
+    return reward.to(robot.dtype), collision | success
+
+
 # -- value networks without side effects or packed sequences --------------------------------------
 class _CrowdValue(nn.Module):
     """V(s) of a trained value network, as operations ONNX can hold: ``forward(robot [N, 9],
@@ -202,6 +237,160 @@ class _AttentionValue(_CrowdValue):
         crowd = (weights[..., None] * h).sum(dim=1)
         value = self.planning(th.cat([self_state(robot, self.holonomic), crowd], dim=1)).squeeze(-1)
         return self.with_empty_crowds(robot, mask, value)
+
+
+class _AttentionLookahead(nn.Module):
+    """V(s'_a) ``[B, A]`` of SARL and LM-SARL on every next state of a lookahead, written for few
+    and large ONNX operations: the same function as :class:`_AttentionValue` on the per-action
+    copies, rearranged exactly (up to float rounding) so that
+
+    - the next states stay ``[B, A, ...]`` beside the humans' ``[B, 1, H, ...]`` (broadcast, not
+      copied), and the robot-centric frame's cosine and sine are the goal direction (dx, dy) / d_g
+      (cos atan2(dy, dx) = dx / d_g), with no angle for a holonomic robot;
+    - the joint state's fields come in the order that is cheapest to build, and φ_e's first layer's
+      weight columns are permuted to match;
+    - every per-human layer is one 2-D matrix product (Gemm, with its bias and ReLU fused by
+      onnxruntime);
+    - ψ_h's last linear layer W₂ h + b₂ moves after the pooling: Σ_i w_i (W₂ h_i + b₂) =
+      W₂ Σ_i w_i h_i + b₂ Σ_i w_i with Σ_i w_i = 1 when anyone is present (0 otherwise), and folds
+      into the planning module's first layer (its weight on c times W₂, and a column for b₂);
+    - ψ_α's first layer is W_e e_i + (W_ē ē + b), ē's share once per action.
+
+    Its modules' parameters are copies, taken when the graph is built (the export's constants).
+    """
+
+    def __init__(self, value: _AttentionValue, config: CrowdNavConfig):
+        super().__init__()
+        ex = value.extractor
+        self.local_map = bool(ex.local_map)
+        self.holonomic = value.holonomic
+        self.empty_config, self.empty_gamma = value.empty_config, value.empty_gamma
+        self.config = config
+
+        def linears(seq):
+            return [m for m in seq if isinstance(m, nn.Linear)]
+
+        def const(x: th.Tensor) -> th.Tensor:
+            return x.detach().double()
+
+        emb, inter, att, plan = (linears(m) for m in (ex.embedding, ex.interaction, ex.attention, value.planning))
+        if len(inter) < 1 or len(att) < 2 or len(plan) < 2 or len(emb) < 1:
+            raise ValueError("the attention lookahead needs φ_e, ψ_h, ψ_α and f_v with at least one layer each")
+        # φ_e's input here: (s: d_g, v_pref, θ, r, v_x, v_y), (p_x, p_y, v_x, v_y), (d_i), (r_i, r_i + r),
+        # then the local map: the joint state's columns in this order.
+        order = list(range(6)) + [JOINT_STATE.px_i, JOINT_STATE.py_i, JOINT_STATE.vx_i, JOINT_STATE.vy_i]
+        order += [JOINT_STATE.d_i, JOINT_STATE.radius_i, JOINT_STATE.radius_sum]
+        order += list(range(len(JOINT_STATE), emb[0].in_features))
+        self.embedding = nn.ModuleList(
+            [_copy_linear(emb[0], emb[0].weight[:, order])] + [_copy_linear(m) for m in emb[1:]]
+        )
+        self.interaction = nn.ModuleList([_copy_linear(m) for m in inter[:-1]])
+        d = emb[-1].out_features
+        first = att[0]
+        self.attention_e = _copy_linear(first, first.weight[:, :d], bias=False)
+        self.attention_mean = _copy_linear(first, first.weight[:, d:])
+        self.attention = nn.ModuleList([_copy_linear(m) for m in att[1:]])
+        # f_v's first layer on [s, Σ w_i h_i, Σ w_i]: ψ_h's last layer folded in (float64 products).
+        last, p1 = inter[-1], plan[0]
+        w_s, w_c = const(p1.weight[:, :SELF_STATE_DIM]), const(p1.weight[:, SELF_STATE_DIM:])
+        folded = th.cat([w_s, w_c @ const(last.weight), (w_c @ const(last.bias))[:, None]], dim=1)
+        self.planning_first = _copy_linear(p1, folded)
+        self.planning = nn.ModuleList([_copy_linear(m) for m in plan[1:]])
+        self.n_interaction = len(inter) - 1
+
+    def forward(
+        self,
+        robot: th.Tensor,
+        pos_next: th.Tensor,
+        vel: th.Tensor,
+        theta_next: th.Tensor,
+        humans_next: th.Tensor,
+        humans_mask: th.Tensor,
+    ) -> th.Tensor:
+        """``robot`` ``[B, 9]``, the next positions ``pos_next`` ``[B, A, 2]``, velocities ``vel``
+        (``[A, 2]`` or ``[B, A, 2]``) and headings ``theta_next`` ``[B, A]``, the humans' next states
+        ``[B, H, 5]`` (zero where absent) and the mask ``[B, H]`` → V ``[B, A]``."""
+        b, h = humans_next.shape[:2]
+        n_a = pos_next.shape[1]
+        present = humans_mask > 0.5
+        m4 = humans_mask[:, None, :, None]  # [B, 1, H, 1]
+        pm4 = present[:, None, :, None].to(m4.dtype)  # the pooling's mask: present or not
+        goal = robot[:, None, ROBOT.goal] - pos_next  # [B, A, 2]: (dx, dy)
+        d_g = th.sqrt((goal * goal).sum(-1, keepdim=True))  # [B, A, 1]
+        unit = th.tensor([1.0, 0.0], dtype=goal.dtype)  # atan2(0, 0) = 0: the x axis stays
+        cs = th.where(d_g > 0, goal / d_g, unit)  # (cos, sin) [B, A, 2]
+        cos, sin = cs[..., 0:1], cs[..., 1:2]
+        swap = th.tensor([[0.0, -1.0], [1.0, 0.0]], dtype=goal.dtype)  # (x, y) @ swap = (y, -x)
+        vel_rot = vel * cos + (vel @ swap) * sin  # (v_x cos + v_y sin, v_y cos − v_x sin)
+        if self.holonomic:
+            theta = th.zeros_like(d_g)
+        else:
+            theta = theta_next[..., None] - th.atan2(goal[..., 1:2], goal[..., 0:1])
+        v_pref = robot[:, None, ROBOT.v_pref, None].expand(b, n_a, 1)
+        radius = robot[:, None, ROBOT.radius, None].expand(b, n_a, 1)
+        s = th.cat([d_g, v_pref, theta, radius, vel_rot.expand(b, n_a, 2)], dim=2)  # [B, A, 6]
+        rel = humans_next[:, None, :, HUMAN.pos] - pos_next[:, :, None, :]  # [B, A, H, 2]
+        c4, s4 = cos[:, :, None], sin[:, :, None]  # [B, A, 1, 1]
+        rel_rot = rel * c4 + (rel @ swap) * s4
+        hvel = humans_next[:, None, :, HUMAN.vel]  # [B, 1, H, 2]
+        hvel_rot = hvel * c4 + (hvel @ swap) * s4
+        dist = th.sqrt((rel * rel).sum(-1, keepdim=True))
+        hr = humans_next[:, None, :, HUMAN.radius :]  # [B, 1, H, 1]
+        radii = th.cat([hr, hr + robot[:, None, None, ROBOT.radius, None]], dim=3).expand(b, n_a, h, 2)
+        parts = [s[:, :, None].expand(b, n_a, h, SELF_STATE_DIM), rel_rot, hvel_rot, dist, radii]
+        if self.local_map:
+            maps = local_maps(humans_next, humans_mask)  # [B, H, 48], the same for every action
+            parts.append(maps[:, None].expand(b, n_a, h, maps.shape[2]))
+        state = (th.cat(parts, dim=3) * m4).reshape(b * n_a * h, -1)
+        e = state
+        for layer in self.embedding:
+            e = th.relu(layer(e))  # [B·A·H, d]
+        hidden = e
+        for layer in self.interaction:
+            hidden = th.relu(layer(hidden))
+        e4 = e.reshape(b, n_a, h, e.shape[1])
+        count = pm4.sum(dim=2).clamp(min=1.0)  # [B, 1, 1]
+        mean_e = (e4 * pm4).sum(dim=2) / count  # [B, A, d]
+        a = self.attention_e(e).reshape(b, n_a, h, -1) + self.attention_mean(mean_e)[:, :, None]
+        for layer in self.attention:
+            a = layer(th.relu(a.reshape(b * n_a * h, -1)))
+        scores = a.reshape(b, n_a, h)
+        live = present[:, None, :]  # [B, 1, H]
+        weights = th.softmax(th.where(live, scores, th.full_like(scores, -math.inf)), dim=2)
+        weights = th.where(live, weights, th.zeros_like(weights))  # nobody: c = 0
+        pooled = (weights[..., None] * hidden.reshape(b, n_a, h, -1)).sum(dim=2)  # [B, A, 100]
+        anyone = present.any(dim=1).to(s.dtype)[:, None, None].expand(b, n_a, 1)
+        x = th.relu(self.planning_first(th.cat([s, pooled, anyone], dim=2).reshape(b * n_a, -1)))
+        for i, layer in enumerate(self.planning):
+            x = layer(x)
+            if i < len(self.planning) - 1:
+                x = th.relu(x)
+        value = x.reshape(b, n_a)
+        config, gamma = self.empty_config, self.empty_gamma
+        if config is None or gamma is None:
+            return value
+        if config.kinematics == "holonomic":  # empty_crowd_value's holonomic case, on d_g
+            left = (d_g[..., 0] - robot[:, None, ROBOT.radius]).clamp(min=0.0)
+            alone = config.success_reward * th.pow(th.full_like(left, float(gamma)), left)
+        else:
+            from sb3_crowd.dvl.policies import empty_crowd_value
+
+            columns = {name: robot[:, None, i].expand(b, n_a) for i, name in enumerate(ROBOT.fields)}
+            columns.update(px=pos_next[..., 0], py=pos_next[..., 1], theta=theta_next)
+            flat = th.stack([columns[name] for name in ROBOT.fields], dim=2).reshape(b * n_a, len(ROBOT))
+            alone = empty_crowd_value(flat, config, gamma).reshape(b, n_a).to(value.dtype)
+        return th.where(present.any(dim=1, keepdim=True), value, alone)
+
+
+def _copy_linear(layer: nn.Linear, weight: Optional[th.Tensor] = None, bias: bool = True) -> nn.Linear:
+    """A new ``nn.Linear`` (float32) with ``weight`` (default: ``layer``'s) and ``layer``'s bias."""
+    weight = (layer.weight if weight is None else weight).detach().float()
+    out = nn.Linear(weight.shape[1], weight.shape[0], bias=bias)
+    with th.no_grad():
+        out.weight.copy_(weight)
+        if bias:
+            out.bias.copy_(layer.bias.detach().float())
+    return out.eval()
 
 
 def _stable_descending_order(key: th.Tensor) -> th.Tensor:
@@ -284,7 +473,10 @@ class LookaheadGraph(nn.Module):
         super().__init__()
         c = policy.crowd_config
         self.config = c
-        self.value = exportable_value(policy)
+        value = exportable_value(policy)
+        # SARL and LM-SARL: the lookahead's own arrangement of the network (fewer, larger operations).
+        self.attention = _AttentionLookahead(value, c) if isinstance(value, _AttentionValue) else None
+        self.value = None if self.attention is not None else value
         self.holonomic = c.kinematics == "holonomic"
         self.bootstrap_terminal = bool(policy.bootstrap_terminal)
         self.gamma = float(policy.gamma)
@@ -315,6 +507,10 @@ class LookaheadGraph(nn.Module):
             new_theta = th.remainder(theta + self.angle, 2 * np.pi)
             vel = th.stack([self.speed * th.cos(new_theta), self.speed * th.sin(new_theta)], dim=2)
         pos_next = robot[:, None, ROBOT.pos] + vel * dt  # [b, A, 2]
+        if self.attention is not None:
+            reward, terminal = _lookahead_reward(c, robot, humans, present, vel)
+            v_next = self.attention(robot, pos_next, vel, new_theta, humans_next, humans_mask)
+            return self._q(robot, reward, terminal, v_next, dt)
         columns = {name: robot[:, None, i].expand(b, n_a) for i, name in enumerate(ROBOT.fields)}
         columns.update(px=pos_next[..., 0], py=pos_next[..., 1], vx=vel[..., 0], vy=vel[..., 1], theta=new_theta)
         robot_next = th.stack([columns[name] for name in ROBOT.fields], dim=2)  # [b, A, 9]
@@ -340,6 +536,11 @@ class LookaheadGraph(nn.Module):
             humans_next[:, None].expand(b, n_a, h, f).reshape(b * n_a, h, f),
             humans_mask[:, None].expand(b, n_a, h).reshape(b * n_a, h),
         ).reshape(b, n_a)
+        return self._q(robot, reward, terminal, v_next, dt)
+
+    def _q(self, robot, reward, terminal, v_next, dt):
+        """Q = R(s, a) + γ^{dt·v_pref} V(s'_a) (no future after a terminal action unless
+        ``bootstrap_terminal``) ``[b, A]``, and its argmax ``[b]``."""
         discount = th.pow(th.full_like(robot[:, :1], self.gamma), dt * robot[:, ROBOT.v_pref, None])
         future = discount * v_next
         if not self.bootstrap_terminal:

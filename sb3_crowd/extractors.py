@@ -60,6 +60,10 @@ def _check_crowd_space(observation_space: gym.Space) -> None:
         )
 
 
+#: The human part w_i of a joint state (after the robot's self state s).
+_HUMAN_PART_DIM = JOINT_STATE_DIM - SELF_STATE_DIM
+
+
 class SARLExtractor(BaseFeaturesExtractor):
     """SARL's interaction and pooling modules: obs → [s, c] ``[batch, 6 + interaction_dims[-1]]``.
 
@@ -70,6 +74,11 @@ class SARLExtractor(BaseFeaturesExtractor):
     :param attention_dims: ψ_α sizes (100, 100, 1), on [e_i, mean e].
     :param holonomic: the robot's kinematics (θ of the self state is 0 for holonomic).
     :param humans_key: which humans the features describe (``"humans"``).
+    :param with_next: append each human's part w_i of the joint state of ``obs["humans_next"]``
+        (its next state, in the same robot-centric frame: 7 numbers) to its joint state, so a
+        policy without a lookahead (PPO, DQN, ...) sees what DVL's one-step lookahead sees. The
+        attention still runs over the present humans, one entity each. Default off (the paper's
+        input).
 
     After each forward pass, ``attention_weights`` holds the softmax weights ``[batch, humans]``
     (0 for padded slots) for plots.
@@ -84,15 +93,19 @@ class SARLExtractor(BaseFeaturesExtractor):
         attention_dims: Sequence[int] = (100, 100, 1),
         holonomic: bool = True,
         humans_key: str = "humans",
+        with_next: bool = False,
     ):
         _check_crowd_space(observation_space)
+        if with_next and "humans_next" not in observation_space.spaces:
+            raise ValueError("with_next=True reads obs['humans_next']: the observation space has no 'humans_next'")
         if attention_dims[-1] != 1:
             raise ValueError(f"attention_dims must end with 1 (one score per human), got {attention_dims}")
         super().__init__(observation_space, features_dim=SELF_STATE_DIM + interaction_dims[-1])
         self.local_map = bool(local_map)
         self.holonomic = bool(holonomic)
         self.humans_key = humans_key
-        input_dim = JOINT_STATE_DIM + (LOCAL_MAP_DIM if local_map else 0)
+        self.with_next = bool(with_next)
+        input_dim = JOINT_STATE_DIM + (LOCAL_MAP_DIM if local_map else 0) + (_HUMAN_PART_DIM if with_next else 0)
         # Interaction module.
         self.embedding = mlp(input_dim, embedding_dims, last_relu=True)  # φ_e
         self.interaction = mlp(embedding_dims[-1], interaction_dims)  # ψ_h
@@ -102,6 +115,9 @@ class SARLExtractor(BaseFeaturesExtractor):
 
     def forward(self, observations: Dict[str, th.Tensor]) -> th.Tensor:
         state = observation_joint_state(observations, self.humans_key, self.holonomic, self.local_map)
+        if self.with_next:
+            following = observation_joint_state(observations, "humans_next", self.holonomic)
+            state = th.cat([state, following[..., SELF_STATE_DIM:JOINT_STATE_DIM]], dim=2)
         mask = observations["humans_mask"] > 0.5
         s = self_state(observations["robot"], self.holonomic)
         return th.cat([s, self.pool(state, mask)], dim=1)

@@ -61,6 +61,21 @@ def nearest_actions(config: CrowdNavConfig, velocities: np.ndarray, theta: np.nd
     return np.argmin(np.sum((vel - velocities[:, None, :]) ** 2, axis=2), axis=1)
 
 
+def heading_of_motion(robot: np.ndarray) -> np.ndarray:
+    """Robot states ``[N, 9]`` with ``theta`` set to the direction of their velocity.
+
+    A holonomic ORCA robot keeps its start heading while it moves in any direction; a unicycle
+    moving with velocity (vx, vy) faces atan2(vy, vx). The authors' code pretrains a unicycle on
+    the holonomic states as they are (a constant heading of π/2); the heading of motion makes each
+    demonstrated state one the unicycle could be in. A robot at rest keeps its heading.
+    """
+    robot = robot.copy()
+    vx, vy = robot[:, ROBOT.vx], robot[:, ROBOT.vy]
+    moving = vx * vx + vy * vy > 1e-12
+    robot[moving, ROBOT.theta] = np.mod(np.arctan2(vy[moving], vx[moving]), 2 * np.pi)
+    return robot
+
+
 def collect_demonstrations(
     config: CrowdNavConfig,
     episodes: int,
@@ -75,11 +90,11 @@ def collect_demonstrations(
     """Run ``episodes`` ORCA-robot episodes on ``split`` cases and return their transitions."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    if config.kinematics != "holonomic":
-        raise ValueError("ORCA demonstrations need a holonomic robot")
     if safety_space is None:
         safety_space = DEMO_SAFETY_SPACE[config.robot_visible]
-    demo_config = config.replace(action_type="velocity", case_split=None)
+    # ORCA steers a holonomic robot; a unicycle's demonstrations are the same paths, with the
+    # heading of motion as the robot's heading (heading_of_motion)
+    demo_config = config.replace(action_type="velocity", case_split=None, kinematics="holonomic")
     policy = ORCAPolicy(safety_space=safety_space, config=demo_config)
     parts = []
     events = {"success": 0, "collision": 0, "timeout": 0}
@@ -94,6 +109,9 @@ def collect_demonstrations(
     obs = {k: np.concatenate([p["obs"][k] for p in parts]) for k in parts[0]["obs"]}
     next_obs = {k: np.concatenate([p["next_obs"][k] for p in parts]) for k in parts[0]["obs"]}
     velocities = cat("vel")
+    if config.kinematics == "unicycle":
+        for part in (obs, next_obs):
+            part["robot"] = heading_of_motion(part["robot"])
     actions = nearest_actions(config, velocities, obs["robot"][:, ROBOT.theta].astype(np.float64))
     return Demonstrations(
         obs, next_obs, actions, velocities, cat("reward"), cat("ret"), cat("done"), len(parts), events

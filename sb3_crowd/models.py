@@ -284,11 +284,17 @@ def load_model(name_or_path: str | Path, env: Any = None, *, trusted: Optional[b
 def model_env_kwargs(model: Any) -> Dict[str, Any]:
     """The env settings a loaded model needs beyond the env id's defaults: a model with ``Box``
     actions (SAC, or PPO/A2C trained on ``action_type="velocity"``) without a saved crowd config
-    acts with velocities, so ``{"action_type": "velocity"}``; ``{}`` otherwise."""
+    acts with velocities, so ``{"action_type": "velocity"}``; a model trained on a unicycle robot
+    drives one, so ``{"kinematics": "unicycle"}`` (its actions turn the robot; a holonomic robot
+    cannot take them); ``{}`` otherwise. The other action settings (time step, action set) are
+    left to the env, and :func:`check_model_env` names any difference."""
     from gymnasium import spaces
 
-    if model_crowd_config(model) is None and isinstance(getattr(model, "action_space", None), spaces.Box):
+    config = model_crowd_config(model)
+    if config is None and isinstance(getattr(model, "action_space", None), spaces.Box):
         return {"action_type": "velocity"}
+    if config is not None and config.kinematics != "holonomic":
+        return {"kinematics": config.kinematics}
     return {}
 
 

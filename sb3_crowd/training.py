@@ -78,10 +78,11 @@ def __getattr__(name: str):
 def validation_env_kwargs(env_kwargs: Dict[str, Any]) -> Dict[str, Any]:
     """Validation runs on the env id's own crowd (the test setting), whatever the training crowd.
 
-    CADRL trains with ``human_num=1`` (its method entry) but is selected, like every method, on
-    the five-human validation cases; the other env kwargs (``max_humans``, ...) are kept.
+    CADRL trains with ``human_num=1`` (its method entry), a varied crowd with ``min_humans``, but
+    each is selected, like every method, on the five-human validation cases; the other env kwargs
+    (``max_humans``, ...) are kept.
     """
-    return {k: v for k, v in env_kwargs.items() if k != "human_num"}
+    return {k: v for k, v in env_kwargs.items() if k not in ("human_num", "min_humans")}
 
 
 def train(

@@ -138,3 +138,92 @@ def one_thread():
     th.set_num_threads(1)
     yield
     th.set_num_threads(threads)
+
+
+# -- the compiled lookahead -------------------------------------------------------------------
+def random_lookahead(rng, b=6, h=5, config=None):
+    """Observations around random robots: humans near and far (some touching, some padded, one
+    observation with nobody), goals within reach of some actions, and every action's next state."""
+    config = config or CrowdNavConfig()
+    obs_space, act_space = make_spaces(config)
+    policy = sb3_crowd.SARLPolicy(obs_space, act_space, lambda _: 1e-3, crowd_config=config).eval()
+    robot = np.zeros((b, 9), np.float32)
+    robot[:, 0:2] = rng.uniform(-2, 2, (b, 2))
+    robot[:, 2:4] = rng.uniform(-1, 1, (b, 2))
+    robot[:, 4], robot[:, 7] = 0.3, 1.0
+    robot[:, 5:7] = robot[:, 0:2] + rng.uniform(-0.5, 0.5, (b, 2))
+    robot[:, 8] = rng.uniform(-7, 7, b)
+    humans = np.zeros((b, h, 5), np.float32)
+    humans[..., 0:2] = robot[:, None, 0:2] + rng.uniform(-1.2, 1.2, (b, h, 2))
+    humans[..., 2:4] = rng.uniform(-1, 1, (b, h, 2))
+    humans[0, :, 2:4] = 0.0  # standing still: no segment
+    humans[..., 4] = rng.uniform(0.2, 0.4, (b, h))
+    mask = (rng.random((b, h)) < 0.8).astype(np.float32)
+    mask[1] = 0.0
+    humans *= mask[..., None]
+    nxt = humans.copy()
+    nxt[..., 0:2] += nxt[..., 2:4] * config.time_step
+    obs = {"robot": robot, "humans": humans, "humans_next": nxt, "humans_mask": mask}
+    return policy, {k: th.as_tensor(v) for k, v in obs.items()}
+
+
+@contextlib.contextmanager
+def torch_only(monkeypatch):
+    """The lookahead without its compiled kernels (torch's and numpy's operations throughout)."""
+    from sb3_crowd.dvl import policies
+
+    with monkeypatch.context() as m:
+        m.setattr(policies, "_compiled", lambda *tensors: False)
+        yield
+
+
+@pytest.mark.parametrize("kinematics", ["holonomic", "unicycle"])
+def test_compiled_next_states_and_joint_states_equal_torch(kinematics, monkeypatch):
+    rng = np.random.default_rng(3)
+    policy, obs = random_lookahead(rng, config=CrowdNavConfig(kinematics=kinematics))
+    holonomic = kinematics == "holonomic"
+    with th.no_grad():
+        vel, robot_next = policy.next_robot(obs["robot"])
+        state, s = lookahead_joint_state(robot_next, obs["humans_next"], obs["humans_mask"], holonomic)
+        with torch_only(monkeypatch):
+            vel_t, robot_next_t = policy.next_robot(obs["robot"])
+            state_t, s_t = lookahead_joint_state(robot_next_t, obs["humans_next"], obs["humans_mask"], holonomic)
+    assert th.equal(vel, vel_t) and th.equal(robot_next, robot_next_t)
+    assert th.equal(state, state_t) and th.equal(s, s_t)
+
+
+@pytest.mark.parametrize("check", ["exact", "reference"])
+@pytest.mark.parametrize("factor", [0.0, 0.5])
+def test_compiled_rewards_equal_the_simulators(check, factor, monkeypatch):
+    """The kernel's R(s, a) and terminal flags are those of crowd_sim.world.step_reward (float64,
+    then float32) on states that reach collisions, successes and discomfort."""
+    rng = np.random.default_rng(4)
+    config = CrowdNavConfig(collision_check=check, discomfort_penalty_factor=factor)
+    seen = set()
+    for _ in range(5):
+        policy, obs = random_lookahead(rng, b=40, config=config)
+        obs["humans_next"][..., 2:4] += 0.3  # next velocities differ from the current ones
+        with th.no_grad():
+            vel, robot_next = policy.next_robot(obs["robot"])
+            reward, terminal = policy._lookahead_rewards(obs, robot_next)
+            want, event = policy._rewards(obs, vel)
+        assert reward.dtype == th.float32 and th.equal(reward, want)
+        assert th.equal(terminal, (event == 3) | (event == 2))
+        seen |= set(np.unique(event.numpy()).tolist())
+    assert {0, 1, 2, 3} <= seen, "the random states should reach every event but the timeout"
+
+
+def test_attention_pool_equals_the_extractors():
+    from sb3_crowd.dvl.policies import _attention_pool
+
+    rng = np.random.default_rng(5)
+    policy, obs = random_lookahead(rng)
+    ex = policy.value_net.features_extractor
+    state = th.as_tensor(rng.uniform(-2, 2, (12, 5, 13)), dtype=th.float32)
+    present = th.as_tensor(rng.random((12, 5)) < 0.7)
+    present[0] = False
+    with th.no_grad():
+        for everyone, mask in ((False, present), (True, th.ones_like(present))):
+            got = _attention_pool(ex, state, mask, everyone)
+            weights = ex.attention_weights
+            assert th.equal(got, ex.pool(state, mask)) and th.equal(weights, ex.attention_weights)

@@ -143,6 +143,46 @@ def test_torch_reward_without_human_slots():
         np.testing.assert_array_equal(g.numpy(), w)
 
 
+@pytest.mark.parametrize("factor", [0.0, 0.5])
+def test_lookahead_reward_equals_step_reward_torch(factor):
+    """The attention graph's reward (fewer operations, no event codes) = step_reward_torch at
+    time 0 with the humans' current velocities: rewards and terminal flags."""
+    rng = np.random.default_rng(1)
+    config = CrowdNavConfig(discomfort_penalty_factor=factor)
+    b, a, h = 300, 9, 5
+    robot = np.zeros((b, 9), np.float32)
+    robot[:, 0:2] = rng.uniform(-2, 2, (b, 2))
+    robot[:, 4], robot[:, 7] = 0.3, 1.0
+    robot[:, 5:7] = robot[:, 0:2] + rng.uniform(-0.6, 0.6, (b, 2))
+    vel = rng.uniform(-1, 1, (a, 2)).astype(np.float32)
+    vel[0] = 0.0
+    humans = np.zeros((b, h, 5), np.float32)
+    humans[..., 0:2] = robot[:, None, 0:2] + rng.uniform(-1.5, 1.5, (b, h, 2))
+    humans[..., 2:4] = rng.uniform(-1, 1, (b, h, 2))
+    humans[::7, :, 2:4] = 0.0
+    humans[..., 4] = rng.uniform(0.2, 0.5, (b, h))
+    present = rng.random((b, h)) < 0.8
+    present[::11] = False
+    t = {k: th.as_tensor(v) for k, v in dict(robot=robot, humans=humans, vel=vel, present=present).items()}
+    reward, terminal = export._lookahead_reward(config, t["robot"], t["humans"], t["present"], t["vel"])
+    r64, h64 = t["robot"].double(), t["humans"].double()
+    want, event, _ = step_reward_torch(
+        config,
+        th.zeros((b, a), dtype=th.float64),
+        r64[:, None, 0:2],
+        t["vel"].double().expand(b, a, 2),
+        r64[:, None, 5:7],
+        r64[:, None, 4],
+        h64[:, None, :, 0:2],
+        h64[:, None, :, 2:4],
+        h64[:, None, :, 4],
+        t["present"][:, None],
+    )
+    assert {0, 1, 2, 3} <= set(np.unique(event.numpy()))
+    np.testing.assert_array_equal(reward.numpy(), want.float().numpy())
+    np.testing.assert_array_equal(terminal.numpy(), ((event == 3) | (event == 2)).numpy())
+
+
 # -- the graph as a torch module --------------------------------------------------------------
 @pytest.mark.parametrize("name", ["sarl-invisible", "lm_sarl-visible", "lstm_rl-invisible", "cadrl-visible"])
 def test_lookahead_graph_equals_the_policy(name, one_thread):

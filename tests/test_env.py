@@ -619,6 +619,80 @@ def test_single_env_fast_step_equals_the_general_step(env_id):
     assert "collision" in events and "discomfort" in events  # collision_with and the penalty were compared
 
 
+_STATE = ("time", "robot_pos", "robot_vel", "robot_theta", "human_pos", "human_vel")
+
+
+def _rollout(env, seed, steps, hold):
+    """Copies of every step's observation, reward, flags, info and world state; with ``hold`` the
+    returned arrays and the world's state arrays are also kept (so that the env may not reuse them)."""
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    copies, held = [], []
+    for _ in range(steps):
+        obs, r, term, trunc, info = env.step(_mostly_go(rng))
+        state = {k: getattr(env.world, k) for k in _STATE}
+        copies.append(({k: v.copy() for k, v in obs.items()}, r, term, trunc, dict(info)))
+        copies[-1][0].update({k: v.copy() for k, v in state.items()})
+        if hold:  # (reset_worlds writes the world's arrays in place: an ended episode's are not kept)
+            held.append((obs, {} if term or trunc else state))
+        if term or trunc:
+            obs, _ = env.reset()
+    return copies, held
+
+
+def test_single_env_step_never_writes_arrays_someone_holds():
+    """The single env's step writes its outputs into the arrays of the step before last only when
+    no one can reach them: observations and world state arrays that are kept (by a name, a view,
+    a weak reference) keep their values over a long rollout, and a rollout that keeps nothing
+    gives the same observations, rewards and infos."""
+    import weakref
+
+    kept, held = _rollout(CrowdNavEnv(), 3, 600, hold=True)
+    for (obs, state), (want, *_) in zip(held, kept):
+        _assert_obs_equal({**obs, **state}, {k: want[k] for k in [*obs, *state]})  # none written later
+    dropped, _ = _rollout(CrowdNavEnv(), 3, 600, hold=False)
+    assert len(kept) == len(dropped)
+    for (oa, *ra), (ob, *rb) in zip(kept, dropped):
+        _assert_obs_equal(oa, ob)
+        assert ra == rb and [type(v) for v in ra] == [type(v) for v in rb]
+    env = CrowdNavEnv()
+    env.reset(seed=0)
+    first = env.step(STOP)[0]
+    view, humans = first["humans"][1:], first["humans"].copy()  # a view of a returned array only
+    del first
+    second = env.step(STOP)[0]
+    ref, robot = weakref.ref(second["robot"]), second["robot"].copy()  # only a weak reference
+    del second
+    for _ in range(4):
+        later = env.step(GO)[0]
+        assert later["humans"].base is not view.base and later["robot"] is not ref()
+    np.testing.assert_array_equal(view, humans[1:])
+    assert ref() is None or np.array_equal(ref(), robot)  # freed, or as it was
+
+
+def test_single_env_copies_step_as_the_original():
+    """A deep copy or pickle of an env in mid-episode steps as the original does (a copy makes
+    its own output arrays)."""
+    import copy
+    import pickle
+
+    env = CrowdNavEnv()
+    env.reset(seed=5)
+    for _ in range(3):
+        env.step(GO)
+    twins = [copy.deepcopy(env), pickle.loads(pickle.dumps(env))]
+    for _ in range(30):
+        out = env.step(GO)
+        for twin in twins:
+            got = twin.step(GO)
+            _assert_obs_equal(got[0], out[0])
+            assert got[1:] == out[1:]
+            for k in _STATE:
+                np.testing.assert_array_equal(getattr(twin.world, k), getattr(env.world, k))
+        if out[2] or out[3]:
+            break
+
+
 def test_step_info_deep_copy_is_a_deep_copy():
     """SB3's DummyVecEnv deep-copies the infos of all envs at every step: the cheap copy of a
     StepInfo is what copy.deepcopy of the dict gives (values, independence, shared references)."""

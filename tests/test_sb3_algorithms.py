@@ -129,3 +129,31 @@ def test_velocity_actions_learn_save_load_and_evaluate(algo, tmp_path):
     actions = check_round_trip(model, cls, tmp_path, env, SARLExtractor, action_type="velocity")
     assert actions.shape[1:] == (2,) and np.isfinite(actions).all() and (np.abs(actions) <= 1.0).all()
     env.close()
+
+
+def test_the_extractor_can_read_the_humans_next_states():
+    """``with_next=True``: each human's entity also carries its next state (7 more inputs); the
+    features then follow ``humans_next``, which the paper's input ignores."""
+    env = make_crowd_vec_env(ENV_ID, n_envs=4, seed=0)
+    obs = {k: th.as_tensor(v) for k, v in rollout_obs(env).items()}
+    moved = dict(obs, humans_next=obs["humans_next"] + th.tensor([0.5, -0.5, 0.0, 0.0, 0.0]))
+    th.manual_seed(0)
+    plain = SARLExtractor(env.observation_space)
+    th.manual_seed(0)
+    ahead = SARLExtractor(env.observation_space, with_next=True)
+    assert ahead.embedding[0].in_features == plain.embedding[0].in_features + 7
+    assert th.equal(plain(obs), plain(moved))
+    assert not th.allclose(ahead(obs), ahead(moved))
+    from gymnasium import spaces
+
+    without = spaces.Dict({k: v for k, v in env.observation_space.spaces.items() if k != "humans_next"})
+    with pytest.raises(ValueError, match="with_next=True reads obs\\['humans_next'\\]"):
+        SARLExtractor(without, with_next=True)
+    model = sb3.PPO(
+        "MultiInputPolicy",
+        env,
+        **TINY["PPO"],
+        policy_kwargs=dict(features_extractor_class=SARLExtractor, features_extractor_kwargs=dict(with_next=True)),
+    )
+    model.learn(64)
+    assert evaluate(model, ENV_ID, 2, progress=False)["episodes"] == 2

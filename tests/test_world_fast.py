@@ -325,6 +325,42 @@ def test_step_and_observe_equals_step_then_observation(kwargs):
                 worlds[2].step(vel, theta)
 
 
+@pytest.mark.parametrize(
+    "kwargs",
+    [dict(), dict(max_humans=7, robot_visible=True, collision_check="exact"), dict(human_num=1, max_humans=1)],
+)
+def test_step_one_scratch_reuse_matches_fresh_steps(kwargs):
+    """The single world's step keeps its scratch space in the state buffers it reuses: over
+    episodes of different human counts, resets mid-episode, and another world (of other
+    max_humans) stepping in between, its steps give what the batched (allocating) step gives."""
+    config = CrowdNavConfig(**kwargs)
+    other_config = CrowdNavConfig(human_num=2, max_humans=config.max_humans + 3)
+    one, ref, other = CrowdWorld(config, 1), CrowdWorld(config, 1), CrowdWorld(other_config, 1)
+    assert one._fast_one and other._fast_one
+    other.reset_worlds([0], [sample_humans(reference_rng("val", 99), other_config)])
+    names = ("reward", "min_dist", "time", "event", "collision_with", "terminated", "truncated")
+    rng = np.random.default_rng(7)
+    for episode in range(4):
+        humans = 1 + episode % config.max_humans
+        spec = sample_humans(reference_rng("val", episode), CrowdNavConfig(**{**kwargs, "human_num": humans}))
+        for w in (one, ref):
+            w.reset_worlds([0], [spec])
+        _assert_same_worlds(one, ref)
+        for _ in range(3 + 5 * episode):
+            vel = rng.uniform(-0.5, 0.5, (1, 2)) + (0.0, 0.6)
+            theta = rng.uniform(0, 2 * np.pi, 1)
+            want = ref.step(vel, theta)
+            want_obs = ref.observation()
+            scalars, obs = one._step_one(vel, theta)
+            other._step_one(vel, theta)
+            assert scalars == tuple(want[k].item() for k in names)
+            for k in want_obs:
+                np.testing.assert_array_equal(obs[k], want_obs[k][0], err_msg=k)
+            _assert_same_worlds(one, ref)
+            if want["terminated"][0] or want["truncated"][0]:
+                break
+
+
 def test_compiled_reset_equals_the_per_world_reset():
     """reset_worlds in one compiled call sets what the per-world numpy assignments set (then the
     humans' next velocities): any number of humans, repeated and negative world indices, specs

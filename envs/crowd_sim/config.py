@@ -75,6 +75,10 @@ class CrowdNavConfig:
             code's training mix of static and crossing crowds, 0–5 humans) or ``"corridor"``
             (humans walking up and down the robot's path, ``CrowdNav/Corridor-v0``).
         human_num: number of humans (5 in the paper; CADRL trains with 1).
+        min_humans: when set, each episode draws its number of humans uniformly from
+            ``min_humans .. human_num`` (before its humans, from the episode's generator): a crowd
+            of varying size for training (``env_kwargs={human_num: 20, min_humans: 1}``); the
+            unused slots are masked. Default ``None``: always ``human_num``.
         max_humans: observation slots for humans (padding + mask); default ``human_num``
             (``max(human_num, 5)`` for ``"mixed"``).
         robot_visible: humans see (and avoid) the robot (paper Table II) or not (Table I).
@@ -126,6 +130,7 @@ class CrowdNavConfig:
     scenario: str = "circle_crossing"
     human_num: int = 5
     max_humans: Optional[int] = None
+    min_humans: Optional[int] = None
     robot_visible: bool = False
     randomize_attributes: bool = False
     kinematics: str = "holonomic"
@@ -178,7 +183,7 @@ class CrowdNavConfig:
         for f in fields(self):
             value = getattr(self, f.name)
             expected = _FIELD_TYPES[f.name]
-            if value is None and f.name in ("case_split",):
+            if value is None and f.name in ("case_split", "min_humans"):
                 continue
             if expected is tuple:
                 continue  # obstacles: normalised and checked below
@@ -211,6 +216,11 @@ class CrowdNavConfig:
             raise ValueError(f"human_num must be >= 0, got {self.human_num}")
         if self.max_humans < max(self.human_num, 1):
             raise ValueError(f"max_humans ({self.max_humans}) must be >= human_num ({self.human_num}) and >= 1")
+        if self.min_humans is not None:
+            if not 0 <= self.min_humans <= self.human_num:
+                raise ValueError(f"min_humans must be in [0, human_num={self.human_num}], got {self.min_humans}")
+            if self.scenario == "mixed":
+                raise ValueError("scenario 'mixed' draws its own number of humans: min_humans must be None")
         if self.scenario == "mixed" and self.max_humans < 5:
             raise ValueError(f"scenario 'mixed' draws up to 5 humans: max_humans must be >= 5, got {self.max_humans}")
         for name in (
@@ -331,6 +341,7 @@ _FIELD_TYPES = {
     "scenario": str,
     "human_num": int,
     "max_humans": int,
+    "min_humans": int,
     "robot_visible": bool,
     "randomize_attributes": bool,
     "kinematics": str,

@@ -45,10 +45,7 @@ class StepInfo(dict):
     __slots__ = ()
 
     def __deepcopy__(self, memo: dict) -> "StepInfo":
-        for key, value in self.items():
-            if type(key) not in _ATOMIC or type(value) not in _ATOMIC:
-                break
-        else:
+        if _ATOMIC.issuperset(map(type, self.values())) and _ATOMIC.issuperset(map(type, self)):
             return StepInfo(self)
         out = StepInfo()
         memo[id(self)] = out
@@ -282,6 +279,7 @@ class CrowdNavEnv(gym.Env):
             if config.action_type == "discrete" and self.world._action_vel is not None
             else None
         )
+        self._n_actions = len(self._action_rows) if self._action_rows is not None else 0
         self._cases = CaseSource(config)
         self._needs_reset = True
         self._renderer = None
@@ -299,22 +297,22 @@ class CrowdNavEnv(gym.Env):
     def step(self, action):
         if self._needs_reset:
             raise RuntimeError("call reset() before step() (the episode has ended or never started)")
+        world = self.world
         rows = self._action_rows
-        if rows is not None and type(action) in _INT_TYPES and 0 <= action < len(rows):
-            vel, theta = rows[action], self.world.robot_theta  # the step copies both
+        if rows is not None and type(action) in _INT_TYPES and 0 <= action < self._n_actions:
+            vel, theta = rows[action], world.robot_theta  # the step copies both
         else:
             a = check_actions(self.config, self.action_space, action, batched=False)
-            vel, theta = self.world.robot_action_velocity(
+            vel, theta = world.robot_action_velocity(
                 a if self.config.action_type == "discrete" else a.reshape(1, 2), self.config.action_type
             )
-        if self.world._fast_one and self.world._own_step():
-            (reward, d_min, sim_time, event, hit, terminated, truncated), obs = self.world._step_one(vel, theta)
-            # _info's dict, from the scalars (the paper's reward is the reward here)
+        if world._fast_one and world._own_step():
+            (reward, d_min, sim_time, event, hit, terminated, truncated), obs = world._step_one(vel, theta)
             info = StepInfo(event=EVENT_NAMES[event], min_dist=d_min, time=sim_time, paper_reward=reward)
             if event == EVENT_COLLISION:
                 info["collision_with"] = COLLISION_WITH_NAMES[hit]
         else:
-            result, obs = self.world.step_and_observe(vel, theta)
+            result, obs = world.step_and_observe(vel, theta)
             reward = float(result["reward"].item(0))
             terminated, truncated = bool(result["terminated"].item(0)), bool(result["truncated"].item(0))
             obs = {k: v[0] for k, v in obs.items()}

@@ -6,7 +6,8 @@ reference seed (``crowd_sim.config.SPLIT_SEED_OFFSET``) gives the paper's scene.
 may be a ``numpy.random.RandomState`` (reference cases) or a ``numpy.random.Generator`` (ordinary
 ``reset(seed=...)`` episodes): only ``random()`` and ``uniform(low, high)`` are used.
 
-Every function returns a :class:`HumanSpec` of ``k`` humans (``k`` is ``human_num``, except for the
+Every function returns a :class:`HumanSpec` of ``k`` humans (``k`` is ``human_num`` or, with
+``min_humans`` set, drawn per episode from ``min_humans .. human_num``; except for the
 ``"mixed"`` scenario, which draws its own number).
 
 With static obstacles (the config's ``obstacles``) every start and goal is also drawn again until
@@ -101,16 +102,17 @@ def sample_humans(rng: RandomLike, config: CrowdNavConfig) -> HumanSpec:
     """Draw the humans of one episode of ``config.scenario`` (the robot is placed first)."""
     scene = _Scene(config)
     blocked = _obstacle_check(config)
+    human_num = episode_human_num(rng, config)
     if config.scenario == "circle_crossing":
-        for _ in range(config.human_num):
+        for _ in range(human_num):
             _circle_crossing_human(rng, config, scene, blocked)
     elif config.scenario == "square_crossing":
-        for _ in range(config.human_num):
+        for _ in range(human_num):
             _square_crossing_human(rng, config, scene, blocked)
     elif config.scenario == "mixed":
         _mixed_humans(rng, config, scene, blocked)
     elif config.scenario == "corridor":
-        for _ in range(config.human_num):
+        for _ in range(human_num):
             _corridor_human(rng, config, scene, blocked)
     else:  # pragma: no cover - the config validates the scenario
         raise ValueError(f"unknown scenario {config.scenario!r}")
@@ -121,6 +123,16 @@ def sample_humans(rng: RandomLike, config: CrowdNavConfig) -> HumanSpec:
         radius=table[:, 4].copy(),
         v_pref=table[:, 5].copy(),
     )
+
+
+def episode_human_num(rng: RandomLike, config: CrowdNavConfig) -> int:
+    """The number of humans of one episode: ``human_num``, or, with ``min_humans`` set, a uniform
+    draw from ``min_humans .. human_num`` (one ``rng.random()`` before the humans; a fixed crowd
+    draws nothing, so its episodes and reference cases are what they are without the option)."""
+    if config.min_humans is None:
+        return config.human_num
+    span = config.human_num - config.min_humans + 1
+    return config.min_humans + min(int(rng.random() * span), span - 1)
 
 
 def _attributes(rng: RandomLike, config: CrowdNavConfig) -> Tuple[float, float]:

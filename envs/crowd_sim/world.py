@@ -25,7 +25,9 @@ own arrays through the functions here: :func:`actions_to_velocities`, :func:`ste
 
 from __future__ import annotations
 
+from sys import getrefcount
 from typing import Dict, Optional, Sequence, Tuple
+from weakref import getweakrefcount
 
 import numpy as np
 from numba import njit
@@ -470,6 +472,42 @@ def _step_settings(config: CrowdNavConfig, orca: Optional[tuple] = None) -> np.n
 
 
 @njit(cache=True, error_model="numpy")
+def swept_gap(px, py, sx, sy):
+    """Distance from the origin to the segment from (px, py) to (px + sx, py + sy): the closest a
+    human at (px, py) relative to the robot comes over a step whose relative displacement is
+    (sx, sy) (``step_reward``'s collision check, before the radii are subtracted)."""
+    seg_sq = sx * sx + sy * sy
+    if seg_sq > 0:
+        u = -(px * sx + py * sy) / seg_sq
+        if u < 0.0:
+            u = 0.0
+        elif u > 1.0:
+            u = 1.0
+    else:
+        u = 0.0
+    cx = px + u * sx
+    cy = py + u * sy
+    return np.sqrt(cx * cx + cy * cy)
+
+
+@njit(cache=True, error_model="numpy")
+def step_event(timed_out, dmin, goal_dist, robot_radius, prm):
+    """``(event, reward)`` of one robot's step (``step_reward``'s rule, in its order): timeout,
+    collision (``dmin`` < 0), success (within its radius of the goal), discomfort (``dmin`` below
+    the discomfort distance, penalised in proportion), else nothing. ``prm``:
+    :func:`_step_settings`'s array."""
+    if timed_out:
+        return EVENT_TIMEOUT, 0.0
+    if dmin < 0:
+        return EVENT_COLLISION, prm[_P_COLLISION]
+    if goal_dist < robot_radius:
+        return EVENT_SUCCESS, prm[_P_SUCCESS]
+    if dmin < prm[_P_DISCOMFORT]:
+        return EVENT_DISCOMFORT, (dmin - prm[_P_DISCOMFORT]) * prm[_P_FACTOR] * prm[_P_DT]
+    return EVENT_NONE, 0.0
+
+
+@njit(cache=True, error_model="numpy")
 def _reward_kernel(
     prm, time, robot_pos, robot_vel, robot_goal, robot_radius, human_pos, check_vel, human_radius, human_mask, out
 ):
@@ -477,7 +515,6 @@ def _reward_kernel(
     written to ``out``: ``reward`` (float64), ``event`` (int64), ``d_min`` (float64) ``[N]``."""
     reward, event, d_min = out
     dt = prm[_P_DT]
-    dd = prm[_P_DISCOMFORT]
     N = robot_pos.shape[0]
     H = human_pos.shape[1]
     for b in range(N):
@@ -490,45 +527,37 @@ def _reward_kernel(
         for h in range(H):
             if not human_mask[b, h]:
                 continue
-            px = human_pos[b, h, 0] - rx
-            py = human_pos[b, h, 1] - ry
-            sx = (check_vel[b, h, 0] - vx) * dt
-            sy = (check_vel[b, h, 1] - vy) * dt
-            seg_sq = sx * sx + sy * sy
-            if seg_sq > 0:
-                u = -(px * sx + py * sy) / seg_sq
-                if u < 0.0:
-                    u = 0.0
-                elif u > 1.0:
-                    u = 1.0
-            else:
-                u = 0.0
-            cx = px + u * sx
-            cy = py + u * sy
-            d = np.sqrt(cx * cx + cy * cy) - human_radius[b, h] - rr
+            gap = swept_gap(
+                human_pos[b, h, 0] - rx,
+                human_pos[b, h, 1] - ry,
+                (check_vel[b, h, 0] - vx) * dt,
+                (check_vel[b, h, 1] - vy) * dt,
+            )
+            d = gap - human_radius[b, h] - rr
             if d < dmin or d != d:
                 dmin = d
         ex = rx + vx * dt - robot_goal[b, 0]
         ey = ry + vy * dt - robot_goal[b, 1]
         goal_dist = np.sqrt(ex * ex + ey * ey)
-        if time[b] >= prm[_P_TIMEOUT]:
-            e = EVENT_TIMEOUT
-            r = 0.0
-        elif dmin < 0:
-            e = EVENT_COLLISION
-            r = prm[_P_COLLISION]
-        elif goal_dist < rr:
-            e = EVENT_SUCCESS
-            r = prm[_P_SUCCESS]
-        elif dmin < dd:
-            e = EVENT_DISCOMFORT
-            r = (dmin - dd) * prm[_P_FACTOR] * dt
-        else:
-            e = EVENT_NONE
-            r = 0.0
+        e, r = step_event(time[b] >= prm[_P_TIMEOUT], dmin, goal_dist, rr, prm)
         reward[b] = r
         event[b] = e
         d_min[b] = dmin
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _view2(a, n0, n1):
+    """The start of the contiguous 1-d array ``a`` as a C-ordered ``[n0, n1]`` view, unchecked (for
+    slices of a scratch buffer: numba's reshape costs as much as allocating the array)."""
+    s = a.itemsize
+    return np.lib.stride_tricks.as_strided(a, shape=(n0, n1), strides=(n1 * s, s))
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _view3(a, n0, n1, n2):
+    """:func:`_view2` as a C-ordered ``[n0, n1, n2]`` view."""
+    s = a.itemsize
+    return np.lib.stride_tricks.as_strided(a, shape=(n0, n1, n2), strides=(n1 * n2 * s, n2 * s, s))
 
 
 # The ORCA kernel's obstacle arrays for a world without obstacles (crowd_sim.humans.orca's
@@ -566,6 +595,7 @@ def _step_kernel(
     new_robot_vel,
     new_human_pos,
     new_human_vel,
+    work,
 ):
     """:meth:`CrowdWorld.step` after the robots' velocities: the outcome, the move, and the humans'
     next ORCA velocities (settings in ``prm``, :func:`_step_settings`; no obstacles), written to
@@ -576,7 +606,8 @@ def _step_kernel(
     (float64 ``[3, B]``: reward, d_min, time), ``res_i`` (int64 ``[2, B]``: event,
     collision_with) and ``res_b`` (bool ``[2, B]``: terminated, truncated), the new state to
     ``new_*``. Returns whether every new velocity is finite (if not, ``human_next_vel`` is left
-    as it was)."""
+    as it was). ``work``: None (scratch arrays allocated per call), or a float64 buffer of at
+    least :func:`_step_work_len` that holds them."""
     B = robot_pos.shape[0]
     H = human_pos.shape[1]
     dt = prm[_P_DT]
@@ -613,27 +644,44 @@ def _step_kernel(
                 new_human_pos[b, h, k] = human_pos[b, h, k] + v * dt
                 new_human_vel[b, h, k] = v
     # The humans' model sees one robot per world: [B, 1, ...] copies (any input layout works).
-    rp = np.empty((B, 1, 2))
-    rv = np.empty((B, 1, 2))
-    rr = np.empty((B, 1))
+    if work is None:
+        rp = np.empty((B, 1, 2))
+        rv = np.empty((B, 1, 2))
+        rr = np.empty((B, 1))
+        new_next_vel = np.empty((B, H, 2))
+        robot_mask = np.ones((B, 1), dtype=np.bool_)
+        rows = np.arange(B)
+    else:
+        # The same arrays as consecutive slices of ``work`` (_step_work_len's layout).
+        rp = _view3(work[: 2 * B], B, 1, 2)
+        rv = _view3(work[2 * B : 4 * B], B, 1, 2)
+        rr = _view2(work[4 * B : 5 * B], B, 1)
+        new_next_vel = _view3(work[5 * B : (5 + 2 * H) * B], B, H, 2)
+        o = (5 + 2 * H) * B
+        rows = work[o : o + B].view(np.int64)
+        o += B
+        robot_mask = _view2(work[o : o + (B + 7) // 8].view(np.bool_)[:B], B, 1)
+        o += (B + 7) // 8
+        for b in range(B):
+            rows[b] = b
+            robot_mask[b, 0] = True
     for b in range(B):
         rr[b, 0] = robot_radius[b]
         for k in range(2):
             rp[b, 0, k] = new_robot_pos[b, k]
             rv[b, 0, k] = new_robot_vel[b, k]
-    new_next_vel = np.empty((B, H, 2))
     finite = _human_orca_kernel(
         rp,
         rv,
         rr,
-        np.ones((B, 1), dtype=np.bool_),
+        robot_mask,
         new_human_pos,
         new_human_vel,
         human_goal,
         human_radius,
         human_v_pref,
         human_mask,
-        np.arange(B),
+        rows,
         prm[_P_VISIBLE] != 0.0,
         prm[_P_MARGIN],
         prm[_P_HORIZON],
@@ -688,9 +736,11 @@ def _step_observation_kernel(
     humans,
     mask,
     humans_next,
+    work,
 ):
     """:func:`_step_kernel`, then (if the new velocities are finite) the observation of the new
-    state (:func:`_observation_kernel`, headings ``new_robot_theta``) in the same call."""
+    state (:func:`_observation_kernel`, headings ``new_robot_theta``) in the same call; ``work``
+    as :func:`_step_kernel`'s."""
     finite = _step_kernel(
         prm,
         time,
@@ -713,6 +763,7 @@ def _step_observation_kernel(
         new_robot_vel,
         new_human_pos,
         new_human_vel,
+        work,
     )
     if finite:
         _observation_kernel(
@@ -842,6 +893,20 @@ def _reset_kernel(
 
 
 @njit(cache=True, error_model="numpy")
+def _step_work_len(B, H):
+    """The float64s a ``work`` buffer of :func:`_step_kernel` needs for ``B`` worlds of ``H``
+    human slots."""
+    return (6 + 2 * H) * B + (B + 7) // 8
+
+
+@njit(cache=True, error_model="numpy")
+def _one_work_len(H):
+    """The float64s of :func:`_step_one_kernel`'s scratch space after the state in ``state``:
+    its results (3 float64, 2 int64, 2 bool in one float64), then :func:`_step_kernel`'s."""
+    return 6 + _step_work_len(1, H)
+
+
+@njit(cache=True, error_model="numpy")
 def _step_one_kernel(
     prm,
     time,
@@ -856,27 +921,29 @@ def _step_one_kernel(
     human_radius,
     human_v_pref,
     human_mask,
-    new_time,
-    new_robot_pos,
-    new_robot_vel,
-    new_human_pos,
-    new_human_vel,
     robot_v_pref,
-    new_robot_theta,
-    robot_cols,
-    human_cols,
-    robot,
-    humans,
-    mask,
-    humans_next,
+    robot_theta,
+    state,
+    obs,
 ):
-    """:func:`_step_observation_kernel` of one world, its results returned as scalars:
-    ``(finite, reward, d_min, time, event, collision_with, terminated, truncated)``; the
-    observation goes to unbatched arrays (``robot`` ``[9]``, ``humans`` ``[H, 5]``, ...)."""
+    """:func:`_step_observation_kernel` of one world with its results returned as scalars:
+    ``(finite, (reward, d_min, time, event, collision_with, terminated, truncated))``.
+
+    The new state goes to ``state`` (float64; the new heading is ``robot_theta[0]``), the
+    observation to ``obs`` (float32), in :func:`_one_step_arrays`' layout: two buffers instead of
+    ten arrays, since every array argument costs the call an unboxing. The rest of ``state`` holds
+    the scratch arrays of this call and :func:`_step_kernel` (:func:`_one_work_len`), 9 allocations
+    a step otherwise; the ORCA kernel keeps allocating its own, as its loops run slower on arrays
+    passed in (measured: results/env_profile.md)."""
     H = human_pos.shape[1]
-    res_f = np.empty((3, 1))
-    res_i = np.empty((2, 1), dtype=np.int64)
-    res_b = np.empty((2, 1), dtype=np.bool_)
+    o = _S_HUMANS + 2 * H
+    w = o + 2 * H
+    if state.shape[0] < w + _one_work_len(H):
+        raise ValueError("the state buffer has no room for the step's scratch space")
+    state[_S_THETA] = robot_theta[0]
+    res_f = _view2(state[w : w + 3], 3, 1)
+    res_i = _view2(state[w + 3 : w + 5].view(np.int64), 2, 1)
+    res_b = _view2(state[w + 5 : w + 6].view(np.bool_)[:2], 2, 1)
     finite = _step_observation_kernel(
         prm,
         time,
@@ -894,19 +961,20 @@ def _step_one_kernel(
         res_f,
         res_i,
         res_b,
-        new_time,
-        new_robot_pos,
-        new_robot_vel,
-        new_human_pos,
-        new_human_vel,
+        state[_S_TIME : _S_TIME + 1],
+        _view2(state[_S_ROBOT_POS : _S_ROBOT_POS + 2], 1, 2),
+        _view2(state[_S_ROBOT_VEL : _S_ROBOT_VEL + 2], 1, 2),
+        _view3(state[_S_HUMANS:o], 1, H, 2),
+        _view3(state[o : o + 2 * H], 1, H, 2),
         robot_v_pref,
-        new_robot_theta,
-        robot_cols,
-        human_cols,
-        robot.reshape((1, robot.shape[0])),
-        humans.reshape((1, H, humans.shape[1])),
-        mask.reshape((1, H)),
-        humans_next.reshape((1, H, humans_next.shape[1])),
+        state[_S_THETA : _S_THETA + 1],
+        _ROBOT_COLS,
+        _HUMAN_COLS,
+        _view2(obs[:_N_ROBOT], 1, _N_ROBOT),
+        _view3(obs[_N_ROBOT : _N_ROBOT + _N_HUMAN * H], 1, H, _N_HUMAN),
+        _view2(obs[_N_ROBOT + _N_HUMAN * H : _N_ROBOT + (_N_HUMAN + 1) * H], 1, H),
+        _view3(obs[_N_ROBOT + (_N_HUMAN + 1) * H :], 1, H, _N_HUMAN),
+        state[w + 6 :],
     )
     return finite, (
         res_f[_F_REWARD, 0],
@@ -990,6 +1058,47 @@ _N_ROBOT, _N_HUMAN = len(ROBOT), len(HUMAN)
 _FAST_LAYOUTS = _N_ROBOT == 9 and _N_HUMAN == 5
 
 
+# -- the single world's reused step outputs ------------------------------------------------------
+# CrowdWorld._step_one (the single env's step) writes the new state into views of one float64
+# buffer and the observation into views of one float32 buffer (one set of arrays per step). A set
+# is written again only when nothing outside this module can reach it: together its arrays have
+# exactly the references they had when it was made (the set's tuple, and the views' hold on their
+# buffers; none of these can go away, so an equal sum means every count is as made), and no weak
+# reference. Every way to read an array from Python (a name, a container, a view of it or of its
+# buffer, a memoryview, torch.from_numpy, ...) holds a reference to it or to its buffer, so an
+# array anyone can still read is never written: it keeps its values, and the step makes new arrays.
+# Offsets in the state buffer: time, robot_pos, robot_vel, robot_theta, then human_pos and human_vel.
+_S_TIME, _S_ROBOT_POS, _S_ROBOT_VEL, _S_THETA, _S_HUMANS = 0, 1, 3, 5, 6
+
+
+def _one_step_arrays(H: int, work: int) -> Tuple[tuple, int]:
+    """A new set of one world's step outputs and its reference count as made (see above):
+    ``(state, time, robot_pos, robot_vel, robot_theta, human_pos, human_vel, obs, robot, humans,
+    humans_mask, humans_next)``, the state arrays views of the float64 buffer ``state``, the
+    observation's (``[9]``, ``[H, 5]``, ``[H]``, ``[H, 5]``) views of the float32 buffer ``obs``.
+    ``state`` ends with ``work`` float64s of scratch space for the step (:func:`_one_work_len`)."""
+    state = np.empty(_S_HUMANS + 4 * H + work)
+    obs = np.empty(_N_ROBOT + (2 * _N_HUMAN + 1) * H, dtype=np.float32)
+    o = _S_HUMANS + 2 * H
+    a, b, c = _N_ROBOT, _N_ROBOT + _N_HUMAN * H, _N_ROBOT + (_N_HUMAN + 1) * H
+    arrays = (
+        state,
+        state[_S_TIME : _S_TIME + 1],
+        state[_S_ROBOT_POS : _S_ROBOT_POS + 2].reshape(1, 2),
+        state[_S_ROBOT_VEL : _S_ROBOT_VEL + 2].reshape(1, 2),
+        state[_S_THETA : _S_THETA + 1],
+        state[_S_HUMANS:o].reshape(1, H, 2),
+        state[o : o + 2 * H].reshape(1, H, 2),
+        obs,
+        obs[:a],
+        obs[a:b].reshape(H, _N_HUMAN),
+        obs[b:c],
+        obs[c:].reshape(H, _N_HUMAN),
+    )
+    del state, obs
+    return arrays, sum(map(getrefcount, arrays))
+
+
 class CrowdWorld:
     """``B`` crowd worlds as arrays, stepped together.
 
@@ -1047,6 +1156,9 @@ class CrowdWorld:
             and config.terminal_reward_scale == 1.0
             and config.progress_reward_factor == 0.0
         )
+        # _step_one's sets of arrays (_one_step_arrays): the spare one and the last step's.
+        self._one_spare: Optional[Tuple[tuple, int]] = None
+        self._one_last: Optional[Tuple[tuple, int]] = None
         # A holonomic robot's discrete actions do not depend on its heading: their velocities
         # once, from action_velocities itself (row i is what it gives for action i alone).
         self._action_vel = (
@@ -1054,6 +1166,12 @@ class CrowdWorld:
             if config.kinematics == "holonomic"
             else None
         )
+
+    def __getstate__(self) -> dict:
+        # A copy's (deepcopy, pickle) views are not views of its buffers: it makes its own sets.
+        state = self.__dict__.copy()
+        state["_one_spare"] = state["_one_last"] = None
+        return state
 
     @property
     def action_set(self) -> np.ndarray:
@@ -1240,25 +1358,22 @@ class CrowdWorld:
         """:meth:`step_and_observe` of a one-world compiled world whose training reward is the
         paper's (``_fast_one``, and ``_own_step()``), with the results as scalars: ``(reward, d_min, time, event,
         collision_with, terminated, truncated), observation`` (the single env's step), the
-        observation as one world's arrays (``robot`` ``[9]``, ``humans`` ``[H, 5]``, ...)."""
-        H = self.human_mask.shape[1]
-        theta = np.array(robot_theta, dtype=np.float64)
-        time = np.empty(1)
-        robot_pos = np.empty((1, 2))
-        robot_vel_new = np.empty((1, 2))
-        human_pos = np.empty((1, H, 2))
-        human_vel = np.empty((1, H, 2))
-        obs = {
-            "robot": np.empty(_N_ROBOT, dtype=np.float32),
-            "humans": np.empty((H, _N_HUMAN), dtype=np.float32),
-            "humans_mask": np.empty(H, dtype=np.float32),
-            "humans_next": np.empty((H, _N_HUMAN), dtype=np.float32),
-        }
+        observation as one world's arrays (``robot`` ``[9]``, ``humans`` ``[H, 5]``, ...).
+
+        ``robot_vel``: float64 ``[1, 2]``; ``robot_theta``: ``[1]``. As :meth:`step`, the new state
+        and the observation are arrays no one else holds: those of the step before last when nothing
+        can reach them any more (:func:`_one_step_arrays`), else new ones."""
+        made = self._one_spare
+        # reused only if no one else can reach its arrays (the comment of _one_step_arrays)
+        if made is None or sum(map(getrefcount, made[0])) != made[1] or any(map(getweakrefcount, made[0])):
+            H = self.human_mask.shape[1]
+            made = _one_step_arrays(H, _one_work_len(H))
+        arrays = made[0]
         finite, results = _step_one_kernel(
             self._step_prm,
             self.time,
             self.robot_pos,
-            np.asarray(robot_vel, dtype=np.float64),
+            robot_vel,
             self.robot_goal,
             self.robot_radius,
             self.human_pos,
@@ -1268,31 +1383,18 @@ class CrowdWorld:
             self.human_radius,
             self.human_v_pref,
             self.human_mask,
-            time,
-            robot_pos,
-            robot_vel_new,
-            human_pos,
-            human_vel,
             self.robot_v_pref,
-            theta,
-            _ROBOT_COLS,
-            _HUMAN_COLS,
-            obs["robot"],
-            obs["humans"],
-            obs["humans_mask"],
-            obs["humans_next"],
+            robot_theta,
+            arrays[0],
+            arrays[7],
         )
-        self.time, self.robot_pos, self.robot_vel, self.human_pos, self.human_vel = (
-            time,
-            robot_pos,
-            robot_vel_new,
-            human_pos,
-            human_vel,
-        )
-        self.robot_theta = theta
+        # The replaced set is the next spare: the world's attributes (which reset_worlds writes in
+        # place) and the caller's hold on the last observation keep it from reuse until released.
+        self._one_spare, self._one_last = self._one_last, made
+        _, self.time, self.robot_pos, self.robot_vel, self.robot_theta, self.human_pos, self.human_vel = arrays[:7]
         if not finite:
             raise ValueError(f"human model {self.human_model.name!r} returned non-finite velocities")
-        return results, obs
+        return results, {"robot": arrays[8], "humans": arrays[9], "humans_mask": arrays[10], "humans_next": arrays[11]}
 
     def _numpy_step(self, robot_vel: np.ndarray, robot_theta: np.ndarray) -> Dict[str, np.ndarray]:
         c = self.config
@@ -1425,7 +1527,7 @@ class CrowdWorld:
             human_vel,
         )
         if obs is None:
-            finite = _step_kernel(*args)
+            finite = _step_kernel(*args, None)
         else:
             finite = _step_observation_kernel(
                 *args,
@@ -1437,6 +1539,7 @@ class CrowdWorld:
                 obs["humans"],
                 obs["humans_mask"],
                 obs["humans_next"],
+                None,
             )
         self.time, self.robot_pos, self.robot_vel, self.human_pos, self.human_vel = (
             time,

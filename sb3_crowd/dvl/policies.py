@@ -30,11 +30,13 @@ from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel, BasePolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
 
 from crowd_sim.config import CrowdNavConfig
 from crowd_sim.fields import HUMAN, ROBOT
 from crowd_sim.obstacles import swept_disc_hits
 from crowd_sim.world import EVENT_COLLISION, EVENT_SUCCESS, action_table, apply_obstacle_collisions, step_reward
+from sb3_crowd.dvl import lookahead as compiled
 from sb3_crowd.extractors import (
     OBSTACLE_KEYS,
     JointStateExtractor,
@@ -46,7 +48,7 @@ from sb3_crowd.extractors import (
     obstacle_keys_error,
 )
 from sb3_crowd.paper import GAMMA
-from sb3_crowd.state import _robot_frame, local_maps
+from sb3_crowd.state import JOINT_STATE_DIM, SELF_STATE_DIM, _robot_frame, local_maps
 
 #: Hidden sizes of the planning module f_v (its output layer of size 1 is added).
 PLANNING_DIMS = (150, 100, 100)
@@ -106,6 +108,8 @@ def lookahead_joint_state(
     b, n_a, _ = robot_next.shape
     h = humans.shape[1]
     flat = robot_next.reshape(b * n_a, robot_next.shape[2])
+    if _compiled(robot_next, humans, mask):
+        return _compiled_joint_state(flat, humans, mask, holonomic)
     cos, sin, rot, d_g = _robot_frame(flat)  # [b·A, 1]
     col = flat.unbind(1)  # the robot's fields, [b·A] each
     # self_state's formulas on _robot_frame's values (it would compute the frame a second time).
@@ -132,6 +136,34 @@ def lookahead_joint_state(
     state = th.cat((s.reshape(b, n_a, 1, s.shape[1]).expand(b, n_a, h, s.shape[1]), th.stack(w, dim=3)), dim=3)
     state = state * mask[:, None, :, None].to(state.dtype)
     return state.reshape(b * n_a, h, state.shape[3]), s
+
+
+def _compiled(*tensors: th.Tensor) -> bool:
+    """Whether the compiled lookahead (:mod:`sb3_crowd.dvl.lookahead`) takes these tensors: float32
+    on the CPU, outside autograd (numba reads their memory as numpy arrays)."""
+    return all(t.dtype == th.float32 and t.device.type == "cpu" and not t.requires_grad for t in tensors)
+
+
+def _compiled_joint_state(flat: th.Tensor, humans: th.Tensor, mask: th.Tensor, holonomic: bool):
+    """:func:`lookahead_joint_state` of ``flat`` ``[b·A, 9]`` next robots by the compiled kernels;
+    the frame's angle, cosine and sine and the square roots by torch, as
+    :func:`sb3_crowd.state._robot_frame` and :func:`sb3_crowd.state.joint_state` compute them (the
+    same operations on arrays of the same layout)."""
+    n, h = flat.shape[0], humans.shape[1]
+    robot, people = flat.contiguous().numpy(), humans.contiguous().numpy()
+    dx, dy, goal_sq = (np.empty((n, 1), np.float32) for _ in range(3))
+    dist_sq = np.empty((n, h), np.float32)
+    compiled.frame_parts(robot, people, dx, dy, goal_sq, dist_sq)
+    rot = th.atan2(th.from_numpy(dy), th.from_numpy(dx))
+    cos, sin = th.cos(rot), th.sin(rot)
+    d_g, dist = th.sqrt(th.from_numpy(goal_sq)), th.sqrt(th.from_numpy(dist_sq))
+    state = np.empty((n, h, JOINT_STATE_DIM), np.float32)
+    s = np.empty((n, SELF_STATE_DIM), np.float32)
+    arrays = (rot, cos, sin, d_g, dist)
+    compiled.joint_states(
+        robot, *(x.numpy() for x in arrays), people, mask.contiguous().numpy(), bool(holonomic), state, s
+    )
+    return th.from_numpy(state), th.from_numpy(s)
 
 
 class ValueNetwork(BaseModel):
@@ -192,6 +224,15 @@ class ValueNetwork(BaseModel):
                 maps = local_maps(humans, mask)  # [b, H, 48]
                 maps = maps[:, None].expand(b, n_a, *maps.shape[1:]).reshape(b * n_a, h, maps.shape[2])
                 state = th.cat([state, maps], dim=2)
+            if _plain_attention(self):
+                # Everyone present (the usual decision): the masks' operations are identities.
+                everyone = bool(present.all())
+                features = th.cat([s, _attention_pool(ex, state, present, everyone)], dim=1)
+                value = _layers(self.planning, features).squeeze(-1)
+                if everyone:
+                    return value
+                obs = {"robot": robot_next.reshape(b * n_a, robot_next.shape[2]), "humans_mask": flat_mask}
+                return self.with_empty_crowds(obs, value)
             features = th.cat([s, ex.pool(state, present)], dim=1)
         elif kind == "lstm":
             features = th.cat([s, ex.encode(state, present)], dim=1)
@@ -214,6 +255,60 @@ class ValueNetwork(BaseModel):
         """``[batch]`` bool: observations whose value is learned, not :func:`empty_crowd_value`
         (those with at least one human)."""
         return (obs["humans_mask"] > 0.5).any(dim=1)
+
+
+def _layers(sequence: nn.Sequential, x: th.Tensor) -> th.Tensor:
+    """``sequence(x)`` for an :func:`~sb3_crowd.extractors.mlp`, its layers' functions called
+    directly (the same operations without a module call per layer)."""
+    for layer in sequence:
+        kind = type(layer)
+        if kind is nn.Linear:
+            x = nn.functional.linear(x, layer.weight, layer.bias)
+        elif kind is nn.ReLU:
+            x = th.relu_(x) if layer.inplace else th.relu(x)
+        else:
+            x = layer(x)
+    return x
+
+
+def _plain_attention(net: "ValueNetwork") -> bool:
+    """Whether ``net`` is a :class:`ValueNetwork` whose attention extractor's pooling and value
+    head are SARLExtractor's and ValueNetwork's own (then :func:`_attention_pool` is its pooling)."""
+    ex, cls = net.features_extractor, type(net)
+    return (
+        cls.value_of_features is ValueNetwork.value_of_features
+        and cls.with_empty_crowds is ValueNetwork.with_empty_crowds
+        and cls.occupied is ValueNetwork.occupied
+        and all(getattr(type(ex), name) is getattr(SARLExtractor, name) for name in _POOLING)
+    )
+
+
+_POOLING = ("pool", "pool_embeddings", "attention_scores")
+
+
+def _attention_pool(ex: SARLExtractor, state: th.Tensor, present: th.Tensor, everyone: bool) -> th.Tensor:
+    """:meth:`SARLExtractor.pool` of joint states ``state`` ``[N, H, in]`` (``present`` ``[N, H]``),
+    value for value: the same operations, through :func:`_layers`, without the masks' where
+    ``everyone`` is present (multiplying by 1, filling and selecting nothing)."""
+    e = _layers(ex.embedding, state)
+    h = _layers(ex.interaction, e)
+    if everyone:
+        mean_e = e.sum(dim=1, keepdim=True) / float(e.shape[1])
+    else:
+        m = present[..., None].to(e.dtype)
+        mean_e = (e * m).sum(dim=1, keepdim=True) / m.sum(dim=1, keepdim=True).clamp(min=1.0)
+    first = ex.attention[0]
+    d = e.shape[-1]
+    hidden = nn.functional.linear(e, first.weight[:, :d])
+    hidden += nn.functional.linear(mean_e, first.weight[:, d:], first.bias)
+    scores = _layers(ex.attention[1:], hidden).squeeze(-1)
+    if everyone:
+        weights = th.softmax(scores, dim=1)
+    else:
+        weights = th.softmax(scores.masked_fill(~present, float("-inf")), dim=1)
+        weights = th.where(present, weights, th.zeros_like(weights))
+    ex.attention_weights = weights.detach()
+    return (weights[..., None] * h).sum(dim=1)
 
 
 def _lookahead_kind(extractor: BaseFeaturesExtractor) -> Optional[str]:
@@ -336,6 +431,17 @@ class ValuePolicy(BasePolicy):
         self.register_buffer("holonomic_velocities", velocities, persistent=False)
         self._build(lr_schedule)
 
+    @property
+    def _holonomic_steps(self) -> Tuple[np.ndarray, np.ndarray]:
+        """The holonomic actions' velocities and their moves velocity · dt ``[A, 2]`` (float32, as
+        :meth:`next_robot` multiplies them), for :func:`~sb3_crowd.dvl.lookahead.holonomic_next_robot`."""
+        vel = self.holonomic_velocities[0]
+        cached = getattr(self, "_steps_cache", None)
+        if cached is None or cached[0] is not vel:
+            steps = (vel.numpy(), (vel * self.crowd_config.time_step).numpy())
+            self._steps_cache = cached = (vel, steps)
+        return cached[1]
+
     def _build(self, lr_schedule: Schedule) -> None:
         self.value_net = self.make_value_net()
         self.value_net_target = self.make_value_net()
@@ -365,6 +471,10 @@ class ValuePolicy(BasePolicy):
         (radius, goal, v_pref) carries over."""
         c = self.crowd_config
         b, n_a = robot.shape[0], self.action_speed.shape[0]
+        if c.kinematics == "holonomic" and _compiled(robot, self.holonomic_velocities):
+            robot_next = np.empty((b, n_a, robot.shape[1]), np.float32)
+            compiled.holonomic_next_robot(robot.contiguous().numpy(), *self._holonomic_steps, robot_next)
+            return self.holonomic_velocities.expand(b, n_a, 2), th.from_numpy(robot_next)
         theta = robot[:, ROBOT.theta, None]
         if c.kinematics == "holonomic" and robot.dtype == th.float32:  # the actions' fixed velocities
             vel, new_theta = self.holonomic_velocities.expand(b, n_a, 2), theta.expand(b, n_a)
@@ -451,6 +561,28 @@ class ValuePolicy(BasePolicy):
         dev = vel.device
         return th.as_tensor(reward, dtype=vel.dtype, device=dev), th.as_tensor(event, device=dev)
 
+    def _lookahead_rewards(self, obs: PyTorchObs, robot_next: th.Tensor) -> Tuple[th.Tensor, th.Tensor]:
+        """R(s, a) ``[b, A]`` (``robot_next``'s dtype) and the terminal flags of a lookahead without
+        obstacles: :meth:`_rewards`'s values, by the compiled kernel for CPU float32 tensors."""
+        robot, humans, mask = obs["robot"], obs["humans"], obs["humans_mask"]
+        check = obs["humans_next"] if self.crowd_config.collision_check == "exact" else humans
+        if not _compiled(robot, robot_next, humans, check, mask):
+            reward, event = self._rewards(obs, robot_next[..., ROBOT.vel])
+            return reward, (event == EVENT_COLLISION) | (event == EVENT_SUCCESS)
+        b, n_a = robot_next.shape[:2]
+        reward, terminal = np.empty((b, n_a)), np.empty((b, n_a), dtype=bool)
+        compiled.lookahead_rewards(
+            compiled.reward_settings(self.crowd_config),
+            robot.contiguous().numpy(),
+            robot_next.contiguous().numpy(),
+            humans.contiguous().numpy(),
+            check.contiguous().numpy(),
+            mask.contiguous().numpy(),
+            reward,
+            terminal,
+        )
+        return th.from_numpy(reward.astype(np.float32)), th.from_numpy(terminal)
+
     def q_values(self, obs: PyTorchObs, target: bool = False) -> th.Tensor:
         """Q(s, a) = R(s, a) + γ^{dt·v_pref} V(s'_a) for every action: ``[batch, A]``.
 
@@ -479,8 +611,7 @@ class ValuePolicy(BasePolicy):
             reward, terminal, discount = look["reward"], look["terminal"], look["discount"]
             v_next = net(look["next_obs"])
         else:
-            reward, event = self._rewards(obs, vel)
-            terminal = (event == EVENT_COLLISION) | (event == EVENT_SUCCESS)
+            reward, terminal = self._lookahead_rewards(obs, robot_next)
             discount = self._discount(obs["robot"])
         future = discount * v_next.reshape(reward.shape)
         if not self.bootstrap_terminal:
@@ -519,7 +650,7 @@ class ValuePolicy(BasePolicy):
             if obs is None:  # anything unusual: SB3's conversion, checks and errors
                 return super().predict(observation, state, episode_start, deterministic)
             obs, batched = obs
-            self.set_training_mode(False)
+            self._eval_mode()
             with th.no_grad():
                 actions = self._predict(obs, deterministic=deterministic).cpu().numpy()
             return (actions if batched else actions.squeeze(axis=0)), state
@@ -531,6 +662,16 @@ class ValuePolicy(BasePolicy):
         with th.no_grad():
             actions = self._predict(obs, deterministic=deterministic).cpu().numpy()
         return (actions if batched else actions[0]), state
+
+    def _eval_mode(self) -> None:
+        """``set_training_mode(False)``, skipped when every module already is in eval mode (the
+        recursive switch costs more than a check, once per decision)."""
+        net = self.value_net
+        cached = getattr(self, "_value_modules", None)
+        if cached is None or cached[0] is not net:
+            self._value_modules = cached = (net, list(net.modules()))
+        if self.training or any(m.training for m in cached[1]):
+            self.set_training_mode(False)
 
     def _crowd_obs_to_tensor(self, observation) -> Optional[Tuple[Dict[str, th.Tensor], bool]]:
         """``(tensors [n, ...], batched)`` of a crowd observation dict of arrays shaped as the
@@ -559,9 +700,10 @@ class ValuePolicy(BasePolicy):
                 return None
             batched = this
         out = {}
+        device = self.device  # a search of the parameters: once, not per key
         for key, value in observation.items():
             value = value if value.flags.writeable else value.copy()  # torch warns on read-only arrays
-            tensor = th.as_tensor(value, device=self.device)
+            tensor = th.from_numpy(value) if device.type == "cpu" else th.as_tensor(value, device=device)
             out[key] = tensor if batched else tensor.unsqueeze(0)
         return out, bool(batched)
 
