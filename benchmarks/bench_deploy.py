@@ -193,10 +193,13 @@ def speed(args) -> int:
     from crowd_sim.env import CrowdNavVectorEnv, env_config
     from sb3_crowd.deploy import Controller
     from sb3_crowd.export import inference_session, session_q_values
-    from sb3_crowd.models import load_model
+    from sb3_crowd.models import load_model, parse_shipped_name
 
     th.set_num_threads(1)
-    setting = args.model.rsplit("-", 1)[-1]
+    try:
+        setting = parse_shipped_name(args.model)[1]
+    except ValueError:  # a model file: the invisible setting
+        setting = "invisible"
     env = ENVS.get(setting, ENVS["invisible"])
     model = load_model(args.model)
     with tempfile.TemporaryDirectory() as tmp:
@@ -335,7 +338,7 @@ def parity(args) -> int:
     import torch as th
 
     from sb3_crowd.export import action_parity, closed_loop_evaluate
-    from sb3_crowd.models import shipped_models
+    from sb3_crowd.models import parse_shipped_name, shipped_models
 
     th.set_num_threads(1)
     names = args.models or shipped_models()
@@ -350,7 +353,7 @@ def parity(args) -> int:
         names = []
     with tempfile.TemporaryDirectory() as tmp:
         for name in names:
-            env = ENVS[name.rsplit("-", 1)[1]]
+            env = ENVS[parse_shipped_name(name)[1]]
             start = time.perf_counter()
             path = export_quietly(name, Path(tmp) / f"{name}.onnx")
             p = action_parity(name, path, env, args.episodes)

@@ -39,6 +39,8 @@ import subprocess
 import sys
 import time
 
+from sb3_crowd.models import SHIPPED_VARIANTS
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 OBSTACLE_ENV = "CrowdNav/CircleCrossingObstacles-v0"
@@ -126,6 +128,23 @@ def evaluate(runs: str, name: str, model: str, env_id: str, *extra: str) -> dict
     with open(path) as f:
         row = json.load(f)
     return dict(command=shown(cmd), **{k: row.get(k) for k in KEYS}, eval_seconds=row["eval_seconds"])
+
+
+def provenance(model: str) -> str:
+    """The run's ``provenance.txt`` (how a run that did not start from this script came to be in
+    its folder, written by whoever put it there), as a sentence for the report, or nothing."""
+    path = os.path.join(os.path.dirname(model), "provenance.txt")
+    return open(path).read().strip() + " " if os.path.exists(path) else ""
+
+
+def shipped_as(model: str, name: str) -> str:
+    """The sentence "It is shipped as ``name``" when the package's model of that name is this file, else nothing."""
+    from sb3_crowd.models import PRETRAINED_DIR
+
+    shipped = PRETRAINED_DIR / f"{name}.zip"
+    if shipped.exists() and open(shipped, "rb").read() == open(model, "rb").read():
+        return f"It is shipped as `{name}` (the same file). "
+    return ""
 
 
 def cell(value, digits=3) -> str:
@@ -294,7 +313,8 @@ def study_cross(runs: str, results: str, settings=tuple(SETTING_ENV)) -> None:
 UNICYCLE_GOAL = dict(success_rate=(">=", 0.95))
 #: SARL trained on crowds of 1-20 humans: success among 20 humans, per setting.
 VARIED_GOAL = {"invisible": dict(success_rate=(">=", 0.80)), "visible": dict(success_rate=(">=", 0.95))}
-VARIED_KWARGS = "env_kwargs={human_num: 20, min_humans: 1}"
+#: The varied crowd's env kwargs (those of the shipped ``sarl-*-varied``), as --hyperparams YAML.
+VARIED_KWARGS = "env_kwargs={" + ", ".join(f"{k}: {v}" for k, v in SHIPPED_VARIANTS["varied"].items()) + "}"
 CROWD_SIZES = (5, 10, 20)
 
 
@@ -372,7 +392,10 @@ def study_crowds(runs: str, results: str, settings=tuple(SETTING_ENV)) -> None:
             *table(rows, "SARL"),
             "",
             f"The varied model trained in {varied['wall_clock_s'] / 60:.1f} min wall-clock, "
-            f"{(varied['cpu_s'] or 0) / 60:.1f} min CPU time ({varied['timesteps']} env steps). Goal among 20 "
+            f"{(varied['cpu_s'] or 0) / 60:.1f} min CPU time ({varied['timesteps']} env steps). "
+            + provenance(varied["model"])
+            + shipped_as(varied["model"], f"sarl-{setting}-varied")
+            + "Goal among 20 "
             f"humans, {goal}: **{'met' if at20 else 'not met'}**; among 5 humans, the paper's SARL line: "
             f"**{'met' if not at5 else 'not met (' + '; '.join(at5) + ')'}**.",
             "",

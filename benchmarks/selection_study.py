@@ -74,14 +74,22 @@ class Cache:
         self.path = path
         self.data = json.load(open(path)) if os.path.exists(path) else {}
 
-    def evaluate(self, model_path: str, env_id: str, split: str, first_case: int, cases: int) -> dict:
+    def evaluate(
+        self, model_path: str, env_id: str, split: str, first_case: int, cases: int, planning: float = None
+    ) -> dict:
+        """The model's metrics on ``cases`` cases of ``split``; with ``planning``, planning with that
+        discomfort penalty factor (``set_planning_discomfort_factor``) instead of its own."""
         from sb3_crowd.evaluation import RESULT_KEYS, evaluate
         from sb3_crowd.models import load_model
 
-        key = json.dumps([os.path.basename(model_path), split, first_case, cases])
+        key = [os.path.basename(model_path), split, first_case, cases]
+        key = json.dumps(key if planning is None else [*key, f"planning={planning}"])
         if key not in self.data:
             started = time.perf_counter()
-            m = evaluate(load_model(model_path), env_id, cases, split=split, first_case=first_case, progress=False)
+            model = load_model(model_path)
+            if planning is not None:
+                model.policy.set_planning_discomfort_factor(planning)
+            m = evaluate(model, env_id, cases, split=split, first_case=first_case, progress=False)
             self.data[key] = {k: m[k] for k in RESULT_KEYS} | {"eval_seconds": time.perf_counter() - started}
             with open(self.path + ".tmp", "w") as f:
                 json.dump(self.data, f, indent=1)
@@ -218,17 +226,22 @@ def study(setting: str, seeds: list, root: str, results: str, note: str = "") ->
     return report
 
 
-def compare(setting: str, seeds: list, roots: list, names: list, results: str, note: str = "") -> dict:
+def compare(
+    setting: str, seeds: list, roots: list, names: list, results: str, note: str = "", planning: list = None
+) -> dict:
     """Candidate recipes side by side, paired by seed: each root's runs (one per seed, the same
     seeds), the model the default stopping rule picks (patience :data:`DEFAULT_PATIENCE`), judged
-    on the development split. Writes ``results/recipe_candidates_<setting>.{md,json}``."""
+    on the development split. ``planning``: per candidate, ``None`` (the model as it was trained)
+    or a discomfort penalty factor the picked model plans with at evaluation (the same runs can
+    then be two candidates). Writes ``results/recipe_candidates_<setting>.{md,json}``."""
     from sb3_crowd.training import DEFAULT_PATIENCE
 
     env_id = SETTINGS[setting]
     line = SARL_LINE[setting]
     rule = dict(patience=DEFAULT_PATIENCE, confirm=0)
     table = {}
-    for name, root in zip(names, roots):
+    planning = list(planning or [None] * len(names))
+    for name, root, factor in zip(names, roots, planning):
         for seed in seeds:
             out = run_dir(root, setting, seed)
             path = os.path.join(out, "summary.json")
@@ -239,10 +252,11 @@ def compare(setting: str, seeds: list, roots: list, names: list, results: str, n
             history = summary["history"]
             chosen, stop, _ = replay(history, rule, None)
             dev = Cache(os.path.join(out, "evals.json")).evaluate(
-                chosen["snapshot"], env_id, "train", DEV_FIRST_CASE, DEV_CASES
+                chosen["snapshot"], env_id, "train", DEV_FIRST_CASE, DEV_CASES, planning=factor
             )
             table.setdefault(name, {})[seed] = dict(
                 root=root,
+                planning_discomfort_factor_at_evaluation=factor,
                 hyperparams=json.load(open(os.path.join(out, "hyperparameters.json"))),
                 model_step=chosen["timesteps"],
                 stopped_at_step=history[stop]["timesteps"],
@@ -255,6 +269,11 @@ def compare(setting: str, seeds: list, roots: list, names: list, results: str, n
     report["command"] = (
         f"python benchmarks/selection_study.py compare --setting {setting} --seeds {' '.join(map(str, seeds))} "
         f"--roots {' '.join(roots)} --names {' '.join(names)}"
+        + (
+            f" --planning {' '.join('-' if f is None else str(f) for f in planning)}"
+            if any(f is not None for f in planning)
+            else ""
+        )
     )
     lines = [
         f"# Candidate recipes for SARL ({setting}), paired by seed, judged on the development split",
@@ -298,7 +317,9 @@ def compare(setting: str, seeds: list, roots: list, names: list, results: str, n
     for name, rows in table.items():
         hp = next(iter(rows.values()))["hyperparams"]
         diff = {k: hp.get(k) for k in sorted(set(hp) | set(base_hp)) if hp.get(k) != base_hp.get(k) and k != "seed"}
-        lines.append(f"- {name}: {json.dumps(diff) if diff else 'the default recipe'}")
+        factor = next(iter(rows.values()))["planning_discomfort_factor_at_evaluation"]
+        after = "" if factor is None else f"; the picked model evaluated planning with discomfort factor {factor}"
+        lines.append(f"- {name}: {json.dumps(diff) if diff else 'the default recipe'}{after}")
     if note:
         lines += ["", f"Machine: {note}"]
     os.makedirs(results, exist_ok=True)
@@ -388,6 +409,12 @@ def main(argv=None) -> int:
     parser.add_argument("--root", default="runs/selection")
     parser.add_argument("--roots", nargs="+", default=None, help="compare: each candidate's --root")
     parser.add_argument("--names", nargs="+", default=None, help="compare: each candidate's name")
+    parser.add_argument(
+        "--planning",
+        nargs="+",
+        default=None,
+        help="compare: per candidate, '-' (as trained) or the discomfort penalty factor its model plans with",
+    )
     parser.add_argument("--results", default="results")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--note", default="", help="what ran beside the training runs, for the report")
@@ -406,7 +433,12 @@ def main(argv=None) -> int:
     elif args.phase == "compare":
         if not args.roots or len(args.roots) != len(args.names or []):
             parser.error("compare needs --roots and as many --names")
-        compare(args.setting, args.seeds, args.roots, args.names, args.results, args.note)
+        planning = None
+        if args.planning is not None:
+            if len(args.planning) != len(args.names):
+                parser.error("--planning needs one entry per candidate ('-': as trained)")
+            planning = [None if p == "-" else float(p) for p in args.planning]
+        compare(args.setting, args.seeds, args.roots, args.names, args.results, args.note, planning)
     else:
         study(args.setting, args.seeds, args.root, args.results, args.note)
     return 0

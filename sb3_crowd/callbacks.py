@@ -52,17 +52,22 @@ def selection_score(point: Dict[str, Any]) -> tuple:
 def stop_index(history: List[Dict[str, Any]], patience: Optional[int]) -> Optional[int]:
     """The index of the validation after which a run with ``patience`` stops: the first one that
     ends ``patience`` validations in a row without a better :func:`selection_score` than the best
-    before them (the point before RL, index 0, never counts as one of them). ``None``: it does not
-    stop within ``history`` (or ``patience`` is ``None``, no early stopping).
+    RL model before them. The point before RL (index 0, the pretrained model) is neither one of
+    them nor a model to beat: where RL starts below its imitation (the first ε-greedy updates of a
+    harder crowd), stopping would end the run before RL had a chance. ``None``: it does not stop
+    within ``history`` (or ``patience`` is ``None``, no early stopping). The model a run ends
+    with is chosen among all its points, index 0 included (:func:`selection_score`).
 
     Computed from the curve alone, so a resumed run stops where an uninterrupted one would."""
     if patience is None:
         return None
     best, since = None, 0
     for i, point in enumerate(history):
+        if i == 0:
+            continue
         if best is None or selection_score(point) > selection_score(best):
             best, since = point, 0
-        elif i > 0:
+        else:
             since += 1
         if since >= patience:
             return i

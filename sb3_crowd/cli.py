@@ -65,6 +65,14 @@ def _add_eval(sub) -> None:
     )
     p.add_argument("--human-num", type=int, default=None, help="number of humans (default: the env's)")
     p.add_argument("--human-model", default=None, help=HUMAN_MODEL_HELP)
+    p.add_argument(
+        "--planning-discomfort",
+        type=float,
+        default=None,
+        metavar="FACTOR",
+        help="value policies: plan with this discomfort penalty factor instead of the model's own "
+        "(docs/training.md 'Planning with a discomfort penalty'); the reported reward stays the env's",
+    )
     p.add_argument("--json", dest="json_path", help="write the result row as JSON here")
     p.add_argument("--records", help="write every metric and per-episode records as JSON here")
     p.add_argument(
@@ -118,6 +126,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if _baseline(args) == "orca":
         from sb3_crowd.baselines import ORCAPolicy
 
+        if args.planning_discomfort is not None:
+            print("sb3-crowd eval: error: --planning-discomfort needs a value policy (DVL), not ORCA", file=sys.stderr)
+            return 2
         policy = ORCAPolicy(safety_space=args.safety_space)
         overrides["action_type"] = "velocity"
         name = "ORCA" + (f" (safety {args.safety_space:g} m)" if args.safety_space else "")
@@ -127,6 +138,21 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
         policy = load_model(args.model, trusted=args.trust_model_file)
         name = args.model
+        if args.planning_discomfort is not None:
+            setter = getattr(getattr(policy, "policy", None), "set_planning_discomfort_factor", None)
+            if setter is None:
+                print(
+                    f"sb3-crowd eval: error: --planning-discomfort needs a value policy (DVL), "
+                    f"got {type(policy).__name__}",
+                    file=sys.stderr,
+                )
+                return 2
+            try:
+                setter(args.planning_discomfort)
+            except ValueError as exc:
+                print(f"sb3-crowd eval: error: --planning-discomfort: {exc}", file=sys.stderr)
+                return 2
+            name += f" (planning discomfort {args.planning_discomfort:g})"
         overrides = {**model_env_kwargs(policy), **overrides}  # SAC: velocity actions
         check_model_env(policy, env_config(args.env, **overrides), name=name)
     metrics = evaluate(

@@ -471,7 +471,7 @@ class LookaheadGraph(nn.Module):
 
     def __init__(self, policy: ValuePolicy):
         super().__init__()
-        c = policy.crowd_config
+        c = policy.planning_config  # the env's config with the reward the policy plans with
         self.config = c
         value = exportable_value(policy)
         # SARL and LM-SARL: the lookahead's own arrangement of the network (fewer, larger operations).
@@ -581,7 +581,7 @@ def _method_name(policy: ValuePolicy) -> str:
 
 def onnx_metadata(policy: ValuePolicy, source: str = "", opset: int = EXPORT_OPSET) -> Dict[str, str]:
     """The ``metadata_props`` of an export of ``policy`` (:data:`METADATA_KEYS`, string values)."""
-    c = policy.crowd_config.replace(lookahead="linear")
+    c = policy.planning_config.replace(lookahead="linear")
     values = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,

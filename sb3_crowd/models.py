@@ -37,9 +37,35 @@ import numpy as np
 PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
 
 
+#: Shipped variants beyond the paper's setting, ``{method}-{setting}-{variant}``: the env kwargs
+#: each was trained with (the paper's setting otherwise; docs/training.md).
+SHIPPED_VARIANTS: Dict[str, Dict[str, Any]] = {"varied": {"human_num": 20, "min_humans": 1}}
+
+
 def shipped_models() -> List[str]:
-    """Names of the models shipped with the package (``sarl-invisible``, ...)."""
+    """Names of the models shipped with the package (``sarl-invisible``, ..., and the variants
+    such as ``sarl-invisible-varied``)."""
     return sorted(p.stem for p in PRETRAINED_DIR.glob("*.zip"))
+
+
+def parse_shipped_name(name: str) -> tuple:
+    """``(method, setting, variant)`` of a shipped model's name: ``"sarl-invisible"`` gives
+    ``("sarl", "invisible", None)``, ``"sarl-invisible-varied"`` ``("sarl", "invisible", "varied")``
+    (:data:`SHIPPED_VARIANTS`). A ``ValueError`` for any other form."""
+    parts = str(name).split("-")
+    if len(parts) == 2 and all(parts):
+        return parts[0], parts[1], None
+    if len(parts) == 3 and all(parts) and parts[2] in SHIPPED_VARIANTS:
+        return parts[0], parts[1], parts[2]
+    raise ValueError(
+        f"{name!r} is not a shipped model's name: '{{method}}-{{setting}}' or "
+        f"'{{method}}-{{setting}}-{{variant}}' with a variant of {sorted(SHIPPED_VARIANTS)}"
+    )
+
+
+def table_models() -> List[str]:
+    """The shipped models of the paper's tables: ``{method}-{setting}``, no variant."""
+    return [n for n in shipped_models() if parse_shipped_name(n)[2] is None]
 
 
 def is_path(name_or_path: str | os.PathLike) -> bool:

@@ -180,23 +180,33 @@ def learned_models(
     return out
 
 
-def ship(run: str, method: str, setting: str, dest: Optional[str] = None) -> str:
+def ship(run: str, method: str, setting: str, dest: Optional[str] = None, variant: Optional[str] = None) -> str:
     """Copy a training run's selected model into the package's shipped models (for maintainers).
 
     Writes ``{method}-{setting}.zip`` and ``{method}-{setting}.json`` (the run's seed, wall-clock,
-    CPU time, env steps and directory) to ``dest`` (default ``sb3_crowd/pretrained/``).
+    CPU time, env steps and directory) to ``dest`` (default ``sb3_crowd/pretrained/``); with a
+    ``variant`` (:data:`sb3_crowd.models.SHIPPED_VARIANTS`), ``{method}-{setting}-{variant}.*``,
+    whose run must have been trained with the variant's env kwargs.
     """
     import shutil
 
-    from sb3_crowd.models import PRETRAINED_DIR
+    from sb3_crowd.models import PRETRAINED_DIR, SHIPPED_VARIANTS
 
     if method not in learned_methods() or setting not in SETTINGS:
         raise ValueError(
             f"cannot ship {method!r}/{setting!r} (methods {list(learned_methods())}, settings {list(SETTINGS)})"
         )
+    if variant is not None and variant not in SHIPPED_VARIANTS:
+        raise ValueError(f"unknown variant {variant!r} (variants {sorted(SHIPPED_VARIANTS)})")
     summary = json.load(open(os.path.join(run, "summary.json")))
+    hp_path = os.path.join(run, "hyperparameters.json")
+    env_kwargs = (json.load(open(hp_path)).get("env_kwargs") if os.path.exists(hp_path) else None) or {}
+    want = SHIPPED_VARIANTS[variant] if variant is not None else {}
+    if {k: env_kwargs.get(k) for k in want} != want:
+        raise ValueError(f"{run} was trained with env_kwargs {env_kwargs}; variant {variant!r} needs {want}")
+    name = f"{method}-{setting}" + (f"-{variant}" if variant is not None else "")
     dest = str(dest or PRETRAINED_DIR)
-    target = os.path.join(dest, f"{method}-{setting}.zip")
+    target = os.path.join(dest, f"{name}.zip")
     shutil.copyfile(os.path.join(run, "model.zip"), target)
     history = summary.get("history") or [{}]
     meta = dict(
@@ -209,7 +219,9 @@ def ship(run: str, method: str, setting: str, dest: Optional[str] = None) -> str
         timesteps=summary.get("timesteps"),
         run=os.path.normpath(run),
     )
-    with open(os.path.join(dest, f"{method}-{setting}.json"), "w") as f:
+    if variant is not None:
+        meta.update(variant=variant, env_kwargs=env_kwargs)
+    with open(os.path.join(dest, f"{name}.json"), "w") as f:
         json.dump(meta, f, indent=2)
         f.write("\n")
     return target

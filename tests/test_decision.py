@@ -15,7 +15,7 @@ import sb3_crowd
 from crowd_sim.config import CrowdNavConfig
 from crowd_sim.env import CrowdNavVectorEnv, env_config, make_spaces
 from sb3_crowd.dvl.policies import lookahead_joint_state
-from sb3_crowd.models import load_model, shipped_models
+from sb3_crowd.models import load_model, parse_shipped_name, shipped_models
 from sb3_crowd.state import joint_state, self_state
 
 ENV = {"invisible": "CrowdNav/CircleCrossing-v0", "visible": "CrowdNav/CircleCrossingVisible-v0"}
@@ -83,7 +83,7 @@ def test_decision_path_equals_the_generic_path_exactly(name, one_thread):
     absent humans and an empty crowd."""
     model = load_model(name)
     model.policy.set_training_mode(False)
-    for obs in variants(visited(model, ENV[name.rsplit("-", 1)[1]])):
+    for obs in variants(visited(model, ENV[parse_shipped_name(name)[1]])):
         fast, slow = q_both(model.policy, obs)
         assert th.equal(fast, slow), f"{name}: max |dQ| {float((fast - slow).abs().max())}"
 

@@ -36,7 +36,7 @@ from sb3_crowd.export import (
     session_q_values,
     step_reward_torch,
 )
-from sb3_crowd.models import load_model, shipped_models
+from sb3_crowd.models import load_model, parse_shipped_name, shipped_models
 
 pytest.importorskip("onnxruntime")
 pytest.importorskip("onnx")
@@ -190,7 +190,7 @@ def test_lookahead_graph_equals_the_policy(name, one_thread):
     the shipped crowd and for fewer, one or no humans."""
     model = load_model(name)
     graph = LookaheadGraph(model.policy).eval()
-    for obs in crowd_variants(visited_states(model, ENV[name.rsplit("-", 1)[1]])):
+    for obs in crowd_variants(visited_states(model, ENV[parse_shipped_name(name)[1]])):
         q_graph, a_graph = graph_outputs(graph, obs)
         q_policy = export.policy_q_values(model.policy, obs)
         np.testing.assert_allclose(q_graph, q_policy, rtol=1e-5, atol=1e-5)
@@ -476,7 +476,7 @@ def test_deploy_imports_without_torch_sb3_or_the_simulator(sarl_onnx):
 def test_every_shipped_model_on_the_500_test_cases(name, tmp_path, one_thread):
     """ONNX actions = DVL.predict (linear lookahead) on ≥ 99.9% of the visited states, and the
     position-only controller's success within 0.02 of the torch model's."""
-    env = ENV[name.rsplit("-", 1)[1]]
+    env = ENV[parse_shipped_name(name)[1]]
     path = export_onnx(name, tmp_path / f"{name}.onnx")
     parity = action_parity(name, path, env, 500)
     assert parity["share"] >= MIN_ACTION_PARITY, parity["mismatches"]

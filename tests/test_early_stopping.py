@@ -30,13 +30,16 @@ def test_stop_index_counts_validations_without_a_better_model():
     assert stop_index(history, 3) == 7  # index 4 is better: the count starts again
     assert stop_index(history, 4) is None
     # a tie is not an improvement
-    assert stop_index([_point(0, 0.5, 0.1), _point(1, 0.5, 0.1)], 1) == 1
+    assert stop_index([_point(0, 0.5, 0.1), _point(1, 0.5, 0.1), _point(2, 0.5, 0.1)], 1) == 2
 
 
-def test_the_point_before_rl_never_counts_as_a_validation_without_improvement():
-    history = [_point(0, 0.9, 0.3), _point(10, 0.5, 0.1), _point(20, 0.5, 0.1)]
+def test_the_point_before_rl_is_not_a_model_to_beat():
+    """RL that starts below its imitation (0.9 before RL, then 0.5) is not stopped for it: the
+    count runs from the first RL validation, against RL's own best."""
+    history = [_point(0, 0.9, 0.3), _point(10, 0.5, 0.1), _point(20, 0.6, 0.1), _point(30, 0.7, 0.1)]
     assert stop_index(history[:1], 1) is None
-    assert stop_index(history, 2) == 2
+    assert stop_index(history, 2) is None  # 0.5, 0.6, 0.7: each beats RL's best so far
+    assert stop_index(history + [_point(40, 0.6, 0.1), _point(50, 0.6, 0.1)], 2) == 5
 
 
 def test_confirmed_choice_keeps_the_best_on_all_cases():

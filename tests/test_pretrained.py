@@ -3,7 +3,7 @@
 import pytest
 
 from sb3_crowd.evaluation import RESULT_KEYS, evaluate
-from sb3_crowd.models import load_model, resolve_model_path, shipped_models
+from sb3_crowd.models import SHIPPED_VARIANTS, load_model, parse_shipped_name, resolve_model_path, shipped_models
 
 # Targets ("at least the paper, on every column").
 TARGETS = {
@@ -58,7 +58,7 @@ def test_every_shipped_model_has_metadata_and_the_method_s_policy(name):
     POLICIES = {name: m.policy.__name__ for name, m in methods().items()}
     from sb3_crowd.vec_env import make_crowd_vec_env
 
-    method, setting = name.rsplit("-", 1)
+    method, setting, variant = parse_shipped_name(name)
     assert method in LEARNED and setting in SETTINGS, name
     meta = json.loads((PRETRAINED_DIR / f"{name}.json").read_text())
     assert (meta["method"], meta["setting"], meta["env"]) == (method, setting, SETTINGS[setting])
@@ -66,6 +66,12 @@ def test_every_shipped_model_has_metadata_and_the_method_s_policy(name):
     model = load_model(name)
     assert type(model.policy).__name__ == POLICIES[method], (name, type(model.policy).__name__)
     assert model.crowd_config.robot_visible == (setting == "visible")
+    # a variant says what it was trained on, and was: its config holds the variant's env kwargs
+    assert meta.get("variant") == variant
+    if variant is not None:
+        assert meta["env_kwargs"] == SHIPPED_VARIANTS[variant]
+        for key, value in SHIPPED_VARIANTS[variant].items():
+            assert getattr(model.crowd_config, key) == value, (name, key)
     obs = make_crowd_vec_env(SETTINGS[setting], n_envs=4, seed=0).reset()  # the paper's five humans
     actions, _ = model.predict(obs, deterministic=True)
     assert actions.shape == (4,) and ((0 <= actions) & (actions < 81)).all()
@@ -93,7 +99,7 @@ def test_results_json_is_what_the_shipped_models_give():
 def _empty_world_success(name: str, episodes: int) -> float:
     from sb3_crowd.reproduce import SETTINGS
 
-    setting = name.rsplit("-", 1)[1]
+    setting = parse_shipped_name(name)[1]
     return evaluate(load_model(name), SETTINGS[setting], episodes, progress=False, human_num=0)["success_rate"]
 
 

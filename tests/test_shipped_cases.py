@@ -7,6 +7,8 @@ A refactoring must leave all of them unchanged: the fast test checks the first
 after a deliberate, documented change of behaviour) with::
 
     python tests/test_shipped_cases.py --write
+
+or add a newly shipped model's cases with ``--add NAME``.
 """
 
 from __future__ import annotations
@@ -25,9 +27,9 @@ ORCA_SAFETY = {"invisible": 0.0, "visible": 0.1}
 
 def entries():
     """``(name, setting)`` of every model the file covers: the shipped ones and ``orca``."""
-    from sb3_crowd.models import shipped_models
+    from sb3_crowd.models import parse_shipped_name, shipped_models
 
-    names = [(name, name.rsplit("-", 1)[1]) for name in shipped_models()]
+    names = [(name, parse_shipped_name(name)[1]) for name in shipped_models()]
     return names + [(f"orca-{s}", s) for s in SETTINGS]
 
 
@@ -72,18 +74,31 @@ def test_shipped_models_first_cases_unchanged():
     _check(FAST_CASES)
 
 
+def _published_row(name: str) -> dict:
+    """The committed row of a model's 500 test cases in its setting's env: ``results/results.json``
+    for the tables' models and ORCA, ``results/crowd_variants.json`` (its five-human row) for a
+    variant."""
+    from sb3_crowd.models import parse_shipped_name
+
+    results = DATA.parents[2] / "results"
+    method, setting, variant = parse_shipped_name(name)
+    if variant is None:
+        return json.loads((results / "results.json").read_text())[setting][method]
+    rows = dict(json.loads((results / "crowd_variants.json").read_text())[f"{variant}_{setting}"]["rows"])
+    return next(row for label, row in rows.items() if label.startswith("5 humans, trained on 1-20"))
+
+
 def test_committed_tables_are_the_committed_cases():
-    """``results/results.json`` (and so the README's tables, tests/test_docs.py) is what the 500
-    committed cases of each model add up to; with the fast test above, CI guards that the shipped
-    models still give the published numbers on its subset, and the slow test on all 500."""
+    """``results/results.json`` (and so the README's tables, tests/test_docs.py) and the shipped
+    variants' rows of ``results/crowd_variants.json`` are what the 500 committed cases of each model
+    add up to; with the fast test above, CI guards that the shipped models still give the published
+    numbers on its subset, and the slow test on all 500."""
     expected = json.loads(DATA.read_text())
-    table = json.loads((DATA.parents[2] / "results" / "results.json").read_text())
     from crowd_sim.config import CrowdNavConfig
 
     dt = CrowdNavConfig().time_step  # both settings use the default time step
     for name, cases in expected.items():
-        method, setting = name.rsplit("-", 1)
-        row = table[setting][method]
+        row = _published_row(name)
         n = len(cases["event"])
         assert n == 500
         for key, event in (("success_rate", "success"), ("collision_rate", "collision"), ("timeout_rate", "timeout")):
@@ -99,9 +114,15 @@ def test_shipped_models_all_500_cases_unchanged():
 
 
 if __name__ == "__main__":
-    if "--write" not in sys.argv:
-        sys.exit("usage: python tests/test_shipped_cases.py --write")
-    table = {name: outcomes(name, setting, 500) for name, setting in entries()}
+    if "--write" not in sys.argv and "--add" not in sys.argv:
+        sys.exit("usage: python tests/test_shipped_cases.py --write | --add NAME [NAME ...]")
+    if "--add" in sys.argv:  # a newly shipped model's cases; the others' stay as committed
+        table = json.loads(DATA.read_text())
+        settings = dict(entries())
+        for name in sys.argv[sys.argv.index("--add") + 1 :]:
+            table[name] = outcomes(name, settings[name], 500)
+    else:
+        table = {name: outcomes(name, setting, 500) for name, setting in entries()}
     DATA.parent.mkdir(parents=True, exist_ok=True)
     DATA.write_text(json.dumps(table, separators=(",", ":")) + "\n")
     print(f"wrote {DATA} ({len(table)} models x 500 cases)")

@@ -352,6 +352,18 @@ class MaximinValueNetwork(ValueNetwork):
         return self.with_empty_crowds(obs, value)
 
 
+def _planning_factor(value: Optional[float]) -> Optional[float]:
+    """``planning_discomfort_factor`` checked: ``None`` or a finite number >= 0."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"planning_discomfort_factor must be a number or None, got {value!r}")
+    value = float(value)
+    if not np.isfinite(value) or value < 0:
+        raise ValueError(f"planning_discomfort_factor must be finite and >= 0, got {value}")
+    return value
+
+
 class ValuePolicy(BasePolicy):
     """Deep V-learning policy: value network + target network + one-step lookahead.
 
@@ -367,6 +379,11 @@ class ValuePolicy(BasePolicy):
     :param bootstrap_terminal: add γ̄ V(s'_a) also for actions whose reward ends the episode
         (collision, success), as the authors' code does; ``False`` (default) counts only their
         reward, which is what the TD targets learn.
+    :param planning_discomfort_factor: the discomfort penalty factor of the lookahead's reward
+        R(s, a), the one the policy plans with (``None``, the default: the env's
+        ``discomfort_penalty_factor``, as in the paper). It changes only the choice of action: the
+        TD targets learn the rewards the env gave, and evaluation reports the env's reward. Not in
+        the paper; docs/training.md "Planning with a discomfort penalty" says what it does.
 
     A policy class with ``reads_obstacles = True`` (:class:`SARLObstaclesPolicy`) also looks at
     the static obstacles of its observations (``obstacles``, ``obstacles_mask``): s'_a keeps the
@@ -395,12 +412,14 @@ class ValuePolicy(BasePolicy):
         crowd_config: Optional[Dict[str, Any] | CrowdNavConfig] = None,
         gamma: float = GAMMA,
         bootstrap_terminal: bool = False,
+        planning_discomfort_factor: Optional[float] = None,
     ):
         if crowd_config is None:
             crowd_config = CrowdNavConfig()
         if isinstance(crowd_config, dict):
             crowd_config = CrowdNavConfig(**crowd_config)
         self.crowd_config = crowd_config
+        self.set_planning_discomfort_factor(planning_discomfort_factor)
         if not isinstance(action_space, spaces.Discrete) or action_space.n != crowd_config.n_actions:
             raise ValueError(
                 f"ValuePolicy needs the crowd env's Discrete({crowd_config.n_actions}) action space "
@@ -430,6 +449,16 @@ class ValuePolicy(BasePolicy):
         velocities = th.stack([speed * th.cos(angle), speed * th.sin(angle)], dim=2)
         self.register_buffer("holonomic_velocities", velocities, persistent=False)
         self._build(lr_schedule)
+
+    def set_planning_discomfort_factor(self, factor: Optional[float]) -> None:
+        """Plan with discomfort penalty factor ``factor`` from now on (``None``: the env's); also
+        for a trained model (``model.policy.set_planning_discomfort_factor(2.0)``), whose network
+        does not change. Sets :attr:`planning_config`, the config of the lookahead's reward."""
+        self.planning_discomfort_factor = _planning_factor(factor)
+        c = self.crowd_config
+        self.planning_config = (
+            c if factor is None else c.replace(discomfort_penalty_factor=self.planning_discomfort_factor)
+        )
 
     @property
     def _holonomic_steps(self) -> Tuple[np.ndarray, np.ndarray]:
@@ -522,8 +551,9 @@ class ValuePolicy(BasePolicy):
 
     def _rewards(self, obs: PyTorchObs, vel: th.Tensor):
         """R(s, a) ``[batch, A]`` and event codes from the simulator's reward function (numpy,
-        float64: the one definition of the reward, called directly rather than copied)."""
-        c = self.crowd_config
+        float64: the one definition of the reward, called directly rather than copied), with
+        :attr:`planning_config`'s reward settings."""
+        c = self.planning_config
 
         def f64(x: th.Tensor) -> np.ndarray:
             return x.detach().cpu().numpy().astype(np.float64)
@@ -572,7 +602,7 @@ class ValuePolicy(BasePolicy):
         b, n_a = robot_next.shape[:2]
         reward, terminal = np.empty((b, n_a)), np.empty((b, n_a), dtype=bool)
         compiled.lookahead_rewards(
-            compiled.reward_settings(self.crowd_config),
+            compiled.reward_settings(self.planning_config),
             robot.contiguous().numpy(),
             robot_next.contiguous().numpy(),
             humans.contiguous().numpy(),
@@ -739,6 +769,7 @@ class ValuePolicy(BasePolicy):
             crowd_config=self.crowd_config.to_dict(),
             gamma=self.gamma,
             bootstrap_terminal=self.bootstrap_terminal,
+            planning_discomfort_factor=self.planning_discomfort_factor,
         )
         return data
 
