@@ -49,7 +49,9 @@ def cached_eval(cache: dict, cache_path: str, model_path: str, env_id: str, **ov
     return cache[key]
 
 
-def study_seed(setting: str, seed: int, root: str, overrides: dict, threads: int = 1) -> dict:
+def study_seed(setting: str, seed: int, root: str, overrides: dict, threads: int = 1, patience=None) -> dict:
+    """One seed's run (``patience``: stop as ``sb3-crowd train --patience`` does; ``None``: to the
+    end) and its evaluations on the test cases."""
     from sb3_crowd.training import train
 
     env_id = SETTINGS[setting]
@@ -67,6 +69,7 @@ def study_seed(setting: str, seed: int, root: str, overrides: dict, threads: int
             snapshots=True,
             overrides=overrides,
             verbose=1,
+            patience=patience,
         )
     summary = json.load(open(summary_path))
     history = summary["history"]
@@ -229,6 +232,13 @@ def main(argv=None) -> int:
         help="torch threads per training run (1: run seeds side by side, one per core; 2: one run "
         "with the whole 2-core machine)",
     )
+    parser.add_argument(
+        "--patience",
+        type=int,
+        default=None,
+        help="stop each run as sb3-crowd train --patience N does (its default: "
+        "sb3_crowd.training.DEFAULT_PATIENCE; 0 or omitted: to the end, as this study ran before)",
+    )
     parser.add_argument("--tag", default="", help="suffix of the report's file names (sarl_<setting><tag>.md)")
     parser.add_argument("--note", default="", help="a sentence on the machine's load, for the report")
     args = parser.parse_args(argv)
@@ -241,9 +251,12 @@ def main(argv=None) -> int:
     command += f" --root {args.root}"
     if args.threads != 1:
         command += f" --threads {args.threads}"
+    patience = args.patience or None
+    if patience is not None:
+        command += f" --patience {patience}"
     rows = []
     for seed in args.seeds:
-        rows.append(study_seed(args.setting, seed, args.root, overrides, args.threads))
+        rows.append(study_seed(args.setting, seed, args.root, overrides, args.threads, patience))
         write_report(args.setting, rows, command, args.results, args.note, args.threads, args.tag)
         print(f"seed {seed}: time to quality {rows[-1]['time_to_quality']}, final {rows[-1]['final']}", flush=True)
     return 0
