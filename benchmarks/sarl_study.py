@@ -138,6 +138,84 @@ def machine_sentence(threads: int) -> str:
     )
 
 
+def time_split(row: dict) -> dict:
+    """Where a run's wall-clock went, up to its time to quality and over the whole run: imitation
+    (demonstrations and value regression), validations (each history point's ``validation_s``)
+    and RL (collection, updates, checkpoints: the rest). A point's ``wall_clock`` is taken after
+    its validation, so the parts add up to it."""
+    history, il = row["history"], row["il_seconds"]
+
+    def upto(end: float) -> dict:
+        val = sum(p["validation_s"] for p in history if p["wall_clock"] <= end + 1e-9)
+        return dict(total=end, imitation=il, validation=val, rl=end - il - val)
+
+    out = dict(run=upto(history[-1]["wall_clock"]), validations=len(history))
+    if row["time_to_quality"] is not None:
+        out["to_quality"] = upto(row["time_to_quality"])
+    return out
+
+
+def time_split_lines(rows: list) -> list:
+    lines = [
+        "Wall-clock (s) up to the time to quality, and over the whole run (to its last validation), split into "
+        "imitation (ORCA demonstrations and the value regression), validations on the 500 val cases, and RL "
+        "(env steps, gradient updates, checkpoints).",
+        "",
+        "| seed | to quality: total | imitation | validation | RL | whole run: total | imitation | validation (count) | RL |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        t = time_split(r)
+        q = t.get("to_quality")
+        to_q = (
+            " | ".join(f"{q[k]:.0f}" for k in ("total", "imitation", "validation", "rl"))
+            if q
+            else "not reached | – | – | –"
+        )
+        w = t["run"]
+        lines.append(
+            f"| {r['seed']} | {to_q} | {w['total']:.0f} | {w['imitation']:.0f} | "
+            f"{w['validation']:.0f} ({t['validations']}) | {w['rl']:.0f} |"
+        )
+    reached = [time_split(r)["to_quality"] for r in rows if r["time_to_quality"] is not None]
+    if reached:
+        total = sum(q["total"] for q in reached)
+        parts = (("imitation", "imitation"), ("validation", "validation"), ("rl", "RL"))
+        shares = ", ".join(f"{label} {sum(q[k] for q in reached) / total:.0%}" for k, label in parts)
+        lines += ["", f"Shares of the time to quality, summed over the seeds that reached it: {shares}."]
+    return lines
+
+
+def summary_lines(rows: list) -> list:
+    """How many seeds' final models meet the line, and the time to quality's median and worst (a
+    seed that never reached the line counts as the worst)."""
+    import statistics
+
+    n = len(rows)
+    met = [r["seed"] for r in rows if r["final_meets"]]
+    missed = [r["seed"] for r in rows if not r["final_meets"]]
+    ttq = [r["time_to_quality"] if r["time_to_quality"] is not None else float("inf") for r in rows]
+    worst = max(ttq)
+    lines = [
+        f"- Final models (`model.zip`, selected on val) meeting the line on the 500 test cases: **{len(met)} of {n}**"
+        + (f" (missed: seed{'s' if len(missed) > 1 else ''} {', '.join(map(str, missed))})." if missed else "."),
+        f"- Time to quality over the {n} seed{'s' if n > 1 else ''}: median {statistics.median(ttq):.0f} s, worst "
+        + (f"{worst:.0f} s." if worst != float("inf") else "not reached by every seed."),
+    ]
+    for key, label in (
+        ("success_rate", "success"),
+        ("collision_rate", "collision"),
+        ("nav_time", "time (s)"),
+        ("reward", "reward"),
+    ):
+        values = [r["final"][key] for r in rows if r["final"][key] is not None]
+        if values:
+            lines.append(
+                f"- Final models' {label}: mean {statistics.fmean(values):.3f}, range {min(values):.3f} to {max(values):.3f}."
+            )
+    return lines
+
+
 def write_report(
     setting: str, rows: list, command: str, results_dir: str, note: str = "", threads: int = 1, tag: str = ""
 ) -> None:
@@ -159,6 +237,10 @@ def write_report(
         "and validation included." + (f" {note}" if note else ""),
         "",
         "Target (the paper's line): " + ", ".join(f"{k} {op} {v}" for k, (op, v) in TARGETS[setting].items()),
+        "",
+        "## Summary",
+        "",
+        *summary_lines(rows),
         "",
         "## Imitation only vs imitation + RL (same seeds)",
         "",
@@ -183,6 +265,7 @@ def write_report(
         lines.append(
             f"| {r['seed']} | {ttq} | {cpu} | {steps} | {r['final_meets']} | {r['wall_clock']:.0f} | {run_cpu} | {r['episodes']} |"
         )
+    lines += ["", "## Where the time goes", "", *time_split_lines(rows)]
     lines += [
         "",
         f"Learning curves (validation success and reward on the 500 val cases used for selection): `{name}_curve.png`.",
@@ -254,6 +337,8 @@ def main(argv=None) -> int:
     patience = args.patience or None
     if patience is not None:
         command += f" --patience {patience}"
+    if args.tag:
+        command += f" --tag {args.tag}"
     rows = []
     for seed in args.seeds:
         rows.append(study_seed(args.setting, seed, args.root, overrides, args.threads, patience))
