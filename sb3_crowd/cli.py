@@ -729,24 +729,38 @@ def check_args(args: argparse.Namespace) -> None:
 def _add_export(sub) -> None:
     p = sub.add_parser(
         "export",
-        help="write a DVL value policy as an ONNX file for sb3_crowd.deploy.Controller (docs/deploy.md)",
-        description="Export a value policy (SARL, LM-SARL, LSTM-RL, CADRL) with its one-step lookahead "
-        '(constant-velocity humans, lookahead="linear") and reward inside the graph; inputs robot, '
-        "humans, humans_mask; outputs q_values, action; metadata: action table, time step, config.",
+        help="write a trained policy as an ONNX file for sb3_crowd.deploy.Controller (docs/deploy.md)",
+        description="Export a DVL value policy (SARL, LM-SARL, LSTM-RL, CADRL) with its one-step lookahead "
+        '(constant-velocity humans, lookahead="linear") and reward inside the graph (outputs q_values, action), '
+        "or a PPO, A2C, DQN or SAC model as its greedy action (outputs q_values/action_logits and action, or a "
+        "velocity action); inputs robot, humans, humans_mask; metadata: action table, time step, config.",
     )
-    p.add_argument("--model", required=True, help="a saved DVL model: a path or the name of a shipped model")
+    p.add_argument("--model", required=True, help="a saved model: a path or the name of a shipped model")
     p.add_argument("--out", required=True, help="the ONNX file to write (e.g. policy.onnx)")
+    p.add_argument(
+        "--env",
+        default=None,
+        help="PPO, A2C, DQN, SAC: the env the model acts in (default: the run's, from hyperparameters.json "
+        "beside the model file, else CrowdNav/CircleCrossing-v0); DVL models carry their own",
+    )
     p.add_argument("--opset", type=int, default=None, help="ONNX opset (default: sb3_crowd.export.EXPORT_OPSET)")
     p.add_argument("--trust-model-file", action="store_true", help=TRUST_HELP)
     p.set_defaults(func=_cmd_export)
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
+    import onnx
+
     from sb3_crowd.export import EXPORT_OPSET, export_onnx
 
     opset = EXPORT_OPSET if args.opset is None else args.opset
-    path = export_onnx(args.model, args.out, opset=opset, trusted=args.trust_model_file or None)
-    print(f"wrote {path} (opset {opset}; inputs robot, humans, humans_mask; outputs q_values, action)")
+    path = export_onnx(args.model, args.out, opset=opset, trusted=args.trust_model_file or None, env=args.env)
+    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    outputs = ", ".join(json.loads(meta["outputs"]))
+    print(
+        f"wrote {path} ({meta['algorithm']} {meta['method']}, {meta['policy_kind']}, {meta['action_type']} actions; "
+        f"opset {opset}; inputs robot, humans, humans_mask; outputs {outputs})"
+    )
     return 0
 
 

@@ -1,4 +1,4 @@
-"""A navigation controller for a robot: an exported value policy, run with onnxruntime.
+"""A navigation controller for a robot: an exported policy, run with onnxruntime.
 
 :class:`Controller` needs numpy and onnxruntime only (no torch, Stable-Baselines3 or simulator;
 onnxruntime is imported when a file is opened). It takes what a robot's perception gives, the
@@ -10,12 +10,13 @@ command::
 
 Per call it (1) associates the humans it is given with the ones it saw before and estimates their
 velocities (below), (2) applies the stop rules (goal reached, a human touching the robot), else
-(3) runs the exported graph (the one-step lookahead over the discrete actions with
-constant-velocity human prediction: :mod:`sb3_crowd.export`) and returns the chosen action's
-velocity. :attr:`Controller.last` holds the whole :class:`Decision` (status, action index, Q
+(3) runs the exported graph and returns the chosen action's velocity: a value policy's one-step
+lookahead over the discrete actions with constant-velocity human prediction, or a PPO, A2C, DQN
+or SAC model's greedy action (:mod:`sb3_crowd.export`). :attr:`Controller.last` holds the whole :class:`Decision` (status, action index, Q
 values, the velocities it estimated).
 
-**Commands.** Holonomic models (all shipped ones): ``(vx, vy)`` in m/s in the world frame.
+**Commands.** Holonomic models (all shipped ones): ``(vx, vy)`` in m/s in the world frame (a
+model with velocity actions, SAC's: its action, within the file's ``action_bounds``).
 Unicycle models: ``(v, dtheta)``: turn by ``dtheta`` rad, then drive at ``v`` m/s along the new
 heading for one time step (the simulator's unicycle step; a base that takes an angular rate gets
 ``dtheta / time_step`` rad/s). Stop is ``(0, 0)`` for both.
@@ -53,11 +54,20 @@ from typing import Any, Dict, Optional, Sequence
 
 import numpy as np
 
-#: The ``format`` metadata of a file :mod:`sb3_crowd.export` writes and the versions read here.
+#: The ``format`` metadata of a file :mod:`sb3_crowd.export` writes and the versions read here
+#: (version 1: value policies only, without ``policy_kind`` and ``action_type``).
 FORMAT = "sb3-crowd-value-policy"
-FORMAT_VERSIONS = (1,)
+FORMAT_VERSIONS = (1, 2)
 INPUT_NAMES = ("robot", "humans", "humans_mask")
 OUTPUT_NAMES = ("q_values", "action")
+#: The outputs of each kind of export, ``(policy_kind, action_type)`` → names (as
+#: :data:`sb3_crowd.export.OUTPUTS`; repeated here so that this module needs no torch).
+OUTPUTS = {
+    ("lookahead", "discrete"): OUTPUT_NAMES,
+    ("q_network", "discrete"): ("q_values", "action"),
+    ("actor", "discrete"): ("action_logits", "action"),
+    ("actor", "velocity"): ("action",),
+}
 #: Decision statuses.
 MOVE, GOAL_REACHED, COLLISION = "move", "goal_reached", "collision"
 
@@ -67,9 +77,11 @@ class Decision:
     """One call of :meth:`Controller.act`.
 
     ``command`` ``[2]`` (see the module docstring), ``status`` (``"move"``, ``"goal_reached"``,
-    ``"collision"``), ``action`` (index into the action table, -1 when stopped by a rule),
-    ``q_values`` ``[n_actions]`` (``None`` when stopped by a rule), ``humans_velocity`` ``[n, 2]``
-    (m/s, the estimates given to the policy, in the order of ``humans_xy``), ``track_ids`` ``[n]``.
+    ``"collision"``), ``action`` (index into the action table; -1 when stopped by a rule and for
+    velocity actions), ``q_values`` ``[n_actions]`` (value policies and DQN; ``None`` otherwise
+    and when stopped by a rule), ``humans_velocity`` ``[n, 2]`` (m/s, the estimates given to the
+    policy, in the order of ``humans_xy``), ``track_ids`` ``[n]``, ``action_logits``
+    ``[n_actions]`` (PPO and A2C on discrete actions; ``None`` otherwise).
     """
 
     command: np.ndarray
@@ -78,6 +90,7 @@ class Decision:
     q_values: Optional[np.ndarray] = None
     humans_velocity: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     track_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    action_logits: Optional[np.ndarray] = None
 
 
 def read_metadata(session: Any) -> Dict[str, Any]:
@@ -99,11 +112,16 @@ def read_metadata(session: Any) -> Dict[str, Any]:
         raise ValueError(
             f"unsupported export format version {meta.get('format_version')!r} (this reader: {FORMAT_VERSIONS})"
         )
+    meta.setdefault("policy_kind", "lookahead")
+    meta.setdefault("action_type", "discrete")
+    kind = (meta["policy_kind"], meta["action_type"])
+    if kind not in OUTPUTS:
+        raise ValueError(f"unknown policy kind {kind[0]!r} with {kind[1]!r} actions (this reader: {sorted(OUTPUTS)})")
     inputs = tuple(i.name for i in session.get_inputs())
     outputs = tuple(o.name for o in session.get_outputs())
-    if inputs != INPUT_NAMES or outputs != OUTPUT_NAMES:
+    if inputs != INPUT_NAMES or outputs != OUTPUTS[kind]:
         raise ValueError(
-            f"export with inputs {inputs} and outputs {outputs}, expected {INPUT_NAMES} and {OUTPUT_NAMES}"
+            f"export with inputs {inputs} and outputs {outputs}, expected {INPUT_NAMES} and {OUTPUTS[kind]}"
         )
     return meta
 
@@ -134,7 +152,7 @@ def _finite(name: str, value: Any, shape: Sequence[int]) -> np.ndarray:
 
 
 class Controller:
-    """A crowd-navigation controller over an exported value policy (see the module docstring).
+    """A crowd-navigation controller over an exported policy (see the module docstring).
 
     :param session: an onnxruntime ``InferenceSession`` of a file written by :mod:`sb3_crowd.export`.
     :param robot_radius: the robot's radius in m (default: the model's training value).
@@ -165,12 +183,18 @@ class Controller:
         self.config: Dict[str, Any] = config
         self.kinematics: str = self.metadata["kinematics"]
         self.time_step = float(self.metadata["time_step"])
-        self.action_table = np.asarray(self.metadata["action_table"], dtype=np.float64)  # [A, 2]
-        speed, angle = self.action_table[:, 0], self.action_table[:, 1]
-        if self.kinematics == "holonomic":  # computed as the simulator computes an action's velocity
-            self.commands = np.stack([speed * np.cos(angle), speed * np.sin(angle)], axis=-1)
-        else:
-            self.commands = self.action_table.copy()
+        self.policy_kind: str = self.metadata["policy_kind"]
+        self.action_type: str = self.metadata["action_type"]
+        self.output_names = OUTPUTS[(self.policy_kind, self.action_type)]
+        if self.action_type == "discrete":
+            self.action_table = np.asarray(self.metadata["action_table"], dtype=np.float64)  # [A, 2]
+            speed, angle = self.action_table[:, 0], self.action_table[:, 1]
+            if self.kinematics == "holonomic":  # computed as the simulator computes an action's velocity
+                self.commands = np.stack([speed * np.cos(angle), speed * np.sin(angle)], axis=-1)
+            else:
+                self.commands = self.action_table.copy()
+        else:  # the policy's output is the command, within these bounds ([2, 2]: low, high)
+            self.action_bounds = np.asarray(self.metadata["action_bounds"], dtype=np.float64)
         self.robot_radius = float(config["robot_radius"] if robot_radius is None else robot_radius)
         self.v_pref = float(config["robot_v_pref"] if v_pref is None else v_pref)
         self.goal_tolerance = float(self.robot_radius if goal_tolerance is None else goal_tolerance)
@@ -344,8 +368,17 @@ class Controller:
             humans[0, :, 2:4] = humans_vel
             humans[0, :, 4] = radius
             mask[0] = 1.0
-        q, action = self.session.run(list(OUTPUT_NAMES), {"robot": robot, "humans": humans, "humans_mask": mask})
+        outputs = self.session.run(list(self.output_names), {"robot": robot, "humans": humans, "humans_mask": mask})
+        if self.action_type == "velocity":
+            low, high = self.action_bounds
+            command = np.clip(outputs[0][0].astype(np.float64), low, high)
+            self.last = Decision(command, MOVE, -1, None, humans_vel, track_ids)
+            return command.copy()
+        scores, action = outputs
         a = int(action[0])
         command = self.commands[a].copy()
-        self.last = Decision(command, MOVE, a, q[0], humans_vel, track_ids)
+        if self.policy_kind == "actor":
+            self.last = Decision(command, MOVE, a, None, humans_vel, track_ids, action_logits=scores[0])
+        else:
+            self.last = Decision(command, MOVE, a, scores[0], humans_vel, track_ids)
         return command.copy()

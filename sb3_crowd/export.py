@@ -34,8 +34,23 @@ model: the format and its version, the method, the action table (speed m/s, angl
 step, the kinematics, γ, the input and output names, the field layouts, and the model's whole
 :class:`~crowd_sim.config.CrowdNavConfig` as JSON.
 
-Only DVL value policies export for now; a PPO, A2C, DQN or SAC model file gives a ``ValueError``
-saying so.
+**SB3's own algorithms** (``sb3-crowd train --algo ppo|a2c|dqn|sac``) export too
+(:class:`PolicyGraph`), on the same inputs. Their policies have no lookahead: the graph builds the
+observation the model was trained on (``humans_next`` as the env's ``lookahead="linear"`` gives
+it: constant-velocity predictions) and runs the policy's greedy action, as ``model.predict(obs,
+deterministic=True)`` does. Outputs by ``policy_kind`` and ``action_type`` (metadata):
+
+- DQN (``"q_network"``, discrete): ``q_values`` ``[batch, n_actions]`` (its Q-network) and
+  ``action`` int64 ``[batch]`` (argmax);
+- PPO, A2C on discrete actions (``"actor"``, discrete): ``action_logits`` ``[batch, n_actions]``
+  and ``action`` int64 ``[batch]`` (the most probable action);
+- SAC, PPO, A2C on velocity actions (``"actor"``, velocity): ``action`` float32 ``[batch, 2]`` in the
+  env's action units ((vx, vy) m/s holonomic; (v, rotation) unicycle): SAC's tanh-squashed mean
+  scaled to the action bounds, PPO's and A2C's mean clipped to them.
+
+A model of SB3's own algorithms carries no crowd config: its world (time step, action table,
+robot) is the env it is exported for (``env``, default the run's ``hyperparameters.json`` beside
+the model file, else ``CrowdNav/CircleCrossing-v0``), checked against the model's action space.
 """
 
 from __future__ import annotations
@@ -55,7 +70,7 @@ from crowd_sim.fields import HUMAN, ROBOT
 from crowd_sim.world import EVENT_COLLISION, EVENT_DISCOMFORT, EVENT_NONE, EVENT_SUCCESS, EVENT_TIMEOUT, action_table
 from sb3_crowd.dvl.policies import MaximinValueNetwork, ValuePolicy
 from sb3_crowd.extractors import JointStateExtractor, LSTMRLExtractor, SARLExtractor
-from sb3_crowd.state import JOINT_STATE, SELF_STATE_DIM, joint_state, local_maps, self_state
+from sb3_crowd.state import JOINT_STATE, JOINT_STATE_DIM, SELF_STATE_DIM, joint_state, local_maps, self_state
 
 #: The ONNX opset the exporter writes by default (onnxruntime ≥ 1.14 runs it), and the lowest
 #: it takes (torch's exporter writes opset 18 and later).
@@ -63,13 +78,24 @@ EXPORT_OPSET = 18
 MIN_OPSET = 18
 #: The value of the ``format`` metadata entry, and its version (``format_version``).
 FORMAT = "sb3-crowd-value-policy"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 INPUT_NAMES = ("robot", "humans", "humans_mask")
+#: The outputs of a value policy's export (``policy_kind`` ``"lookahead"``).
 OUTPUT_NAMES = ("q_values", "action")
+#: The outputs of every kind of export: ``(policy_kind, action_type)`` → names (the module docstring).
+OUTPUTS = {
+    ("lookahead", "discrete"): OUTPUT_NAMES,
+    ("q_network", "discrete"): ("q_values", "action"),
+    ("actor", "discrete"): ("action_logits", "action"),
+    ("actor", "velocity"): ("action",),
+}
 #: The ``metadata_props`` keys of an exported file (every value a string; JSON where structured).
 METADATA_KEYS = (
     "format",
     "format_version",
+    "algorithm",
+    "policy_kind",
+    "action_type",
     "method",
     "source",
     "kinematics",
@@ -79,6 +105,7 @@ METADATA_KEYS = (
     "lookahead",
     "n_actions",
     "action_table",
+    "action_bounds",
     "robot_fields",
     "human_fields",
     "inputs",
@@ -86,8 +113,8 @@ METADATA_KEYS = (
     "opset",
     "config",
 )
-#: What :func:`export_onnx` refuses, and why (models of SB3's own algorithms).
-UNSUPPORTED_ALGORITHMS = "PPO, A2C, DQN and SAC models (SB3 actor-critic and Q-network policies) are not supported yet"
+#: The algorithms whose models :func:`export_onnx` takes.
+EXPORT_ALGORITHMS = ("dvl", "ppo", "a2c", "dqn", "sac")
 
 
 # -- the reward, in torch -----------------------------------------------------------------------
@@ -416,17 +443,22 @@ class _LSTMValue(_CrowdValue):
     """
 
     def forward(self, robot: th.Tensor, humans: th.Tensor, mask: th.Tensor) -> th.Tensor:
-        present = mask > 0.5
-        state = joint_state(robot, humans, mask, self.holonomic)
-        distance = state[..., JOINT_STATE.d_i]
-        key = th.where(present, distance, th.full_like(distance, -math.inf))
-        ordered = th.gather(state, 1, _stable_descending_order(key)[..., None].expand_as(state))
-        out, _ = self.extractor.lstm(ordered)  # [N, H, hidden]
-        last = (present.sum(dim=1).clamp(min=1) - 1)[:, None, None].expand(-1, 1, out.shape[2])
-        h = th.gather(out, 1, last).squeeze(1)
-        h = th.where(present.any(dim=1, keepdim=True), h, th.zeros_like(h))
+        h = _lstm_encode(self.extractor.lstm, joint_state(robot, humans, mask, self.holonomic), mask > 0.5)
         value = self.planning(th.cat([self_state(robot, self.holonomic), h], dim=1)).squeeze(-1)
         return self.with_empty_crowds(robot, mask, value)
+
+
+def _lstm_encode(lstm: nn.LSTM, state: th.Tensor, present: th.Tensor) -> th.Tensor:
+    """:meth:`LSTMRLExtractor.encode` without packed sequences: joint states ``[N, H, 13]`` and
+    ``present`` ``[N, H]`` → the hidden state after the last present human ``[N, hidden]`` (0 for
+    nobody)."""
+    distance = state[..., JOINT_STATE.d_i]
+    key = th.where(present, distance, th.full_like(distance, -math.inf))
+    ordered = th.gather(state, 1, _stable_descending_order(key)[..., None].expand_as(state))
+    out, _ = lstm(ordered)  # [N, H, hidden]
+    last = (present.sum(dim=1).clamp(min=1) - 1)[:, None, None].expand(-1, 1, out.shape[2])
+    h = th.gather(out, 1, last).squeeze(1)
+    return th.where(present.any(dim=1, keepdim=True), h, th.zeros_like(h))
 
 
 class _MaximinValue(_CrowdValue):
@@ -462,6 +494,14 @@ def exportable_value(policy: ValuePolicy) -> _CrowdValue:
 
 
 # -- the lookahead graph ------------------------------------------------------------------------
+def constant_velocity_next(humans: th.Tensor, present: th.Tensor, dt: float) -> th.Tensor:
+    """The humans after one step of ``dt`` s at their current velocities ``[B, H, 5]``, padded
+    slots zero: the observation's ``humans_next`` under ``lookahead="linear"``."""
+    hpos, hvel = humans[..., HUMAN.pos], humans[..., HUMAN.vel]
+    humans_next = th.cat([hpos + hvel * dt, hvel, humans[..., HUMAN.radius :]], dim=2)
+    return th.where(present[..., None], humans_next, th.zeros_like(humans_next))
+
+
 class LookaheadGraph(nn.Module):
     """``forward(robot [B, 9], humans [B, H, 5], humans_mask [B, H]) -> (q_values [B, A], action [B])``.
 
@@ -494,10 +534,7 @@ class LookaheadGraph(nn.Module):
         b, h, f = humans.shape
         n_a = self.speed.shape[1]
         present = humans_mask > 0.5
-        # humans_next: constant-velocity propagation, padded slots zero (as the env's observation).
-        hpos, hvel = humans[..., HUMAN.pos], humans[..., HUMAN.vel]
-        humans_next = th.cat([hpos + hvel * dt, hvel, humans[..., HUMAN.radius :]], dim=2)
-        humans_next = th.where(present[..., None], humans_next, th.zeros_like(humans_next))
+        humans_next = constant_velocity_next(humans, present, dt)
         # s'_a for every action a.
         theta = robot[:, ROBOT.theta, None]  # [b, 1]
         if self.holonomic:
@@ -549,63 +586,300 @@ class LookaheadGraph(nn.Module):
         return q, th.argmax(q, dim=1)
 
 
+# -- the policies of SB3's own algorithms ---------------------------------------------------------
+def model_algorithm_name(model: Any) -> Optional[str]:
+    """``"dvl"``, ``"ppo"``, ``"a2c"``, ``"dqn"`` or ``"sac"`` for a loaded model of one of
+    :data:`EXPORT_ALGORITHMS`, ``None`` for anything else."""
+    from stable_baselines3 import A2C, DQN, PPO, SAC
+
+    if isinstance(getattr(model, "policy", None), ValuePolicy):
+        return "dvl"
+    for name, cls in (("ppo", PPO), ("a2c", A2C), ("dqn", DQN), ("sac", SAC)):
+        if isinstance(model, cls):
+            return name
+    return None
+
+
+class _Features(nn.Module):
+    """A crowd features extractor's ``forward(obs) -> [N, features_dim]`` in exportable
+    operations, sharing the extractor's modules: SARL and LM-SARL (with or without
+    ``with_next``) without storing the attention weights, LSTM-RL without packed sequences,
+    CADRL's nearest human by gather. A ``ValueError`` for any other extractor."""
+
+    def __init__(self, extractor: nn.Module):
+        super().__init__()
+        from sb3_crowd.extractors import CADRLExtractor
+
+        self.extractor = extractor
+        if isinstance(extractor, SARLExtractor) and type(extractor).forward is SARLExtractor.forward:
+            self.kind = "attention"
+        elif type(extractor) is LSTMRLExtractor:
+            self.kind = "lstm"
+        elif type(extractor) is CADRLExtractor:
+            self.kind = "nearest"
+        else:
+            raise ValueError(
+                f"cannot export a policy with features extractor {type(extractor).__name__}: the exporter knows "
+                "SARLExtractor, LMSARLExtractor, LSTMRLExtractor and CADRLExtractor"
+            )
+
+    def forward(self, obs: Dict[str, th.Tensor]) -> th.Tensor:
+        from sb3_crowd.state import observation_joint_state
+
+        ex = self.extractor
+        present = obs["humans_mask"] > 0.5
+        local_map = self.kind == "attention" and ex.local_map
+        state = observation_joint_state(obs, ex.humans_key, ex.holonomic, local_map)
+        if self.kind == "nearest":  # CADRLExtractor.forward: the nearest present human's joint state
+            d_i = state[..., JOINT_STATE.d_i]
+            nearest = th.where(present, d_i, th.full_like(d_i, math.inf)).argmin(dim=1)
+            return th.gather(state, 1, nearest[:, None, None].expand(-1, 1, state.shape[2])).squeeze(1)
+        s = self_state(obs["robot"], ex.holonomic)
+        if self.kind == "lstm":
+            return th.cat([s, _lstm_encode(ex.lstm, state, present)], dim=1)
+        if ex.with_next:
+            following = observation_joint_state(obs, "humans_next", ex.holonomic)
+            state = th.cat([state, following[..., SELF_STATE_DIM:JOINT_STATE_DIM]], dim=2)
+        _, c = ex.pool_embeddings(ex.embedding(state), present)
+        return th.cat([s, c], dim=1)
+
+
+class PolicyGraph(nn.Module):
+    """``forward(robot [B, 9], humans [B, H, 5], humans_mask [B, H])`` → the greedy action of a
+    PPO, A2C, DQN or SAC model (outputs: the module docstring, :data:`OUTPUTS`).
+
+    The observation is the env's under ``lookahead="linear"``: ``humans_next`` is the humans moved
+    at their current velocities for one time step of ``config`` (``config.time_step``). The
+    policy's modules are shared, not copied.
+    """
+
+    def __init__(self, model: Any, config: CrowdNavConfig):
+        super().__init__()
+        from gymnasium import spaces
+
+        algo = model_algorithm_name(model)
+        if algo not in ("ppo", "a2c", "dqn", "sac"):
+            raise ValueError(f"PolicyGraph takes a PPO, A2C, DQN or SAC model, got {type(model).__name__}")
+        policy = model.policy
+        self.algorithm = algo
+        self.time_step = float(config.time_step)
+        space = model.action_space
+        self.action_type = "discrete" if isinstance(space, spaces.Discrete) else "velocity"
+        if self.action_type == "velocity":
+            if not (isinstance(space, spaces.Box) and space.shape == (2,)):
+                raise ValueError(f"cannot export a model with action space {space}: Discrete or Box (2,) only")
+            self.register_buffer("low", th.as_tensor(space.low, dtype=th.float32))
+            self.register_buffer("high", th.as_tensor(space.high, dtype=th.float32))
+        self.squash = algo == "sac"
+        if algo == "dqn":
+            self.policy_kind = "q_network"
+            self.features = _Features(policy.q_net.features_extractor)
+            self.head = policy.q_net.q_net
+        elif algo == "sac":
+            self.policy_kind = "actor"
+            actor = policy.actor
+            if actor.use_sde:
+                raise ValueError("cannot export a SAC model with gSDE (use_sde=True)")
+            self.features = _Features(actor.features_extractor)
+            self.head = nn.Sequential(actor.latent_pi, actor.mu)
+        else:
+            self.policy_kind = "actor"
+            if policy.use_sde or policy.squash_output:
+                raise ValueError(f"cannot export a {algo.upper()} model with gSDE or squashed actions")
+            self.features = _Features(policy.pi_features_extractor)
+            self.head = nn.Sequential(policy.mlp_extractor.policy_net, policy.action_net)
+        self.output_names = OUTPUTS[(self.policy_kind, self.action_type)]
+
+    def forward(self, robot: th.Tensor, humans: th.Tensor, humans_mask: th.Tensor):
+        present = humans_mask > 0.5
+        obs = {
+            "robot": robot,
+            "humans": humans,
+            "humans_mask": humans_mask,
+            "humans_next": constant_velocity_next(humans, present, self.time_step),
+        }
+        out = self.head(self.features(obs))
+        if self.action_type == "discrete":  # Q values or logits: the greedy action is the argmax
+            return out, th.argmax(out, dim=1)
+        if self.squash:  # SAC: tanh, then from [-1, 1] to the bounds (SB3's unscale_action)
+            return self.low + 0.5 * (th.tanh(out) + 1.0) * (self.high - self.low)
+        return th.minimum(th.maximum(out, self.low), self.high)  # PPO, A2C: the mean, clipped
+
+
 # -- loading and exporting ----------------------------------------------------------------------
-def load_value_model(model: Any, trusted: Optional[bool] = None):
-    """A DVL model from a path, a shipped name or a loaded model; a ``ValueError`` for anything
-    the exporter cannot take (another algorithm's model, a policy that is not a value policy).
-    ``trusted``: as :func:`sb3_crowd.models.load_model`'s."""
+def _exportable_names() -> str:
+    return "DVL value policies (SARL, LM-SARL, LSTM-RL, CADRL) and PPO, A2C, DQN and SAC models"
+
+
+def load_export_model(model: Any, trusted: Optional[bool] = None):
+    """A model :func:`export_onnx` takes, from a path, a shipped name or a loaded model: DVL,
+    PPO, A2C, DQN or SAC; a ``ValueError`` for anything else. ``trusted``: as
+    :func:`sb3_crowd.models.load_model`'s."""
     from sb3_crowd.models import load_model
 
     source = None
     if isinstance(model, (str, Path)):
         source = model
         try:
-            model = load_model(model, trusted=trusted)  # may be another algorithm's model: checked below
+            model = load_model(model, trusted=trusted)
         except ValueError as exc:
             if "not a DVL model" in str(exc):
-                raise ValueError(f"{source}: not a DVL value policy; {UNSUPPORTED_ALGORITHMS}") from None
+                raise ValueError(f"{source}: cannot export it: the exporter takes {_exportable_names()}") from None
             raise
-    policy = getattr(model, "policy", None)
-    if not isinstance(policy, ValuePolicy):
+    if model_algorithm_name(model) is None:
         what = f"{source}: a {type(model).__name__} model" if source is not None else f"a {type(model).__name__} model"
-        raise ValueError(f"cannot export {what}: not a DVL value policy; {UNSUPPORTED_ALGORITHMS}")
+        raise ValueError(f"cannot export {what}: the exporter takes {_exportable_names()}")
     return model
 
 
-def _method_name(policy: ValuePolicy) -> str:
-    from sb3_crowd.methods import method_of_policy
+def load_value_model(model: Any, trusted: Optional[bool] = None):
+    """:func:`load_export_model`, for a DVL model only (a ``ValueError`` for the others)."""
+    model = load_export_model(model, trusted=trusted)
+    if model_algorithm_name(model) != "dvl":
+        raise ValueError(f"not a DVL value policy: a {type(model).__name__} model")
+    return model
 
-    method = method_of_policy(policy)
-    return method.name if method is not None else type(policy).__name__
+
+def _method_name(policy: Any) -> str:
+    """The method (:mod:`sb3_crowd.methods`) of a value policy or of a features extractor."""
+    from sb3_crowd.methods import method_of_policy, methods
+
+    if isinstance(policy, ValuePolicy):
+        method = method_of_policy(policy)
+        return method.name if method is not None else type(policy).__name__
+    named = [m.name for m in methods().values() if m.extractor is type(policy)]
+    return named[0] if named else type(policy).__name__
+
+
+def _metadata_strings(values: Dict[str, Any]) -> Dict[str, str]:
+    assert tuple(values) == METADATA_KEYS, tuple(values)
+    return {k: v if isinstance(v, str) else json.dumps(v) for k, v in values.items()}
+
+
+def _inputs_metadata() -> Dict[str, str]:
+    return {
+        "robot": "float32 [batch, 9] (robot_fields, world frame)",
+        "humans": "float32 [batch, humans, 5] (human_fields, world frame)",
+        "humans_mask": "float32 [batch, humans] (1 present, 0 padding)",
+    }
 
 
 def onnx_metadata(policy: ValuePolicy, source: str = "", opset: int = EXPORT_OPSET) -> Dict[str, str]:
     """The ``metadata_props`` of an export of ``policy`` (:data:`METADATA_KEYS`, string values)."""
     c = policy.planning_config.replace(lookahead="linear")
-    values = {
-        "format": FORMAT,
-        "format_version": FORMAT_VERSION,
-        "method": _method_name(policy),
-        "source": str(source),
-        "kinematics": c.kinematics,
-        "time_step": c.time_step,
-        "gamma": float(policy.gamma),
-        "bootstrap_terminal": bool(policy.bootstrap_terminal),
-        "lookahead": "linear",
-        "n_actions": c.n_actions,
-        "action_table": action_table(c).tolist(),
-        "robot_fields": list(ROBOT.fields),
-        "human_fields": list(HUMAN.fields),
-        "inputs": {
-            "robot": "float32 [batch, 9] (robot_fields, world frame)",
-            "humans": "float32 [batch, humans, 5] (human_fields, world frame)",
-            "humans_mask": "float32 [batch, humans] (1 present, 0 padding)",
-        },
-        "outputs": {"q_values": "float32 [batch, n_actions]", "action": "int64 [batch] (index into action_table)"},
-        "opset": opset,
-        "config": c.to_dict(),
-    }
-    return {k: v if isinstance(v, str) else json.dumps(v) for k, v in values.items()}
+    return _metadata_strings(
+        {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "algorithm": "dvl",
+            "policy_kind": "lookahead",
+            "action_type": "discrete",
+            "method": _method_name(policy),
+            "source": str(source),
+            "kinematics": c.kinematics,
+            "time_step": c.time_step,
+            "gamma": float(policy.gamma),
+            "bootstrap_terminal": bool(policy.bootstrap_terminal),
+            "lookahead": "linear",
+            "n_actions": c.n_actions,
+            "action_table": action_table(c).tolist(),
+            "action_bounds": None,
+            "robot_fields": list(ROBOT.fields),
+            "human_fields": list(HUMAN.fields),
+            "inputs": _inputs_metadata(),
+            "outputs": {"q_values": "float32 [batch, n_actions]", "action": "int64 [batch] (index into action_table)"},
+            "opset": opset,
+            "config": c.to_dict(),
+        }
+    )
+
+
+def policy_graph_metadata(graph: PolicyGraph, model: Any, config: CrowdNavConfig, source: str, opset: int):
+    """The ``metadata_props`` of an export of a PPO, A2C, DQN or SAC model (``graph`` its
+    :class:`PolicyGraph`, ``config`` the env it acts in)."""
+    c = config.replace(lookahead="linear")
+    discrete = graph.action_type == "discrete"
+    scores = "q_values" if graph.policy_kind == "q_network" else "action_logits"
+    units = "(vx, vy) m/s" if c.kinematics == "holonomic" else "(v m/s, rotation rad)"
+    outputs = (
+        {scores: "float32 [batch, n_actions]", "action": "int64 [batch] (index into action_table)"}
+        if discrete
+        else {"action": f"float32 [batch, 2] {units}, within action_bounds"}
+    )
+    return _metadata_strings(
+        {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "algorithm": graph.algorithm,
+            "policy_kind": graph.policy_kind,
+            "action_type": graph.action_type,
+            "method": _method_name(graph.features.extractor),
+            "source": str(source),
+            "kinematics": c.kinematics,
+            "time_step": c.time_step,
+            "gamma": float(model.gamma),
+            "bootstrap_terminal": None,
+            "lookahead": "none (humans_next: constant velocity)",
+            "n_actions": c.n_actions if discrete else None,
+            "action_table": action_table(c).tolist() if discrete else None,
+            "action_bounds": None if discrete else [graph.low.tolist(), graph.high.tolist()],
+            "robot_fields": list(ROBOT.fields),
+            "human_fields": list(HUMAN.fields),
+            "inputs": _inputs_metadata(),
+            "outputs": outputs,
+            "opset": opset,
+            "config": c.to_dict(),
+        }
+    )
+
+
+def _run_dir_env(source: Any) -> Tuple[Optional[str], Dict[str, Any]]:
+    """The env id and env kwargs of the run a model file was trained in (its directory's
+    ``hyperparameters.json``), or ``(None, {})``."""
+    if not isinstance(source, (str, Path)):
+        return None, {}
+    path = Path(source).parent / "hyperparameters.json"
+    if not path.is_file():
+        return None, {}
+    try:
+        settings = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None, {}
+    return settings.get("env"), dict(settings.get("env_kwargs") or {})
+
+
+def policy_env_config(
+    model: Any, env: Optional[str] = None, source: Any = None, env_kwargs: Optional[Dict[str, Any]] = None
+) -> CrowdNavConfig:
+    """The world a PPO, A2C, DQN or SAC model acts in (it saves no crowd config).
+
+    ``env`` (with ``env_kwargs``), else the env and env kwargs of the run ``source`` (a model
+    file) was saved in (``hyperparameters.json`` beside it), else ``CrowdNav/CircleCrossing-v0``;
+    with the model's action settings (:func:`sb3_crowd.models.model_env_kwargs`). A ``ValueError``
+    when the model's action space does not fit the env's, or its features extractor was built for
+    the other kinematics (pass ``kinematics`` in ``env_kwargs``)."""
+    from crowd_sim.env import env_config
+    from sb3_crowd.models import check_model_env, model_env_kwargs
+
+    run_env, run_kwargs = _run_dir_env(source)
+    env_id = env or run_env or "CrowdNav/CircleCrossing-v0"
+    kwargs = {**(run_kwargs if env is None or env == run_env else {}), **model_env_kwargs(model), **(env_kwargs or {})}
+    name = str(source) if source is not None else type(model).__name__
+    try:
+        config = env_config(env_id, **kwargs)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: env {env_id} with {kwargs}: {exc}") from None
+    check_model_env(model, config, name=name)
+    extractor = getattr(model.policy, "features_extractor", None) or getattr(
+        getattr(model.policy, "actor", None), "features_extractor", None
+    )
+    holonomic = getattr(extractor, "holonomic", None)
+    if holonomic is not None and bool(holonomic) != (config.kinematics == "holonomic"):
+        raise ValueError(
+            f"{name}: its features extractor was built for a {'holonomic' if holonomic else 'unicycle'} robot; "
+            f"the env {env_id} has {config.kinematics} kinematics (pass the kinematics the model was trained with)"
+        )
+    return config
 
 
 def _example_inputs(config: CrowdNavConfig, batch: int = 2, humans: int = 3) -> Tuple[th.Tensor, ...]:
@@ -626,27 +900,46 @@ def _example_inputs(config: CrowdNavConfig, batch: int = 2, humans: int = 3) -> 
 
 
 def export_onnx(
-    model: Any, out: str | Path, *, opset: int = EXPORT_OPSET, verify: bool = True, trusted: Optional[bool] = None
+    model: Any,
+    out: str | Path,
+    *,
+    opset: int = EXPORT_OPSET,
+    verify: bool = True,
+    trusted: Optional[bool] = None,
+    env: Optional[str] = None,
+    env_kwargs: Optional[Dict[str, Any]] = None,
 ) -> Path:
-    """Write ``model`` (a DVL model, a model file path or a shipped name) as an ONNX file at ``out``.
+    """Write ``model`` (a model, a model file path or a shipped name) as an ONNX file at ``out``.
 
-    The graph, its inputs and outputs and its metadata: see the module docstring. With ``verify``
-    (default), onnx's checker validates the file and onnxruntime's results on the tracing inputs
-    are compared with torch's. Returns the path written. Raises ``ValueError`` for a model that is
-    not a DVL value policy (PPO, A2C, DQN, SAC: not supported yet) or whose network the exporter
-    does not know, and for an opset below :data:`MIN_OPSET`. ``trusted``: how a model file is
-    loaded (:func:`sb3_crowd.models.load_model`).
+    DVL value policies export with their lookahead (:class:`LookaheadGraph`); PPO, A2C, DQN and
+    SAC models as their greedy action (:class:`PolicyGraph`) in the world of ``env`` and
+    ``env_kwargs`` (:func:`policy_env_config`; DVL models carry their own world, and refuse both). The graphs, inputs, outputs and
+    metadata: see the module docstring. With ``verify`` (default), onnx's checker validates the
+    file and onnxruntime's results on the tracing inputs are compared with torch's. Returns the
+    path written. Raises ``ValueError`` for a model of another algorithm, a network the exporter
+    does not know, and an opset below :data:`MIN_OPSET`. ``trusted``: how a model file is loaded
+    (:func:`sb3_crowd.models.load_model`).
     """
     import onnx
 
     if isinstance(opset, bool) or not isinstance(opset, int) or opset < MIN_OPSET:
         raise ValueError(f"opset must be an int >= {MIN_OPSET} (torch's ONNX exporter), got {opset!r}")
     source = str(model) if isinstance(model, (str, Path)) else type(model).__name__
-    dvl = load_value_model(model, trusted=trusted)
-    policy: ValuePolicy = dvl.policy
-    policy.set_training_mode(False)
-    graph = LookaheadGraph(policy).cpu().eval()
-    inputs = _example_inputs(policy.crowd_config)
+    loaded = load_export_model(model, trusted=trusted)
+    loaded.policy.set_training_mode(False)
+    if model_algorithm_name(loaded) == "dvl":
+        if env is not None or env_kwargs:
+            raise ValueError("a DVL model carries its own world: export it without env or env_kwargs")
+        graph: nn.Module = LookaheadGraph(loaded.policy).cpu().eval()
+        config = loaded.policy.crowd_config
+        metadata = onnx_metadata(loaded.policy, source, opset)
+        output_names = OUTPUT_NAMES
+    else:
+        config = policy_env_config(loaded, env, model if isinstance(model, (str, Path)) else None, env_kwargs)
+        graph = PolicyGraph(loaded, config).cpu().eval()
+        metadata = policy_graph_metadata(graph, loaded, config, source, opset)
+        output_names = graph.output_names
+    inputs = _example_inputs(config)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     batch, humans = th.export.Dim("batch"), th.export.Dim("humans")
@@ -660,7 +953,7 @@ def export_onnx(
             inputs,
             dynamo=True,
             input_names=list(INPUT_NAMES),
-            output_names=list(OUTPUT_NAMES),
+            output_names=list(output_names),
             opset_version=opset,
             dynamic_shapes=({0: batch}, {0: batch, 1: humans}, {0: batch, 1: humans}),
             external_data=False,
@@ -668,15 +961,15 @@ def export_onnx(
         )
     proto = program.model_proto
     _check_dynamic_axes(proto)
-    for key, value in onnx_metadata(policy, source, opset).items():
+    for key, value in metadata.items():
         entry = proto.metadata_props.add()
         entry.key, entry.value = key, value
     onnx.save_model(proto, str(out))
     if verify:
         try:
             onnx.checker.check_model(str(out))
-            _verify(out, graph, inputs)
-            _verify(out, graph, _example_inputs(policy.crowd_config, batch=1, humans=5))
+            _verify(out, graph, inputs, output_names)
+            _verify(out, graph, _example_inputs(config, batch=1, humans=5), output_names)
         except Exception:
             out.unlink(missing_ok=True)  # never leave a file that failed its checks
             raise
@@ -709,18 +1002,20 @@ def _check_dynamic_axes(proto) -> None:
             )
 
 
-def _verify(path: Path, graph: LookaheadGraph, inputs) -> None:
+def _verify(path: Path, graph: nn.Module, inputs, output_names=OUTPUT_NAMES) -> None:
+    """A ``RuntimeError`` when onnxruntime's float outputs differ from the torch graph's."""
     import onnxruntime as ort
 
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     feed = {name: x.numpy() for name, x in zip(INPUT_NAMES, inputs)}
-    q_onnx, a_onnx = session.run(list(OUTPUT_NAMES), feed)
+    got = session.run(list(output_names), feed)
     with th.no_grad():
-        q_torch, a_torch = graph(*inputs)
-    if not np.allclose(q_onnx, q_torch.numpy(), rtol=1e-4, atol=1e-5):
-        raise RuntimeError(
-            f"{path}: onnxruntime's Q values differ from torch's (max {np.abs(q_onnx - q_torch.numpy()).max()})"
-        )
+        want = graph(*inputs)
+    want = want if isinstance(want, tuple) else (want,)
+    for name, a, b in zip(output_names, got, want):
+        b = b.numpy()
+        if a.dtype.kind == "f" and not np.allclose(a, b, rtol=1e-4, atol=1e-5):
+            raise RuntimeError(f"{path}: onnxruntime's {name} differ from torch's (max {np.abs(a - b).max()})")
 
 
 def policy_q_values(policy: ValuePolicy, obs: Dict[str, np.ndarray]) -> np.ndarray:
@@ -732,9 +1027,15 @@ def policy_q_values(policy: ValuePolicy, obs: Dict[str, np.ndarray]) -> np.ndarr
 
 def session_q_values(session, obs: Dict[str, np.ndarray]) -> Tuple[np.ndarray, np.ndarray]:
     """``(q_values, action)`` of an onnxruntime session on a batch of observation dicts."""
+    return tuple(session_outputs(session, obs, OUTPUT_NAMES))
+
+
+def session_outputs(session, obs: Dict[str, np.ndarray], names=None) -> list:
+    """The outputs ``names`` (default: all the file's) of an onnxruntime session on a batch of
+    observation dicts."""
     feed = {name: np.asarray(obs[name], dtype=np.float32) for name in INPUT_NAMES}
-    q, a = session.run(list(OUTPUT_NAMES), feed)
-    return q, a
+    names = [o.name for o in session.get_outputs()] if names is None else list(names)
+    return session.run(names, feed)
 
 
 def inference_session(path: str | Path, threads: int = 1):
@@ -751,20 +1052,43 @@ def inference_session(path: str | Path, threads: int = 1):
 # -- checks on the reference cases ----------------------------------------------------------------
 class _ParityRecorder:
     """A policy for :func:`sb3_crowd.evaluation.evaluate` that acts with the torch model's
-    ``predict`` and compares the ONNX graph's action on every state it is asked about."""
+    ``predict`` and compares the ONNX graph's action on every state it is asked about.
+
+    Discrete actions must be equal; velocity actions equal within ``velocity_tolerance`` m/s
+    (float32 rounding of two computations of the same function)."""
+
+    velocity_tolerance = 1e-4
 
     def __init__(self, model, session):
         self.model, self.session = model, session
+        self.value_policy = isinstance(model.policy, ValuePolicy)
         self.states = 0
         self.mismatches: list = []
 
     def predict(self, obs, deterministic: bool = True):
         actions, _ = self.model.predict(obs, deterministic=True)
-        actions = np.asarray(actions).reshape(-1)
-        q_onnx, a_onnx = session_q_values(self.session, obs)
+        actions = np.asarray(actions)
+        outputs = session_outputs(self.session, obs)
         self.states += len(actions)
+        if actions.ndim == 2:  # velocity actions
+            gap = np.abs(outputs[0] - actions).max(axis=1)
+            for i in np.flatnonzero(gap > self.velocity_tolerance):
+                self.mismatches.append(
+                    {"torch_action": actions[i].tolist(), "onnx_action": outputs[0][i].tolist(), "gap": float(gap[i])}
+                )
+            return actions, None
+        scores, a_onnx = outputs
         differ = np.flatnonzero(a_onnx != actions)
-        if len(differ):
+        if len(differ) and not self.value_policy:
+            for i in differ:
+                self.mismatches.append(
+                    {
+                        "torch_action": int(actions[i]),
+                        "onnx_action": int(a_onnx[i]),
+                        "onnx_score_gap": float(scores[i, a_onnx[i]] - scores[i, actions[i]]),
+                    }
+                )
+        elif len(differ):
             sub = {k: np.asarray(v)[differ] for k, v in obs.items()}
             q_torch = policy_q_values(self.model.policy, sub)
             for row, i in enumerate(differ):
@@ -774,8 +1098,8 @@ class _ParityRecorder:
                         "torch_action": a_t,
                         "onnx_action": a_o,
                         "torch_q_gap": float(q_torch[row, a_t] - q_torch[row, a_o]),
-                        "onnx_q_gap": float(q_onnx[i, a_o] - q_onnx[i, a_t]),
-                        "max_abs_q_diff": float(np.abs(q_torch[row] - q_onnx[i]).max()),
+                        "onnx_q_gap": float(scores[i, a_o] - scores[i, a_t]),
+                        "max_abs_q_diff": float(np.abs(q_torch[row] - scores[i]).max()),
                     }
                 )
         return actions, None
@@ -784,19 +1108,23 @@ class _ParityRecorder:
 def action_parity(
     model: Any, onnx_path: str | Path, env: Any = "CrowdNav/CircleCrossing-v0", episodes: int = 500, **evaluate_kwargs
 ) -> Dict[str, Any]:
-    """The ONNX graph against the torch policy on every state the torch policy visits.
+    """The ONNX graph against the torch model on every state the torch model visits.
 
-    Runs :func:`sb3_crowd.evaluation.evaluate` with ``model.predict`` (``lookahead="linear"``) on
-    ``episodes`` reference cases and, on each state, the exported file's action. Returns
-    ``states``, ``equal``, ``share`` (equal / states), ``mismatches`` (per differing state: both
-    actions, the torch Q gap ``Q_torch(a_torch) - Q_torch(a_onnx)``, the ONNX one and the largest
-    |ΔQ| of the state) and ``metrics`` (the evaluation's rows, without records).
+    Runs :func:`sb3_crowd.evaluation.evaluate` with ``model.predict`` (deterministic, env with
+    ``lookahead="linear"``) on ``episodes`` reference cases and, on each state, the exported
+    file's action. ``model``: a DVL, PPO, A2C, DQN or SAC model (or its path, or a shipped name).
+    Returns ``states``, ``equal``, ``share`` (equal / states), ``mismatches`` (per differing
+    state: both actions and, for a value policy, the torch Q gap ``Q_torch(a_torch) -
+    Q_torch(a_onnx)``, the ONNX one and the largest |ΔQ| of the state) and ``metrics`` (the
+    evaluation's rows, without records).
     """
     from sb3_crowd.evaluation import evaluate
+    from sb3_crowd.models import model_env_kwargs
 
-    dvl = load_value_model(model)
-    recorder = _ParityRecorder(dvl, inference_session(onnx_path))
+    loaded = load_export_model(model)
+    recorder = _ParityRecorder(loaded, inference_session(onnx_path))
     evaluate_kwargs.setdefault("progress", False)
+    evaluate_kwargs = {**model_env_kwargs(loaded), **evaluate_kwargs}
     metrics = evaluate(recorder, env, episodes, lookahead="linear", **evaluate_kwargs)
     equal = recorder.states - len(recorder.mismatches)
     return {

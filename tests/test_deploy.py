@@ -3,7 +3,9 @@
 Fast tests: the torch reward against the simulator's numpy one on random states; the exported
 graph's torch module against every method's ``q_values`` (shipped models, unicycle policies);
 one ONNX export of ``sarl-invisible`` through the CLI, its metadata, its parity with the torch
-policy on the first test cases, the controller's behaviour and its closed loop on those cases.
+policy on the first test cases, the controller's behaviour and its closed loop on those cases;
+short-trained PPO, A2C, DQN and SAC models (every extractor, discrete and velocity actions)
+exported, against ``model.predict`` and in the controller's closed loop.
 Slow tests: every shipped model on the 500 test cases (parity and closed loop), a unicycle
 export.
 """
@@ -296,22 +298,152 @@ def test_export_refuses_a_graph_with_a_fixed_crowd_size(sarl_onnx):
         export._check_dynamic_axes(proto)
 
 
-def test_export_refuses_other_algorithms(tmp_path, capsys):
+def test_export_refuses_models_it_cannot_run(tmp_path, capsys):
+    """A model of another env or algorithm, a DVL model given an env, a wrong opset: one clear
+    error each, and no file."""
+    import gymnasium as gym
     from stable_baselines3 import PPO
 
-    from sb3_crowd.vec_env import make_crowd_vec_env
-
-    ppo = PPO("MultiInputPolicy", make_crowd_vec_env("CrowdNav/CircleCrossing-v0", n_envs=1), n_steps=8)
-    ppo.save(tmp_path / "ppo.zip")
-    assert main(["export", "--model", str(tmp_path / "ppo.zip"), "--out", str(tmp_path / "p.onnx")]) == 2
+    other = PPO("MlpPolicy", gym.make("CartPole-v1"), n_steps=8)
+    other.save(tmp_path / "cartpole.zip")
+    assert main(["export", "--model", str(tmp_path / "cartpole.zip"), "--out", str(tmp_path / "p.onnx")]) == 2
     err = capsys.readouterr().err
-    assert "not supported yet" in err and "PPO" in err and len(err.strip().splitlines()) == 1
-    with pytest.raises(ValueError, match="not supported yet"):
-        export_onnx(ppo, tmp_path / "p.onnx")
+    assert "cannot export it" in err and "PPO, A2C, DQN and SAC" in err and len(err.strip().splitlines()) == 1
+    with pytest.raises(ValueError, match="cannot export a object model: the exporter takes DVL"):
+        export_onnx(object(), tmp_path / "p.onnx")
+    with pytest.raises(ValueError, match="carries its own world"):
+        export_onnx("sarl-invisible", tmp_path / "p.onnx", env="CrowdNav/CircleCrossingVisible-v0")
     assert not (tmp_path / "p.onnx").exists()
     assert main(["export", "--model", "no-such-model", "--out", str(tmp_path / "p.onnx")]) == 2
     with pytest.raises(ValueError, match="opset"):
         export_onnx("sarl-invisible", tmp_path / "p.onnx", opset=11)
+
+
+# -- SB3's own algorithms ---------------------------------------------------------------------
+#: One short-trained model per export path: (algorithm, env kwargs, extractor, extractor kwargs).
+MODEL_FREE = {
+    "ppo-sarl-with_next": ("PPO", {}, "SARLExtractor", {"with_next": True}),
+    "dqn-sarl": ("DQN", {}, "SARLExtractor", {}),
+    "sac-sarl": ("SAC", {"action_type": "velocity"}, "SARLExtractor", {}),
+    "a2c-lstm_rl": ("A2C", {}, "LSTMRLExtractor", {}),
+    "ppo-cadrl-velocity": ("PPO", {"action_type": "velocity"}, "CADRLExtractor", {}),
+}
+
+
+def model_free_model(name: str):
+    """A model of ``MODEL_FREE[name]`` after 64 steps of ``learn()`` (trained weights, not the
+    initial ones), on the invisible env."""
+    import stable_baselines3
+
+    from sb3_crowd import extractors
+    from sb3_crowd.vec_env import make_crowd_vec_env
+
+    algo, env_kwargs, extractor, extractor_kwargs = MODEL_FREE[name]
+    cls = getattr(stable_baselines3, algo)
+    on_policy = algo in ("PPO", "A2C")
+    settings = dict(n_steps=16, batch_size=32) if algo == "PPO" else dict(n_steps=16) if on_policy else {}
+    if not on_policy:
+        settings = dict(learning_starts=16, buffer_size=1000, batch_size=32)
+    policy_kwargs = dict(
+        features_extractor_class=getattr(extractors, extractor), features_extractor_kwargs=extractor_kwargs
+    )
+    env = make_crowd_vec_env(ENV["invisible"], n_envs=2, **env_kwargs)
+    model = cls("MultiInputPolicy", env, policy_kwargs=policy_kwargs, seed=0, device="cpu", **settings)
+    return model.learn(64)
+
+
+@pytest.mark.parametrize("name", sorted(MODEL_FREE))
+def test_model_free_export_equals_predict(name, tmp_path, one_thread):
+    """The export of a PPO, A2C, DQN or SAC model: its kind and outputs in the metadata; any batch
+    and crowd size equal to the torch graph; its actions equal to ``model.predict`` on the states
+    of the first test cases; the position-only controller driving them as the torch model does."""
+    import onnx
+
+    from sb3_crowd.evaluation import evaluate
+    from sb3_crowd.export import PolicyGraph, policy_env_config
+    from sb3_crowd.models import model_env_kwargs
+
+    model = model_free_model(name)
+    path = export_onnx(model, tmp_path / f"{name}.onnx")
+    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    assert tuple(meta) == export.METADATA_KEYS
+    algo, env_kwargs, *_ = MODEL_FREE[name]
+    kind = ("q_network" if algo == "DQN" else "actor", env_kwargs.get("action_type", "discrete"))
+    assert (meta["algorithm"], meta["policy_kind"], meta["action_type"]) == (algo.lower(), *kind)
+    assert tuple(json.loads(meta["outputs"])) == export.OUTPUTS[kind] == deploy.OUTPUTS[kind]
+    session = inference_session(path)
+    assert tuple(o.name for o in session.get_outputs()) == export.OUTPUTS[kind]
+    graph = PolicyGraph(model, policy_env_config(model)).eval()
+    rng = np.random.default_rng(3)
+    for b, h in ((1, 1), (4, 9)):
+        robot = np.zeros((b, 9), np.float32)
+        robot[:, 0:2] = rng.uniform(-1, 1, (b, 2))
+        robot[:, 4], robot[:, 5:7], robot[:, 7] = 0.3, (0.0, 4.0), 1.0
+        humans = np.zeros((b, h, 5), np.float32)
+        humans[..., 0:4] = rng.uniform(-2, 2, (b, h, 4))
+        humans[..., 4] = 0.3
+        mask = (rng.random((b, h)) < 0.7).astype(np.float32)
+        mask[0] = 0.0  # nobody
+        humans *= mask[..., None]
+        obs = {"robot": robot, "humans": humans, "humans_mask": mask}
+        with th.no_grad():
+            want = graph(*(th.as_tensor(obs[k]) for k in export.INPUT_NAMES))
+        want = want if isinstance(want, tuple) else (want,)
+        for got, expected in zip(export.session_outputs(session, obs), want):
+            np.testing.assert_allclose(got, expected.numpy(), rtol=1e-5, atol=1e-5)
+    parity = action_parity(model, path, ENV["invisible"], 4)
+    assert parity["states"] >= 4 and parity["share"] >= MIN_ACTION_PARITY, parity["mismatches"]
+    torch_run = evaluate(model, ENV["invisible"], 4, lookahead="linear", progress=False, **model_env_kwargs(model))
+    loop = closed_loop_evaluate(path, ENV["invisible"], 4)
+    assert [(r["event"], r["steps"]) for r in loop["records"]] == [
+        (r["event"], r["steps"]) for r in torch_run["records"]
+    ]
+    c = Controller.from_onnx(path)
+    command = c.act((0.0, -4.0, np.pi / 2), (0.0, 0.0), (0.0, 4.0), [[1.0, 0.0], [-1.0, 1.0]], 0.3, 0.0)
+    assert c.last.status == "move" and command.shape == (2,)
+    if kind[1] == "velocity":
+        assert c.last.action == -1 and c.last.q_values is None and c.last.action_logits is None
+        low, high = np.asarray(json.loads(meta["action_bounds"]))
+        assert np.all(command >= low) and np.all(command <= high)
+    elif kind[0] == "actor":
+        assert c.last.q_values is None and c.last.action_logits.shape == (81,)
+        assert c.last.action == int(np.argmax(c.last.action_logits))
+    else:
+        assert c.last.action_logits is None and c.last.action == int(np.argmax(c.last.q_values))
+
+
+def test_model_free_export_takes_the_runs_env(tmp_path, capsys):
+    """``sb3-crowd export`` of a PPO run's model.zip acts in the run's env (hyperparameters.json);
+    ``--env`` chooses another; a unicycle-built extractor on a holonomic env is refused."""
+    from stable_baselines3 import PPO
+
+    from sb3_crowd.extractors import SARLExtractor
+    from sb3_crowd.vec_env import make_crowd_vec_env
+
+    env = make_crowd_vec_env(ENV["visible"], n_envs=1)
+    run = tmp_path / "run"
+    PPO("MultiInputPolicy", env, n_steps=8, policy_kwargs=dict(features_extractor_class=SARLExtractor)).save(
+        run / "model.zip"
+    )
+    (run / "hyperparameters.json").write_text(json.dumps({"env": ENV["visible"], "env_kwargs": {"human_num": 3}}))
+    out = tmp_path / "ppo.onnx"
+    assert main(["export", "--model", str(run / "model.zip"), "--out", str(out)]) == 0
+    assert "ppo sarl, actor, discrete actions" in capsys.readouterr().out
+    config = Controller.from_onnx(out).config
+    assert config["robot_visible"] is True and config["human_num"] == 3 and config["lookahead"] == "linear"
+    assert main(["export", "--model", str(run / "model.zip"), "--out", str(out), "--env", ENV["invisible"]]) == 0
+    config = Controller.from_onnx(out).config
+    assert config["robot_visible"] is False and config["human_num"] == 5
+    unicycle = PPO(
+        "MultiInputPolicy",
+        env,
+        n_steps=8,
+        policy_kwargs=dict(features_extractor_class=SARLExtractor, features_extractor_kwargs={"holonomic": False}),
+    )
+    with pytest.raises(ValueError, match="built for a unicycle robot"):
+        export_onnx(unicycle, tmp_path / "u.onnx")
+    assert export_onnx(unicycle, tmp_path / "u.onnx", env_kwargs={"kinematics": "unicycle"}).is_file()
+    assert Controller.from_onnx(tmp_path / "u.onnx").kinematics == "unicycle"
 
 
 # -- the controller ---------------------------------------------------------------------------
@@ -426,7 +558,12 @@ def test_controller_refuses_files_it_cannot_run(tmp_path, sarl_onnx):
     with pytest.raises(ValueError, match="not a readable ONNX file"):
         Controller.from_onnx(tmp_path / "junk.onnx")
     x = helper.make_tensor_value_info("x", TensorProto.FLOAT, [1])
-    other = helper.make_model(helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "g", [x], [x]))
+    # opset and IR version pinned: a newer onnx's defaults can be ahead of what onnxruntime loads
+    other = helper.make_model(
+        helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "g", [x], [x]),
+        opset_imports=[helper.make_opsetid("", export.EXPORT_OPSET)],
+        ir_version=8,
+    )
     other.graph.output[0].name = "y"
     onnx.save_model(other, str(tmp_path / "other.onnx"))
     with pytest.raises(ValueError, match="not an sb3-crowd policy export"):
