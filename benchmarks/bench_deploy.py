@@ -310,11 +310,16 @@ def speed(args) -> int:
         "",
         "## The machine during the run",
         "",
-        f"{load_before['cores']} cores shared with other engineers' work: other test suites and "
-        "trainings were running, so the absolute times are inflated and noisy; the ratio compares "
-        "variants measured in alternating rounds under the same load. Load average (1, 5, 15 min) "
-        f"before: {load_before['loadavg']}, after: {load_after['loadavg']}. Other processes above 5% "
-        "CPU at the start:",
+        f"{load_before['cores']} cores, "
+        + (
+            "nothing else above 5% CPU at the start or the end (the listing below): the times are this "
+            "CPU's own, up to a shared host's noise"
+            if not (load_before["busy_processes"] or load_after["busy_processes"])
+            else "shared with the other processes listed below, so the absolute times are inflated and noisy"
+        )
+        + "; the ratio compares variants measured in alternating rounds under the same load. Load "
+        f"average (1, 5, 15 min) before: {load_before['loadavg']}, after: {load_after['loadavg']}. Other "
+        "processes above 5% CPU at the start:",
         "",
         *[f"- `{row}`" for row in load_before["busy_processes"] or ["none"]],
         "",

@@ -275,6 +275,8 @@ def compare(
             else ""
         )
     )
+    # the visible line bounds the discomfort frequency too: then the tables show it
+    with_discomfort = "discomfort_freq" in line
     lines = [
         f"# Candidate recipes for SARL ({setting}), paired by seed, judged on the development split",
         "",
@@ -286,8 +288,9 @@ def compare(
         "draws. No test case is used. The line: " + ", ".join(f"{k} {op} {v}" for k, (op, v) in line.items()) + ".",
         "",
         "| candidate | seeds meeting the line on dev | mean dev success | mean dev collision | mean dev time (s) "
-        "| mean dev reward | median CPU time to the stop (s) |",
-        "|---|---|---|---|---|---|---|",
+        + ("| mean dev discomfort " if with_discomfort else "")
+        + "| mean dev reward | median CPU time to the stop (s) |",
+        "|---|---|---|---|---|---|---|" + ("---|" if with_discomfort else ""),
     ]
     for name, rows in table.items():
         r = list(rows.values())
@@ -296,20 +299,24 @@ def compare(
             f"{statistics.mean(x['dev']['success_rate'] for x in r):.3f} | "
             f"{statistics.mean(x['dev']['collision_rate'] for x in r):.3f} | "
             f"{statistics.mean(x['dev']['nav_time'] for x in r):.2f} | "
-            f"{statistics.mean(x['dev']['reward'] for x in r):.3f} | "
+            + (f"{statistics.mean(x['dev']['discomfort_freq'] for x in r):.3f} | " if with_discomfort else "")
+            + f"{statistics.mean(x['dev']['reward'] for x in r):.3f} | "
             f"{statistics.median(x['cpu_time'] for x in r):.0f} |"
         )
+    what = "success / collision / time" + (" / discomfort" if with_discomfort else "") + " / reward"
     lines += [
         "",
-        "| candidate | seed | model step | stopped at step | dev success / collision / time / reward | misses |",
+        f"| candidate | seed | model step | stopped at step | dev {what} | misses |",
         "|---|---|---|---|---|---|",
     ]
     for name, rows in table.items():
         for seed, x in rows.items():
             d = x["dev"]
+            discomfort = f"{d['discomfort_freq']:.3f} / " if with_discomfort else ""
             lines.append(
                 f"| {name} | {seed} | {x['model_step']} | {x['stopped_at_step']} | {d['success_rate']:.3f} / "
-                f"{d['collision_rate']:.3f} / {d['nav_time']:.2f} / {d['reward']:.3f} | {'; '.join(x['misses']) or '-'} |"
+                f"{d['collision_rate']:.3f} / {d['nav_time']:.2f} / {discomfort}{d['reward']:.3f} | "
+                f"{'; '.join(x['misses']) or '-'} |"
             )
     lines += ["", "Each candidate's changes (its runs' `hyperparameters.json` against the first candidate's):", ""]
     base = next(iter(table.values()), {})

@@ -446,6 +446,22 @@ def test_model_free_export_takes_the_runs_env(tmp_path, capsys):
     assert Controller.from_onnx(tmp_path / "u.onnx").kinematics == "unicycle"
 
 
+def test_model_free_export_refuses_an_extractor_it_does_not_know(tmp_path):
+    """SARL with obstacle edges reads inputs the exported graph does not have: refused by name."""
+    from stable_baselines3 import DQN
+
+    from sb3_crowd.extractors import SARLObstaclesExtractor
+    from sb3_crowd.vec_env import make_crowd_vec_env
+
+    env = make_crowd_vec_env("CrowdNav/CircleCrossingObstacles-v0", n_envs=1)
+    model = DQN(
+        "MultiInputPolicy", env, buffer_size=100, policy_kwargs=dict(features_extractor_class=SARLObstaclesExtractor)
+    )
+    with pytest.raises(ValueError, match="features extractor SARLObstaclesExtractor"):
+        export_onnx(model, tmp_path / "o.onnx", env="CrowdNav/CircleCrossingObstacles-v0")
+    assert not (tmp_path / "o.onnx").exists()
+
+
 # -- the controller ---------------------------------------------------------------------------
 @pytest.fixture
 def controller(sarl_onnx):
