@@ -143,8 +143,9 @@ def write(result: dict, args, load_before, load_after) -> None:
         "",
         "## The machine during the run",
         "",
-        f"2 cores, shared. Load average (1, 5, 15 min) before: {load_before['loadavg']}, after: "
-        f"{load_after['loadavg']}. Beside it: {args.note or 'not stated'}. Other processes above 5% CPU at the start:",
+        f"{load_before['cores']} cores. Load average (1, 5, 15 min) before: {load_before['loadavg']}, after: "
+        f"{load_after['loadavg']}. What ran beside it: {args.note or 'not stated'}. Other processes above 5% CPU "
+        "at the start:",
         "",
         *[f"- `{row}`" for row in load_before["busy_processes"] or ["none"]],
         "",
