@@ -221,6 +221,7 @@ def write_report(
 ) -> None:
     name = f"sarl_{setting}{tag}"
     path = os.path.join(results_dir, name)
+    os.makedirs(results_dir, exist_ok=True)
     with open(path + ".json", "w") as f:
         json.dump(
             dict(setting=setting, env=SETTINGS[setting], targets=TARGETS[setting], command=command, seeds=rows),
