@@ -376,8 +376,10 @@ class _AttentionLookahead(nn.Module):
         for layer in self.interaction:
             hidden = th.relu(layer(hidden))
         e4 = e.reshape(b, n_a, h, e.shape[1])
-        count = pm4.sum(dim=2).clamp(min=1.0)  # [B, 1, 1]
-        mean_e = (e4 * pm4).sum(dim=2) / count  # [B, A, d]
+        # The poolings as batched products over the humans (MatMul), not Mul + ReduceSum.
+        live_w = pm4[:, :, :, 0]  # [B, 1, H]
+        pool_w = (live_w / live_w.sum(dim=2, keepdim=True).clamp(min=1.0))[:, :, None, :]  # [B, 1, 1, H]
+        mean_e = th.matmul(pool_w, e4)[:, :, 0]  # [B, A, d]
         a = self.attention_e(e).reshape(b, n_a, h, -1) + self.attention_mean(mean_e)[:, :, None]
         for layer in self.attention:
             a = layer(th.relu(a.reshape(b * n_a * h, -1)))
@@ -385,7 +387,7 @@ class _AttentionLookahead(nn.Module):
         live = present[:, None, :]  # [B, 1, H]
         weights = th.softmax(th.where(live, scores, th.full_like(scores, -math.inf)), dim=2)
         weights = th.where(live, weights, th.zeros_like(weights))  # nobody: c = 0
-        pooled = (weights[..., None] * hidden.reshape(b, n_a, h, -1)).sum(dim=2)  # [B, A, 100]
+        pooled = th.matmul(weights[:, :, None, :], hidden.reshape(b, n_a, h, -1))[:, :, 0]  # [B, A, 100]
         anyone = present.any(dim=1).to(s.dtype)[:, None, None].expand(b, n_a, 1)
         x = th.relu(self.planning_first(th.cat([s, pooled, anyone], dim=2).reshape(b * n_a, -1)))
         for i, layer in enumerate(self.planning):
