@@ -77,9 +77,13 @@ def shown(cmd: list) -> str:
     return "sb3-crowd " + " ".join(shlex.quote(a) for a in cmd[3:])
 
 
-def run(cmd: list, log: str) -> float:
-    """Run ``cmd`` with one torch/BLAS thread; its output goes to ``log``. Returns its wall-clock."""
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", MPLBACKEND="Agg")
+#: Training runs' torch threads (``--threads``); evaluations always run with one.
+TRAIN_THREADS = [1]
+
+
+def run(cmd: list, log: str, threads: int = 1) -> float:
+    """Run ``cmd`` with ``threads`` torch/BLAS threads; its output goes to ``log``. Returns its wall-clock."""
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads), MPLBACKEND="Agg")
     print("$", shown(cmd), flush=True)
     start = time.perf_counter()
     with open(log, "a") as f:
@@ -90,13 +94,24 @@ def run(cmd: list, log: str) -> float:
 def train(runs: str, name: str, env_id: str, policy: str, *extra: str) -> dict:
     out = os.path.join(runs, name)
     cmd = sb3_crowd(
-        "train", "--algo", "dvl", "--policy", policy, "--env", env_id, "--out", out, "--threads", "1", "--no-progress"
+        "train",
+        "--algo",
+        "dvl",
+        "--policy",
+        policy,
+        "--env",
+        env_id,
+        "--out",
+        out,
+        "--threads",
+        str(TRAIN_THREADS[0]),
+        "--no-progress",
     )
     cmd += list(extra)
     summary = os.path.join(out, "summary.json")
     if not os.path.exists(summary):
         os.makedirs(out, exist_ok=True)
-        run(cmd, os.path.join(runs, name + ".log"))
+        run(cmd, os.path.join(runs, name + ".log"), TRAIN_THREADS[0])
     with open(summary) as f:
         s = json.load(f)
     return dict(
@@ -172,14 +187,27 @@ def meets(m: dict, goal: dict) -> bool:
     return True
 
 
+#: What shared the machine, for the reports (``--note``); the default is the obstacle and
+#: cross-human-model studies' own runs.
+DEFAULT_NOTE = (
+    "The obstacle and cross-human-model studies ran side by side (one process each) while other "
+    "engineers' tests and benchmarks shared the machine (load average 4-5 on 2 cores), so wall-clock "
+    "is inflated; CPU time, the single-threaded training process's own seconds, is what the run takes "
+    "on a core of its own."
+)
+NOTE = [DEFAULT_NOTE]
+
+
 def machine() -> str:
+    threads = TRAIN_THREADS[0]
+    how = (
+        "every command ran with one torch thread"
+        if threads == 1
+        else f"training ran with {threads} torch threads, evaluations with one"
+    )
     return (
-        f"Machine: 2 shared CPU cores, no GPU; every command ran with one torch thread (python "
-        f"{platform.python_version()}). The obstacle and cross-human-model studies ran side by side "
-        "(one process each) while other engineers' tests and benchmarks shared the machine (load "
-        "average 4-5 on 2 cores), so wall-clock is inflated; CPU time, the single-threaded training "
-        "process's own seconds, is what the run takes on a core of its own. Training wall-clock "
-        "counts imitation and validation."
+        f"Machine: 2 CPU cores, no GPU; {how} (python {platform.python_version()}). {NOTE[0]} "
+        "Training wall-clock counts imitation and validation."
     )
 
 
@@ -318,23 +346,8 @@ VARIED_KWARGS = "env_kwargs={" + ", ".join(f"{k}: {v}" for k, v in SHIPPED_VARIA
 CROWD_SIZES = (5, 10, 20)
 
 
-def study_crowds(runs: str, results: str, settings=tuple(SETTING_ENV)) -> None:
-    from sb3_crowd.paper import SARL_LINE, line_misses
-
-    lines = [
-        "# SARL beyond the paper's training crowd: a unicycle robot, crowds of 1-20 humans",
-        "",
-        "Command: `python benchmarks/beyond_paper.py crowds"
-        + (f" --settings {' '.join(settings)}".rstrip() if tuple(settings) != tuple(SETTING_ENV) else "")
-        + "` (each row's own command is listed below).",
-        "",
-        machine().replace("The obstacle and cross-human-model studies ran", "The training runs ran"),
-        "",
-        "Each model: the default recipe (`zoo_configs/dvl.yml`), seed 0, one run, selected on the val split's "
-        "five-human cases (as every run); the test cases are evaluated once per row, for reporting.",
-        "",
-    ]
-    doc, commands = {}, []
+def unicycle_section(runs: str, lines: list, doc: dict, commands: list) -> None:
+    """The unicycle robot's row, appended to the report's ``lines``, ``doc`` and ``commands``."""
     uni = train(
         runs,
         "sarl_unicycle_invisible",
@@ -368,6 +381,33 @@ def study_crowds(runs: str, results: str, settings=tuple(SETTING_ENV)) -> None:
     ]
     commands += [f"- unicycle training: `{uni['command']}`", f"- unicycle test: `{uni_row['command']}`"]
     doc["unicycle"] = dict(goal=UNICYCLE_GOAL, goal_met=ok, training=uni, row=uni_row, holonomic=holo)
+
+
+def study_crowds(runs: str, results: str, settings=tuple(SETTING_ENV), unicycle: bool = True) -> None:
+    """Writes ``crowd_variants`` (the unicycle row and the varied crowds of ``settings``), or with
+    ``unicycle=False`` (``--no-unicycle``) ``crowd_variants_<settings>``: the varied crowds only."""
+    from sb3_crowd.paper import SARL_LINE, line_misses
+
+    name = "crowd_variants" if unicycle else "crowd_variants_" + "_".join(settings)
+    lines = [
+        "# SARL beyond the paper's training crowd: "
+        + ("a unicycle robot, crowds of 1-20 humans" if unicycle else "crowds of 1-20 humans"),
+        "",
+        "Command: `python benchmarks/beyond_paper.py crowds"
+        + (f" --settings {' '.join(settings)}".rstrip() if tuple(settings) != tuple(SETTING_ENV) else "")
+        + ("" if unicycle else " --no-unicycle")
+        + (f" --threads {TRAIN_THREADS[0]}" if TRAIN_THREADS[0] != 1 else "")
+        + "` (each row's own command is listed below).",
+        "",
+        machine().replace("The obstacle and cross-human-model studies ran", "The training runs ran"),
+        "",
+        "Each model: the default recipe (`zoo_configs/dvl.yml`), seed 0, one run, selected on the val split's "
+        "five-human cases (as every run); the test cases are evaluated once per row, for reporting.",
+        "",
+    ]
+    doc, commands = {}, []
+    if unicycle:
+        unicycle_section(runs, lines, doc, commands)
     for setting in settings:
         env_id = SETTING_ENV[setting]
         varied = train(runs, f"sarl_varied_{setting}", env_id, "sarl", "--hyperparams", VARIED_KWARGS)
@@ -404,7 +444,7 @@ def study_crowds(runs: str, results: str, settings=tuple(SETTING_ENV)) -> None:
             goal=VARIED_GOAL[setting], goal_met_20=at20, line_misses_5=at5, training=varied, rows=rows
         )
     lines += ["## Commands", "", *commands, ""]
-    write(results, "crowd_variants", doc, lines)
+    write(results, name, doc, lines)
 
 
 def figures(runs: str, results: str) -> None:
@@ -446,7 +486,11 @@ def main(argv=None) -> int:
         default=sorted(SETTING_ENV),
         help="cross, crowds: the settings run (crowds: none, the unicycle row only)",
     )
+    parser.add_argument("--no-unicycle", action="store_true", help="crowds: the varied crowds only")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads of the training runs (default 1)")
+    parser.add_argument("--note", default=DEFAULT_NOTE, help="a sentence on what shared the machine, for the report")
     args = parser.parse_args(argv)
+    TRAIN_THREADS[0], NOTE[0] = args.threads, args.note
     os.makedirs(args.runs, exist_ok=True)
     for part in args.parts:
         if part == "obstacles":
@@ -454,7 +498,7 @@ def main(argv=None) -> int:
         elif part == "cross":
             study_cross(args.runs, args.results, args.settings)
         elif part == "crowds":
-            study_crowds(args.runs, args.results, args.settings)
+            study_crowds(args.runs, args.results, args.settings, unicycle=not args.no_unicycle)
         else:
             figures(args.runs, args.results)
     return 0

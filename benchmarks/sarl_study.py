@@ -35,23 +35,31 @@ def meets(metrics: dict, setting: str) -> bool:
     return not line_misses(metrics, TARGETS[setting])
 
 
-def cached_eval(cache: dict, cache_path: str, model_path: str, env_id: str, **overrides) -> dict:
+def cached_eval(cache: dict, cache_path: str, model_path: str, env_id: str, planning=None, **overrides) -> dict:
+    """The model's metrics on the 500 test cases (kept in ``cache``); ``planning``: evaluated
+    planning with that discomfort factor, as the run's ``model.zip`` does with the recipe's
+    ``final_planning_discomfort_factor``."""
     from sb3_crowd.evaluation import RESULT_KEYS, evaluate
     from sb3_crowd.models import load_model
 
-    key = json.dumps([model_path, overrides], sort_keys=True)
+    key = json.dumps([model_path, overrides] + ([] if planning is None else [planning]), sort_keys=True)
     if key not in cache:
         start = time.perf_counter()
-        m = evaluate(load_model(model_path), env_id, 500, progress=False, **overrides)
+        model = load_model(model_path)
+        if planning is not None:
+            model.policy.set_planning_discomfort_factor(planning)
+        m = evaluate(model, env_id, 500, progress=False, **overrides)
         cache[key] = {k: m[k] for k in RESULT_KEYS} | {"eval_seconds": time.perf_counter() - start}
         with open(cache_path, "w") as f:
             json.dump(cache, f, indent=1)
     return cache[key]
 
 
-def study_seed(setting: str, seed: int, root: str, overrides: dict, threads: int = 1, patience=None) -> dict:
+def study_seed(
+    setting: str, seed: int, root: str, overrides: dict, threads: int = 1, patience=None, train_only: bool = False
+) -> dict:
     """One seed's run (``patience``: stop as ``sb3-crowd train --patience`` does; ``None``: to the
-    end) and its evaluations on the test cases."""
+    end) and its evaluations on the test cases (``train_only``: the run only, ``None`` returned)."""
     from sb3_crowd.training import train
 
     env_id = SETTINGS[setting]
@@ -71,11 +79,15 @@ def study_seed(setting: str, seed: int, root: str, overrides: dict, threads: int
             verbose=1,
             patience=patience,
         )
+    if train_only:
+        return None
     summary = json.load(open(summary_path))
     history = summary["history"]
     cache_path = os.path.join(out, "test_evals.json")
     cache = json.load(open(cache_path)) if os.path.exists(cache_path) else {}
-    il_only = cached_eval(cache, cache_path, history[0]["snapshot"], env_id)
+    # every model is judged as the run would ship it: with the recipe's final planning factor
+    planning = json.load(open(os.path.join(out, "hyperparameters.json"))).get("final_planning_discomfort_factor")
+    il_only = cached_eval(cache, cache_path, history[0]["snapshot"], env_id, planning)
     # Selection is recomputed from the curve with the current rule (every validated model is a
     # snapshot), so a run made before a change of the rule is judged by the rule of this code.
     from sb3_crowd.callbacks import selection_score
@@ -84,7 +96,7 @@ def study_seed(setting: str, seed: int, root: str, overrides: dict, threads: int
     for point in history:
         if selected is None or selection_score(point) > selection_score(selected):
             selected = point
-        metrics = cached_eval(cache, cache_path, selected["snapshot"], env_id)
+        metrics = cached_eval(cache, cache_path, selected["snapshot"], env_id, planning)
         checked.append(
             dict(
                 wall_clock=point["wall_clock"],
@@ -97,8 +109,8 @@ def study_seed(setting: str, seed: int, root: str, overrides: dict, threads: int
             time_to_quality, cpu_to_quality = point["wall_clock"], point.get("cpu_time")
             break
     best = max(history, key=selection_score)["snapshot"]  # model.zip, for runs made with this rule
-    final = cached_eval(cache, cache_path, best, env_id)
-    final_linear = cached_eval(cache, cache_path, best, env_id, lookahead="linear")
+    final = cached_eval(cache, cache_path, best, env_id, planning)
+    final_linear = cached_eval(cache, cache_path, best, env_id, planning, lookahead="linear")
     return dict(
         seed=seed,
         il_only=il_only,
@@ -116,6 +128,8 @@ def study_seed(setting: str, seed: int, root: str, overrides: dict, threads: int
         history=history,
         final_meets=meets(final, setting),
         final_model=best,
+        final_planning_discomfort_factor=planning,
+        final_planning_s=summary.get("final_planning_s"),
     )
 
 
@@ -206,6 +220,7 @@ def summary_lines(rows: list) -> list:
         ("success_rate", "success"),
         ("collision_rate", "collision"),
         ("nav_time", "time (s)"),
+        ("discomfort_freq", "discomfort"),
         ("reward", "reward"),
     ):
         values = [r["final"][key] for r in rows if r["final"][key] is not None]
@@ -214,6 +229,32 @@ def summary_lines(rows: list) -> list:
                 f"- Final models' {label}: mean {statistics.fmean(values):.3f}, range {min(values):.3f} to {max(values):.3f}."
             )
     return lines
+
+
+def planning_lines(rows: list) -> list:
+    factors = sorted({r["final_planning_discomfort_factor"] for r in rows} - {None})
+    if not factors:
+        return []
+    return [
+        f"The recipe's `final_planning_discomfort_factor` is {', '.join(f'{f:g}' for f in factors)}: the selected "
+        "model (`model.zip`) plans with that discomfort penalty factor. Every model below is evaluated so "
+        "(the imitation-only one and those of the time to quality too), as the run would ship it.",
+        "",
+    ] + planning_time_lines(rows)
+
+
+def planning_time_lines(rows: list) -> list:
+    import statistics
+
+    seconds = [r["final_planning_s"] for r in rows if r.get("final_planning_s") is not None]
+    if not seconds:
+        return []
+    return [
+        "After its last validation each run sets the factor on `model.zip` and validates it once more on the "
+        f"val cases (median {statistics.median(seconds):.0f} s, worst {max(seconds):.0f} s): not counted in the "
+        "wall-clock or the time to quality below.",
+        "",
+    ]
 
 
 def write_report(
@@ -239,6 +280,7 @@ def write_report(
         "",
         "Target (the paper's line): " + ", ".join(f"{k} {op} {v}" for k, (op, v) in TARGETS[setting].items()),
         "",
+        *planning_lines(rows),
         "## Summary",
         "",
         *summary_lines(rows),
@@ -325,6 +367,12 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--tag", default="", help="suffix of the report's file names (sarl_<setting><tag>.md)")
     parser.add_argument("--note", default="", help="a sentence on the machine's load, for the report")
+    parser.add_argument(
+        "--train-only",
+        action="store_true",
+        help="train the seeds one after another and stop (no test evaluations, no report): the timed "
+        "runs then have the machine to themselves; a later run without it evaluates them",
+    )
     args = parser.parse_args(argv)
     from sb3_crowd.cli import _parse_kv
 
@@ -340,6 +388,10 @@ def main(argv=None) -> int:
         command += f" --patience {patience}"
     if args.tag:
         command += f" --tag {args.tag}"
+    if args.train_only:
+        for seed in args.seeds:
+            study_seed(args.setting, seed, args.root, overrides, args.threads, patience, train_only=True)
+        return 0
     rows = []
     for seed in args.seeds:
         rows.append(study_seed(args.setting, seed, args.root, overrides, args.threads, patience))

@@ -28,6 +28,14 @@ ZOO_KEYS = ("policy", "n_timesteps", "n_envs", "policy_kwargs", "env_kwargs")
 #: ``sb3-crowd train`` before the algorithm is built, never passed to its constructor (rl-zoo3,
 #: which would pass them, does not know them). ``bc_episodes: 0`` (the default) means no cloning.
 BC_KEYS = ("bc_episodes", "bc_epochs", "bc_batch_size", "bc_learning_rate")
+#: Keys of DVL entries read by ``sb3-crowd train`` after model selection, never passed to DVL's
+#: constructor (rl-zoo3, which would, does not get them: :func:`sb3_crowd.zoo.conf_without_cloning`).
+#: ``final_planning_discomfort_factor``: the selected model (``model.zip``) then plans with this
+#: discomfort penalty factor (:meth:`sb3_crowd.dvl.policies.ValuePolicy.set_planning_discomfort_factor`);
+#: training and selection plan with the recipe's own ``policy_kwargs``.
+DVL_TRAIN_KEYS = ("final_planning_discomfort_factor",)
+#: Every key ``sb3-crowd train`` reads and rl-zoo3 must not see.
+TRAIN_ONLY_KEYS = BC_KEYS + DVL_TRAIN_KEYS
 #: The algorithms whose entries can be checked, by rl-zoo3 name: ``module:class``.
 ALGORITHMS = {
     "dvl": "sb3_crowd.dvl:DVL",
@@ -67,6 +75,7 @@ RANGES = {
     "bc_epochs": (1, _INF, True, False),
     "bc_batch_size": (1, _INF, True, False),
     "bc_learning_rate": (0.0, _INF, False, False),
+    "final_planning_discomfort_factor": (0.0, _INF, True, False),
     "n_steps": (1, _INF, True, False),
     "n_epochs": (1, _INF, True, False),
     "gae_lambda": (0.0, 1.0, True, True),
@@ -284,6 +293,7 @@ def validate_entry(
 
     ``behaviour_cloning``: also accept the :data:`BC_KEYS` (for an SB3 algorithm, not DVL), which
     ``sb3-crowd train`` reads and strips before the constructor; rl-zoo3's path leaves it off.
+    DVL entries may hold the :data:`DVL_TRAIN_KEYS`, which the rl-zoo3 bridge strips.
 
     Names are checked against the constructor of ``algo``'s class, values against
     :data:`RANGES` (finite numbers; ``gamma`` in [0, 1], ``buffer_size`` >= 1, ...). Returns the entry with YAML's
@@ -293,7 +303,8 @@ def validate_entry(
     signature = inspect.signature(algorithm_class(algo).__init__).parameters
     accepted = set(signature) - {"self", "policy", "env"}
     bc_keys = set(BC_KEYS) if behaviour_cloning and algo != "dvl" else set()
-    unknown = sorted(set(params) - accepted - set(ZOO_KEYS) - bc_keys)
+    dvl_keys = set(DVL_TRAIN_KEYS) if algo == "dvl" else set()  # the zoo path strips them first
+    unknown = sorted(set(params) - accepted - set(ZOO_KEYS) - bc_keys - dvl_keys)
     if unknown:
         hint = ""
         if algo != "dvl" and not bc_keys and set(unknown) & set(BC_KEYS):
@@ -352,6 +363,9 @@ def validate_entry(
                 raise ValueError(f"{path_hint}: hyperparameter {exc}") from None
         elif key in bc_keys:
             out[key] = as_float(key, value) if key == "bc_learning_rate" else as_int(key, value)
+        elif key in dvl_keys:
+            if value is not None:
+                out[key] = as_float(key, value)
         elif key == "train_freq" and isinstance(value, (list, tuple)):
             if len(value) != 2 or value[1] not in ("step", "episode"):
                 raise ValueError(f"{where(key)} must be an int or [int, 'step' or 'episode'], got {value!r}")

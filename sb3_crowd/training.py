@@ -197,6 +197,7 @@ def train(
     params = validate_entry(params, config_path(algo, config, policy), env_id, overrides, algo=algo)
     n_timesteps = int(float(params.pop("n_timesteps")))
     n_envs = int(params.pop("n_envs", 1))
+    final_factor = params.pop("final_planning_discomfort_factor", None)
     policy_name = params.pop("policy")
     policy_kwargs = params.pop("policy_kwargs", None)
     if isinstance(policy_kwargs, str):  # rl-zoo3 writes policy_kwargs as a string
@@ -220,6 +221,7 @@ def train(
             env_kwargs=env_kwargs,
             policy_kwargs=policy_kwargs,
             **params,
+            **({} if final_factor is None else {"final_planning_discomfort_factor": final_factor}),
             val_freq=eval_freq,
             val_cases=int(val_cases),
             **stopping_settings(patience, confirm),
@@ -310,6 +312,12 @@ def train(
         validation.init_callback(model)
     history = validation.history
     confirmation = confirm_selection(out, history, confirm, env_id, val_cases, env_kwargs, verbose)
+    selected = selected_point(history, confirmation)
+    planning_s = None
+    if final_factor is not None and selected is not None:
+        began = time.perf_counter()
+        selected = plan_final_model(out, selected, final_factor, env_id, val_cases, env_kwargs, verbose)
+        planning_s = time.perf_counter() - began  # after the run: not in wall_clock_s
     summary = {
         "env": env_id,
         "policy": policy_name,
@@ -320,9 +328,10 @@ def train(
         "episodes": int(model._episode_num),
         "wall_clock_s": clock.seconds()[0],
         "pretrain_s": model.wall_clock["pretrain"] or previous.get("pretrain_s", 0.0),
-        "selected": selected_point(history, confirmation),
+        "selected": selected,
         "stopped_early": stop_index(history, patience) is not None,
         "confirmation": confirmation,
+        **({} if planning_s is None else {"final_planning_s": planning_s}),
         "model": os.path.join(out, "model.zip"),
         "history": history,
     }
@@ -400,9 +409,14 @@ def selection_report(summary: Dict[str, Any]) -> list:
         return ["no validation ran: model.zip is the final model, unchecked"]
     shown = [k for k in ("success_rate", "collision_rate", "nav_time", "discomfort_freq", "reward") if k in point]
     metrics = ", ".join(f"{METRICS[k].label} {METRICS[k].format(point[k])}" for k in shown)
+    planning = (
+        f", planning with discomfort factor {point['planning_discomfort_factor']:g} (the recipe's final factor)"
+        if point.get("planning_discomfort_factor") is not None
+        else ""
+    )
     lines = [
         f"selected model {summary['model']} (validated at {point['timesteps']} env steps, "
-        f"{point['wall_clock']:.0f} s into the run), on the val split: {metrics}"
+        f"{point['wall_clock']:.0f} s into the run{planning}), on the val split: {metrics}"
     ]
     setting = next((name for name, env_id in SETTINGS.items() if env_id == summary.get("env")), None)
     method = methods().get(summary.get("method") or "")
@@ -475,6 +489,41 @@ def selected_point(history: list, confirmation: Optional[Dict[str, Any]]) -> Opt
     if confirmation is not None:
         return confirmation["chosen"]
     return max(history, key=selection_score) if history else None
+
+
+def plan_final_model(
+    out: str,
+    selected: Dict[str, Any],
+    factor: float,
+    env_id: str,
+    val_cases: int,
+    env_kwargs: Dict[str, Any],
+    verbose: int = 1,
+) -> Dict[str, Any]:
+    """The recipe's ``final_planning_discomfort_factor``: ``out/model.zip`` (the selected model)
+    then plans with discomfort penalty ``factor`` (its network unchanged), and is validated again
+    on the same val cases. Returns the selected point with those val metrics, the factor, and the
+    metrics it was selected on (``selected_on``). Idempotent: a finished run rerun gives the same."""
+    from sb3_crowd.callbacks import atomic_save
+    from sb3_crowd.evaluation import VALIDATION_KEYS, evaluate
+    from sb3_crowd.models import load_model
+
+    path = os.path.join(out, "model.zip")
+    model = load_model(path, device="cpu")
+    model.policy.set_planning_discomfort_factor(factor)
+    # the saved file rebuilds its policy from policy_kwargs: the factor goes there too
+    model.policy_kwargs = {**(model.policy_kwargs or {}), "planning_discomfort_factor": float(factor)}
+    atomic_save(model, path)
+    metrics = evaluate(model, env_id, val_cases, split="val", progress=False, **validation_env_kwargs(env_kwargs))
+    base = selected.get("selected_on", selected)
+    point = {**base, **{k: metrics[k] for k in VALIDATION_KEYS}}
+    point.update(planning_discomfort_factor=float(factor), selected_on={k: base[k] for k in VALIDATION_KEYS})
+    if verbose:
+        print(
+            f"model.zip (validated at {base['timesteps']} env steps) plans with discomfort factor "
+            f"{factor:g}: val success {metrics['success_rate']:.3f}, discomfort {metrics['discomfort_freq']:.3f}"
+        )
+    return point
 
 
 def confirm_selection(

@@ -481,32 +481,33 @@ def build_argv(command: str, argv: Sequence[str]) -> List[str]:
 
 
 def conf_without_cloning(conf: str, folder: str) -> str:
-    """``conf`` itself, or, when its entries hold ``sb3-crowd train``'s behaviour-cloning keys
-    (:data:`sb3_crowd.hyperparams.BC_KEYS`, e.g. the PPO recipe's ORCA cloning), a copy without
-    them written into ``folder``: rl-zoo3 would pass them to the algorithm's constructor. rl-zoo3
-    then runs the rest of the recipe, without the cloning."""
+    """``conf`` itself, or, when its entries hold keys only ``sb3-crowd train`` reads
+    (:data:`sb3_crowd.hyperparams.TRAIN_ONLY_KEYS`: the behaviour-cloning keys, e.g. the PPO recipe's
+    ORCA cloning, and DVL's ``final_planning_discomfort_factor``), a copy without them written into
+    ``folder``: rl-zoo3 would pass them to the algorithm's constructor. rl-zoo3 then runs the rest
+    of the recipe, without the cloning, and its best model plans with the recipe's own factor."""
     import yaml
 
-    from sb3_crowd.hyperparams import BC_KEYS, read_table
+    from sb3_crowd.hyperparams import TRAIN_ONLY_KEYS, read_table
 
     table = read_table(conf)
-    if not any(isinstance(e, dict) and set(e) & set(BC_KEYS) for e in table.values()):
+    if not any(isinstance(e, dict) and set(e) & set(TRAIN_ONLY_KEYS) for e in table.values()):
         return conf
     stripped = {
-        env_id: {k: v for k, v in entry.items() if k not in BC_KEYS} if isinstance(entry, dict) else entry
+        env_id: {k: v for k, v in entry.items() if k not in TRAIN_ONLY_KEYS} if isinstance(entry, dict) else entry
         for env_id, entry in table.items()
     }
     os.makedirs(folder, exist_ok=True)
     copy = os.path.join(os.path.abspath(folder), os.path.basename(conf).rsplit(".", 1)[0] + "_without_cloning.yml")
     with open(copy, "w") as f:
-        f.write(f"# {conf} without sb3-crowd train's behaviour-cloning keys ({', '.join(BC_KEYS)})\n")
+        f.write(f"# {conf} without the keys only sb3-crowd train reads ({', '.join(TRAIN_ONLY_KEYS)})\n")
         yaml.safe_dump(stripped, f, sort_keys=False)
     return copy
 
 
 def without_cloning(argv: Sequence[str]) -> List[str]:
     """``argv`` with its ``-conf`` YAML through :func:`conf_without_cloning` (the copy in the log
-    folder), and a note on stderr when the cloning keys were dropped."""
+    folder), and a note on stderr when keys only ``sb3-crowd train`` reads were dropped."""
     argv = list(argv)
     conf = _option(argv, _CONF_FLAGS)
     if conf is None or not conf.endswith((".yml", ".yaml")) or not os.path.isfile(conf):
@@ -515,8 +516,8 @@ def without_cloning(argv: Sequence[str]) -> List[str]:
     if copy == conf:
         return argv
     print(
-        f"sb3_crowd.zoo: {conf}: rl-zoo3 does not run the behaviour cloning of its bc_* keys "
-        f"(sb3-crowd train does); training with {copy}",
+        f"sb3_crowd.zoo: {conf}: rl-zoo3 does not run the behaviour cloning of its bc_* keys nor "
+        f"set the final planning factor (sb3-crowd train does); training with {copy}",
         file=sys.stderr,
     )
     return _replace_option(argv, _CONF_FLAGS, copy)

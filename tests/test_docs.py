@@ -494,21 +494,25 @@ def test_earlier_recipe_misses_claim():
         assert f"seed {seed} on {words} ({shown})" in text, (seed, words, shown)
 
 
-def test_reliability_claim():
+@pytest.mark.parametrize("setting", ["invisible", "visible"])
+def test_reliability_claim(setting):
     """results/README.md's count of fresh seeds whose final model meets the line, and their time to
-    quality, are what the reliability study's JSON holds."""
+    quality, are what the reliability study's JSON holds (each setting's own section)."""
     import statistics
 
     from sb3_crowd.paper import SARL_LINE, line_misses
 
-    study = load_json("sarl_invisible_reliability.json")
+    study = load_json(f"sarl_{setting}_reliability.json")
     seeds = study["seeds"]
-    met = sum(not line_misses(s["final"], SARL_LINE["invisible"]) for s in seeds)
+    met = sum(not line_misses(s["final"], SARL_LINE[setting]) for s in seeds)
     assert met == sum(bool(s["final_meets"]) for s in seeds)
     ttq = [s["time_to_quality"] if s["time_to_quality"] is not None else float("inf") for s in seeds]
-    text = " ".join(read(RESULTS / "README.md").split())
+    title = f"`sarl_{setting}_reliability.md`"
+    (body,) = [b for t, b in sections(read(RESULTS / "README.md")).items() if title in t]
+    text = " ".join(body.split())
     assert f"the final model met the line on {met} of {len(seeds)} fresh seeds" in text
-    assert f"time to quality: median {statistics.median(ttq):.0f} s, worst {max(ttq):.0f} s" in text
+    worst = f" {max(ttq):.0f} s" if max(ttq) != float("inf") else ": not reached by every seed"
+    assert f"time to quality: median {statistics.median(ttq):.0f} s, worst{worst}" in text
 
 
 def test_env_step_ratios_of_the_sb3_algorithms():

@@ -164,3 +164,65 @@ def test_eval_plans_with_the_given_factor(tmp_path, capsys):
     ):
         assert main(["eval", "--episodes", "2", "--no-progress", *argv]) == 2
         assert message in capsys.readouterr().err
+
+
+def test_the_recipes_final_factor_is_set_on_the_selected_model(tmp_path):
+    """``final_planning_discomfort_factor`` (the visible recipe's): training and selection plan
+    as before, then ``model.zip`` plans with the factor, its val metrics are measured again so,
+    and a rerun of the finished run gives the same file and summary."""
+    from sb3_crowd.training import selection_report, train
+
+    out = str(tmp_path / "run")
+    kwargs = dict(
+        overrides={
+            "n_timesteps": 256,
+            "n_envs": 8,
+            "il_episodes": 8,
+            "il_epochs": 1,
+            "final_planning_discomfort_factor": 3.0,
+        },
+        val_freq=128,
+        val_cases=16,
+        progress_bar=False,
+        verbose=0,
+        snapshots=True,
+    )
+    summary = train("dvl", "sarl", "CrowdNav/CircleCrossingVisible-v0", out, **kwargs)
+    selected = summary["selected"]
+    assert selected["planning_discomfort_factor"] == 3.0
+    from sb3_crowd.callbacks import selection_score
+
+    point = max(summary["history"], key=selection_score)
+    assert selected["timesteps"] == point["timesteps"]
+    assert selected["selected_on"]["reward"] == point["reward"]  # what selection saw, kept
+    loaded = load_model(summary["model"])
+    assert loaded.policy.planning_discomfort_factor == 3.0
+    snapshot = load_model(point["snapshot"])  # the same network, planning with the env's reward
+    assert snapshot.policy.planning_discomfort_factor is None
+    for a, b in zip(loaded.policy.parameters(), snapshot.policy.parameters()):
+        assert th.equal(a, b)
+    from sb3_crowd.evaluation import evaluate
+
+    snapshot.policy.set_planning_discomfort_factor(3.0)
+    again = evaluate(snapshot, "CrowdNav/CircleCrossingVisible-v0", 16, split="val", progress=False)
+    assert again["discomfort_freq"] == selected["discomfort_freq"]
+    assert "planning with discomfort factor 3" in selection_report(summary)[0]
+    import json
+
+    assert json.load(open(tmp_path / "run" / "hyperparameters.json"))["final_planning_discomfort_factor"] == 3.0
+    rerun = train("dvl", "sarl", "CrowdNav/CircleCrossingVisible-v0", out, **kwargs)
+    assert rerun["selected"] == selected
+
+
+def test_bad_final_factors_are_refused(tmp_path):
+    from sb3_crowd.training import train
+
+    for bad, message in ((-1.0, ">= 0"), ("x", "must be a number")):
+        with pytest.raises(ValueError, match=f"final_planning_discomfort_factor.*{message}"):
+            train(
+                "dvl",
+                "sarl",
+                "CrowdNav/CircleCrossingVisible-v0",
+                str(tmp_path / "run"),
+                overrides={"final_planning_discomfort_factor": bad},
+            )

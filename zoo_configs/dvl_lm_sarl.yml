@@ -6,7 +6,7 @@
 # rl-zoo3 format, keyed by env id. Used by `python -m sb3_crowd.zoo train --algo dvl --method
 # lm_sarl --env ID` (= `-conf` this file) and `sb3-crowd train --policy lm_sarl --env ID`.
 
-CrowdNav/CircleCrossingVisible-v0: &dvl_lm_sarl
+CrowdNav/SquareCrossing-v0: &dvl_lm_sarl
   policy: LMSARLPolicy
   n_timesteps: 120000.0
   n_envs: 32
@@ -49,8 +49,27 @@ CrowdNav/CircleCrossing-v0:
   il_batch_size: 100
   policy_kwargs: dict(planning_discomfort_factor=1.0)
 
-CrowdNav/SquareCrossing-v0:
-  <<: *dvl_lm_sarl
+CrowdNav/CircleCrossingVisible-v0:
+  policy: LMSARLPolicy
+  n_timesteps: 120000.0
+  n_envs: 32
+  learning_rate: lin_1e-3
+  buffer_size: 200000
+  batch_size: 256
+  gamma: 0.9
+  train_freq: 1
+  gradient_steps: 2
+  target_update_interval: 4000
+  exploration_fraction: 0.3
+  exploration_initial_eps: 0.3
+  exploration_final_eps: 0.05
+  optimizer: adam
+  averaging_tau: 0.005
+  il_episodes: 1000
+  il_epochs: 10
+  il_learning_rate: 0.001
+  il_batch_size: 100
+  final_planning_discomfort_factor: 2.0
 
 CrowdNav/SquareCrossingVisible-v0:
   <<: *dvl_lm_sarl
