@@ -162,6 +162,25 @@ def shipped_as(model: str, name: str) -> str:
     return ""
 
 
+def val_curve(model: str) -> list:
+    """The run's validation curve (its ``validation.jsonl``: the val split's five-human cases, on
+    which every run is selected) as report lines: where the selected model came from and what RL
+    did after it."""
+    path = os.path.join(os.path.dirname(model), "validation.jsonl")
+    if not os.path.exists(path):
+        return []
+    points = [json.loads(line) for line in open(path) if line.strip()]
+    cells = [
+        f"{p['timesteps']}: {p['success_rate']:.3f} / {p['collision_rate']:.3f} / {p['timeout_rate']:.3f}"
+        for p in points
+    ]
+    return [
+        "Its validation curve (env steps: success / collision / timeout on the five-human val cases; "
+        "step 0 is the imitation-only model): " + "; ".join(cells) + ".",
+        "",
+    ]
+
+
 def cell(value, digits=3) -> str:
     return "n/a" if value is None else f"{value:.{digits}f}"
 
@@ -439,6 +458,7 @@ def study_crowds(runs: str, results: str, settings=tuple(SETTING_ENV), unicycle:
             f"humans, {goal}: **{'met' if at20 else 'not met'}**; among 5 humans, the paper's SARL line: "
             f"**{'met' if not at5 else 'not met (' + '; '.join(at5) + ')'}**.",
             "",
+            *val_curve(varied["model"]),
         ]
         doc[f"varied_{setting}"] = dict(
             goal=VARIED_GOAL[setting], goal_met_20=at20, line_misses_5=at5, training=varied, rows=rows

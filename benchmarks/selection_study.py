@@ -226,14 +226,56 @@ def study(setting: str, seeds: list, root: str, results: str, note: str = "") ->
     return report
 
 
+def replanned_history(history: list, cache: "Cache", env_id: str, factor: float, patience: int, val_cases: int) -> list:
+    """``history`` as validation would have seen it had every model planned with discomfort factor
+    ``factor``: each point's val metrics re-measured on the same val cases (cached), up to the
+    validation at which patience ``patience`` stops on that curve (the later ones a run would not
+    have validated)."""
+    from sb3_crowd.callbacks import stop_index
+    from sb3_crowd.evaluation import VALIDATION_KEYS
+
+    seen = []
+    for point in history:
+        m = cache.evaluate(point["snapshot"], env_id, "val", 0, val_cases, planning=factor)
+        seen.append({**point, **{k: m[k] for k in VALIDATION_KEYS}})
+        if stop_index(seen, patience) is not None:
+            break
+    return seen
+
+
+def line_first_choice(seen: list, line: dict) -> dict:
+    """The best point by :func:`~sb3_crowd.callbacks.selection_score` among those whose val metrics
+    clear ``line``, or the best of all when none does: a run that held a model at the line on val
+    ends with one."""
+    from sb3_crowd.callbacks import selection_score
+
+    clear = [p for p in seen if not line_misses(p, line)]
+    return max(clear or seen, key=selection_score)
+
+
 def compare(
-    setting: str, seeds: list, roots: list, names: list, results: str, note: str = "", planning: list = None
+    setting: str,
+    seeds: list,
+    roots: list,
+    names: list,
+    results: str,
+    note: str = "",
+    planning: list = None,
+    select_planning: list = None,
+    line_first: list = None,
+    full_run: list = None,
+    report_name: str = None,
 ) -> dict:
     """Candidate recipes side by side, paired by seed: each root's runs (one per seed, the same
     seeds), the model the default stopping rule picks (patience :data:`DEFAULT_PATIENCE`), judged
     on the development split. ``planning``: per candidate, ``None`` (the model as it was trained)
     or a discomfort penalty factor the picked model plans with at evaluation (the same runs can
-    then be two candidates). Writes ``results/recipe_candidates_<setting>.{md,json}``."""
+    then be two candidates). ``select_planning``: per candidate, ``None`` (stop and select on the
+    run's own validation curve) or a factor every validated model plans with while the stopping
+    rule and the selection read the curve (:func:`replanned_history`). ``line_first``: the names
+    of candidates that select with :func:`line_first_choice` instead of the score alone;
+    ``full_run``: those that do not stop early (every validation of the run is a candidate). Writes
+    ``results/<report_name>.{md,json}`` (default ``recipe_candidates_<setting>``)."""
     from sb3_crowd.training import DEFAULT_PATIENCE
 
     env_id = SETTINGS[setting]
@@ -241,7 +283,11 @@ def compare(
     rule = dict(patience=DEFAULT_PATIENCE, confirm=0)
     table = {}
     planning = list(planning or [None] * len(names))
-    for name, root, factor in zip(names, roots, planning):
+    select_planning = list(select_planning or [None] * len(names))
+    line_first_names, full_run_names = set(line_first or ()), set(full_run or ())
+    for name, root, factor, select_factor in zip(names, roots, planning, select_planning):
+        by_line = name in line_first_names
+        run_rule = dict(rule, patience=None) if name in full_run_names else rule
         for seed in seeds:
             out = run_dir(root, setting, seed)
             path = os.path.join(out, "summary.json")
@@ -249,15 +295,27 @@ def compare(
                 print(f"{out}: not trained yet, skipped", flush=True)
                 continue
             summary = json.load(open(path))
+            cache = Cache(os.path.join(out, "evals.json"))
+            hyperparams = json.load(open(os.path.join(out, "hyperparameters.json")))
             history = summary["history"]
-            chosen, stop, _ = replay(history, rule, None)
-            dev = Cache(os.path.join(out, "evals.json")).evaluate(
-                chosen["snapshot"], env_id, "train", DEV_FIRST_CASE, DEV_CASES, planning=factor
+            if select_factor is not None:
+                history = replanned_history(
+                    history, cache, env_id, select_factor, run_rule["patience"], hyperparams["val_cases"]
+                )
+            chosen, stop, _ = replay(history, run_rule, None)
+            if by_line:
+                chosen = line_first_choice(history[: stop + 1], line)
+            dev = cache.evaluate(chosen["snapshot"], env_id, "train", DEV_FIRST_CASE, DEV_CASES, planning=factor)
+            print(
+                f"{name} seed {seed}: step {chosen['timesteps']}, dev {line_misses(dev, line) or 'meets'}", flush=True
             )
             table.setdefault(name, {})[seed] = dict(
                 root=root,
                 planning_discomfort_factor_at_evaluation=factor,
-                hyperparams=json.load(open(os.path.join(out, "hyperparameters.json"))),
+                planning_discomfort_factor_at_selection=select_factor,
+                line_first=by_line,
+                full_run=name in full_run_names,
+                hyperparams=hyperparams,
                 model_step=chosen["timesteps"],
                 stopped_at_step=history[stop]["timesteps"],
                 cpu_time=history[stop]["cpu_time"],
@@ -269,11 +327,17 @@ def compare(
     report["command"] = (
         f"python benchmarks/selection_study.py compare --setting {setting} --seeds {' '.join(map(str, seeds))} "
         f"--roots {' '.join(roots)} --names {' '.join(names)}"
-        + (
-            f" --planning {' '.join('-' if f is None else str(f) for f in planning)}"
-            if any(f is not None for f in planning)
-            else ""
+        + "".join(
+            f" --{flag} {' '.join('-' if f is None else str(f) for f in factors)}"
+            for flag, factors in (("planning", planning), ("select-planning", select_planning))
+            if any(f is not None for f in factors)
         )
+        + "".join(
+            f" --{flag} {' '.join(chosen)}"
+            for flag, chosen in (("line-first", line_first), ("full-run", full_run))
+            if chosen
+        )
+        + (f" --name {report_name}" if report_name else "")
     )
     # the visible line bounds the discomfort frequency too: then the tables show it
     with_discomfort = "discomfort_freq" in line
@@ -324,15 +388,28 @@ def compare(
     for name, rows in table.items():
         hp = next(iter(rows.values()))["hyperparams"]
         diff = {k: hp.get(k) for k in sorted(set(hp) | set(base_hp)) if hp.get(k) != base_hp.get(k) and k != "seed"}
-        factor = next(iter(rows.values()))["planning_discomfort_factor_at_evaluation"]
+        first = next(iter(rows.values()))
+        factor, select_factor = (first[f"planning_discomfort_factor_at_{k}"] for k in ("evaluation", "selection"))
         after = "" if factor is None else f"; the picked model evaluated planning with discomfort factor {factor}"
+        if first["full_run"]:
+            after = "; no early stop: every validation of the run a candidate" + after
+        if first["line_first"]:
+            after = (
+                "; selection: the best by the score among the val points that clear the line (else among all)" + after
+            )
+        if select_factor is not None:
+            after = (
+                f"; every validated model re-validated planning with discomfort factor {select_factor}, "
+                "the stopping rule and the selection reading that curve" + after
+            )
         lines.append(f"- {name}: {json.dumps(diff) if diff else 'the default recipe'}{after}")
     if note:
         lines += ["", f"Machine: {note}"]
     os.makedirs(results, exist_ok=True)
-    with open(os.path.join(results, f"recipe_candidates_{setting}.json"), "w") as f:
+    report_name = report_name or f"recipe_candidates_{setting}"
+    with open(os.path.join(results, f"{report_name}.json"), "w") as f:
         json.dump(report, f, indent=1)
-    with open(os.path.join(results, f"recipe_candidates_{setting}.md"), "w") as f:
+    with open(os.path.join(results, f"{report_name}.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
     print("\n".join(lines))
     return report
@@ -422,6 +499,29 @@ def main(argv=None) -> int:
         default=None,
         help="compare: per candidate, '-' (as trained) or the discomfort penalty factor its model plans with",
     )
+    parser.add_argument(
+        "--select-planning",
+        nargs="+",
+        default=None,
+        help="compare: per candidate, '-' or the discomfort factor every validated model plans with for the selection",
+    )
+    parser.add_argument(
+        "--line-first",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="compare: candidates that select the best val point clearing the line (else the best)",
+    )
+    parser.add_argument(
+        "--full-run",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="compare: candidates that do not stop early (the best of the whole run)",
+    )
+    parser.add_argument(
+        "--name", default=None, help="compare: the report's file name (default: recipe_candidates_<setting>)"
+    )
     parser.add_argument("--results", default="results")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--note", default="", help="what ran beside the training runs, for the report")
@@ -440,12 +540,28 @@ def main(argv=None) -> int:
     elif args.phase == "compare":
         if not args.roots or len(args.roots) != len(args.names or []):
             parser.error("compare needs --roots and as many --names")
-        planning = None
-        if args.planning is not None:
-            if len(args.planning) != len(args.names):
-                parser.error("--planning needs one entry per candidate ('-': as trained)")
-            planning = [None if p == "-" else float(p) for p in args.planning]
-        compare(args.setting, args.seeds, args.roots, args.names, args.results, args.note, planning)
+        factors = {}
+        for flag in ("planning", "select_planning"):
+            given = getattr(args, flag)
+            if given is not None and len(given) != len(args.names):
+                parser.error(f"--{flag.replace('_', '-')} needs one entry per candidate ('-': as trained)")
+            factors[flag] = None if given is None else [None if p == "-" else float(p) for p in given]
+        for flag in ("line_first", "full_run"):
+            unknown = set(getattr(args, flag) or ()) - set(args.names)
+            if unknown:
+                parser.error(f"--{flag.replace('_', '-')} names no candidate: {', '.join(sorted(unknown))}")
+        compare(
+            args.setting,
+            args.seeds,
+            args.roots,
+            args.names,
+            args.results,
+            args.note,
+            **factors,
+            line_first=args.line_first,
+            full_run=args.full_run,
+            report_name=args.name,
+        )
     else:
         study(args.setting, args.seeds, args.root, args.results, args.note)
     return 0

@@ -303,8 +303,8 @@ def _add_train(sub) -> None:
         "--patience",
         type=int,
         default=None,
-        help="stop after N validations in a row without a better model (default: "
-        "sb3_crowd.training.DEFAULT_PATIENCE, 4); 0: train all n_timesteps",
+        help="stop after N validations in a row without a better model (default: the recipe entry's "
+        "patience, else sb3_crowd.training.DEFAULT_PATIENCE, 4); 0: train all n_timesteps",
     )
     p.add_argument(
         "--confirm",
@@ -326,7 +326,7 @@ def _add_train(sub) -> None:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from sb3_crowd.training import DEFAULT_CONFIRM, DEFAULT_PATIENCE, train
+    from sb3_crowd.training import DEFAULT_CONFIRM, recipe_patience, train
 
     overrides = dict(_parse_kv(kv) for kv in args.hyperparams)
     if args.timesteps is not None:
@@ -349,7 +349,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
         progress_bar=not args.no_progress,
         verbose=args.verbose,
         overwrite=args.overwrite,
-        patience=DEFAULT_PATIENCE if args.patience is None else (args.patience or None),
+        patience=(
+            recipe_patience(args.algo, args.policy, args.env, args.config, overrides)
+            if args.patience is None
+            else (args.patience or None)
+        ),
         confirm=DEFAULT_CONFIRM if args.confirm is None else args.confirm,
     )
     print(json.dumps({k: v for k, v in summary.items() if k != "history"}, indent=2))

@@ -32,8 +32,10 @@ BC_KEYS = ("bc_episodes", "bc_epochs", "bc_batch_size", "bc_learning_rate")
 #: constructor (rl-zoo3, which would, does not get them: :func:`sb3_crowd.zoo.conf_without_cloning`).
 #: ``final_planning_discomfort_factor``: the selected model (``model.zip``) then plans with this
 #: discomfort penalty factor (:meth:`sb3_crowd.dvl.policies.ValuePolicy.set_planning_discomfort_factor`);
-#: training and selection plan with the recipe's own ``policy_kwargs``.
-DVL_TRAIN_KEYS = ("final_planning_discomfort_factor",)
+#: training and selection plan with the recipe's own ``policy_kwargs``. ``patience``: the
+#: entry's early stopping, what ``sb3-crowd train`` uses without ``--patience`` (0: train all
+#: ``n_timesteps``; absent: :data:`sb3_crowd.training.DEFAULT_PATIENCE`).
+DVL_TRAIN_KEYS = ("final_planning_discomfort_factor", "patience")
 #: Every key ``sb3-crowd train`` reads and rl-zoo3 must not see.
 TRAIN_ONLY_KEYS = BC_KEYS + DVL_TRAIN_KEYS
 #: The algorithms whose entries can be checked, by rl-zoo3 name: ``module:class``.
@@ -76,6 +78,7 @@ RANGES = {
     "bc_batch_size": (1, _INF, True, False),
     "bc_learning_rate": (0.0, _INF, False, False),
     "final_planning_discomfort_factor": (0.0, _INF, True, False),
+    "patience": (0, _INF, True, False),
     "n_steps": (1, _INF, True, False),
     "n_epochs": (1, _INF, True, False),
     "gae_lambda": (0.0, 1.0, True, True),
@@ -365,7 +368,7 @@ def validate_entry(
             out[key] = as_float(key, value) if key == "bc_learning_rate" else as_int(key, value)
         elif key in dvl_keys:
             if value is not None:
-                out[key] = as_float(key, value)
+                out[key] = as_int(key, value) if key == "patience" else as_float(key, value)
         elif key == "train_freq" and isinstance(value, (list, tuple)):
             if len(value) != 2 or value[1] not in ("step", "episode"):
                 raise ValueError(f"{where(key)} must be an int or [int, 'step' or 'episode'], got {value!r}")

@@ -75,6 +75,32 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'sb3_crowd.training' has no attribute {name!r}")
 
 
+def recipe_patience(
+    algo: str,
+    policy: Optional[str],
+    env_id: str,
+    config: Optional[str] = None,
+    overrides: Optional[Dict[str, Any]] = None,
+) -> Optional[int]:
+    """The early stopping ``sb3-crowd train`` uses without ``--patience``: the recipe entry's
+    ``patience`` (0: none, train all ``n_timesteps``) or else :data:`DEFAULT_PATIENCE`. The
+    visible recipe trains to the end: its models late in RL, planning with its final factor, met
+    the line on more dev seeds than the earlier ones patience 4 stops at (docs/training.md)."""
+    from sb3_crowd.hyperparams import config_path, entry_method, load_entry, validate_entry
+    from sb3_crowd.methods import methods
+
+    if algo != "dvl" or (policy is not None and policy not in methods()):
+        return DEFAULT_PATIENCE  # train() names what is wrong with the policy
+    method = policy or entry_method(algo, env_id, config)
+    params = load_entry(algo, env_id, config, overrides, method=method)
+    if "patience" not in params:
+        return DEFAULT_PATIENCE
+    value = validate_entry(
+        {"patience": params["patience"]}, config_path(algo, config, method), env_id, overrides, algo=algo
+    )["patience"]
+    return value or None
+
+
 def validation_env_kwargs(env_kwargs: Dict[str, Any]) -> Dict[str, Any]:
     """Validation runs on the env id's own crowd (the test setting), whatever the training crowd.
 
@@ -198,6 +224,7 @@ def train(
     n_timesteps = int(float(params.pop("n_timesteps")))
     n_envs = int(params.pop("n_envs", 1))
     final_factor = params.pop("final_planning_discomfort_factor", None)
+    params.pop("patience", None)  # the CLI's default (recipe_patience); train() takes it as an argument
     policy_name = params.pop("policy")
     policy_kwargs = params.pop("policy_kwargs", None)
     if isinstance(policy_kwargs, str):  # rl-zoo3 writes policy_kwargs as a string

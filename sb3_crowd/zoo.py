@@ -483,7 +483,7 @@ def build_argv(command: str, argv: Sequence[str]) -> List[str]:
 def conf_without_cloning(conf: str, folder: str) -> str:
     """``conf`` itself, or, when its entries hold keys only ``sb3-crowd train`` reads
     (:data:`sb3_crowd.hyperparams.TRAIN_ONLY_KEYS`: the behaviour-cloning keys, e.g. the PPO recipe's
-    ORCA cloning, and DVL's ``final_planning_discomfort_factor``), a copy without them written into
+    ORCA cloning, and DVL's ``final_planning_discomfort_factor`` and ``patience``), a copy without them written into
     ``folder``: rl-zoo3 would pass them to the algorithm's constructor. rl-zoo3 then runs the rest
     of the recipe, without the cloning, and its best model plans with the recipe's own factor."""
     import yaml

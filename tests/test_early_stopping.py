@@ -176,3 +176,57 @@ def test_cli_passes_patience_and_confirm(monkeypatch):
     assert seen["patience"] is None and seen["confirm"] == 3
     cli.main(["train", "--out", "x"])
     assert seen["patience"] == training.DEFAULT_PATIENCE and seen["confirm"] == training.DEFAULT_CONFIRM
+
+
+def test_cli_uses_the_recipe_entrys_patience(monkeypatch):
+    """Without --patience a run stops as its recipe entry says: the visible entry trains to the end
+    (``patience: 0``), an entry without the key stops with DEFAULT_PATIENCE; --patience and an
+    override win over the entry."""
+    from sb3_crowd import cli, training
+
+    seen = {}
+
+    def fake_train(*args, **kwargs):
+        seen.update(kwargs)
+        return dict(selected=None, model="m.zip", env=ENV, history=[])
+
+    monkeypatch.setattr(training, "train", fake_train)
+    visible = ["train", "--out", "x", "--env", "CrowdNav/CircleCrossingVisible-v0"]
+    for method in ("sarl", "lm_sarl", "cadrl"):  # the generated method files carry the key
+        cli.main([*visible, "--policy", method])
+        assert seen["patience"] is None, method
+    cli.main(visible + ["--patience", "5"])
+    assert seen["patience"] == 5
+    cli.main(visible + ["--hyperparams", "patience=3"])
+    assert seen["patience"] == 3
+    cli.main(["train", "--out", "x", "--env", ENV])
+    assert seen["patience"] == training.DEFAULT_PATIENCE
+    cli.main(["train", "--out", "x", "--algo", "ppo", "--env", "CrowdNav/CircleCrossingVisible-v0"])
+    assert seen["patience"] == training.DEFAULT_PATIENCE  # the key is DVL's
+
+
+@pytest.mark.parametrize("bad, message", [(-1, "must be >= 0"), (2.5, "must be an integer"), ("x", "must be a number")])
+def test_a_bad_recipe_patience_gets_a_clear_error(bad, message):
+    from sb3_crowd.training import recipe_patience
+
+    with pytest.raises(ValueError, match=f"'patience'.*{message}"):
+        recipe_patience("dvl", "sarl", "CrowdNav/CircleCrossingVisible-v0", overrides={"patience": bad})
+
+
+def test_the_recipe_patience_is_not_a_dvl_argument(tmp_path):
+    """train() reads ``patience`` from its argument, never from the entry (which DVL's constructor
+    does not accept): an entry's key does not reach DVL, and the run records the patience it ran with."""
+    run = tmp_path / "run"
+    train(
+        "dvl",
+        "sarl",
+        ENV,
+        str(run),
+        overrides=dict(TRAIN, n_timesteps=160, patience=0),
+        val_freq=VAL_FREQ,
+        val_cases=20,
+        progress_bar=False,
+        verbose=0,
+        patience=2,
+    )
+    assert json.load(open(run / "hyperparameters.json"))["patience"] == 2

@@ -344,13 +344,14 @@ def test_the_bridge_drops_the_cloning_keys_for_rl_zoo3(tmp_path, capsys):
             "env_kwargs": {"progress_reward_factor": 1.0},
         }
     zoo.check_conf(argv)  # what rl-zoo3 gets passes the bridge's own check
-    # DVL's final planning factor is sb3-crowd train's too (DVL's constructor has no such argument)
+    # DVL's final planning factor and the entry's patience are sb3-crowd train's too (DVL's
+    # constructor has no such arguments)
     dvl = zoo.default_config("dvl")
-    assert (
-        load_hyperparameters("dvl", "CrowdNav/CircleCrossingVisible-v0", dvl)["final_planning_discomfort_factor"] == 2.0
-    )
+    visible = load_hyperparameters("dvl", "CrowdNav/CircleCrossingVisible-v0", dvl)
+    assert visible["final_planning_discomfort_factor"] == 8.0 and visible["patience"] == 0
     with open(zoo.conf_without_cloning(dvl, str(tmp_path / "dvl"))) as f:
-        assert "final_planning_discomfort_factor" not in yaml.safe_load(f)["CrowdNav/CircleCrossingVisible-v0"]
+        stripped = yaml.safe_load(f)["CrowdNav/CircleCrossingVisible-v0"]
+    assert "final_planning_discomfort_factor" not in stripped and "patience" not in stripped
     # a file without them is passed on as it is
     plain = [
         "--algo",

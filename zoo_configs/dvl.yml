@@ -34,13 +34,15 @@ CrowdNav/CircleCrossing-v0:
   <<: *fast
   policy_kwargs: "dict(planning_discomfort_factor=1.0)"
 
-# The visible robot trains and is selected as above; the selected model then plans with a
-# discomfort factor of 2 (below 0.2 m, 4x the env's own 0.5; docs/training.md "Planning with a
-# discomfort penalty"): on dev seeds it met the visible line on discomfort where the default did not,
-# and planning with it from the start did not (results/recipe_candidates_visible.md, never the test cases).
+# The visible robot trains to the end (no early stopping) and its best model on val then plans with
+# a discomfort factor of 8 (below 0.2 m, 16x the env's own 0.5; docs/training.md "Planning with a
+# discomfort penalty"): late in RL its models are fast and rarely collide but pass close to people,
+# and the factor brings their discomfort under the line. On 11 dev seeds this met the visible line
+# on 10, patience 4 with factor 2 on 7 (results/recipe_candidates_visible_stopping.md, never the test cases).
 CrowdNav/CircleCrossingVisible-v0:
   <<: *fast
-  final_planning_discomfort_factor: 2.0
+  patience: 0
+  final_planning_discomfort_factor: 8.0
 
 CrowdNav/SquareCrossingVisible-v0:
   <<: *fast

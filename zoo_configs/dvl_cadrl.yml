@@ -74,7 +74,8 @@ CrowdNav/CircleCrossingVisible-v0:
   il_epochs: 10
   il_learning_rate: 0.001
   il_batch_size: 100
-  final_planning_discomfort_factor: 2.0
+  patience: 0
+  final_planning_discomfort_factor: 8.0
   env_kwargs: {human_num: 1, max_humans: 5}
 
 CrowdNav/SquareCrossingVisible-v0:
