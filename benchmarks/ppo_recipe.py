@@ -29,34 +29,54 @@ BASE = (
 CANDIDATES = {
     "progress γ 0.98": (
         "1,000 cloned ORCA episodes; progress term w = 1 with γ = 0.98 (the learner's own γ)",
-        "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 "
+        "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 bc_dagger_rounds=0 bc_critic_steps=0 "
         "'env_kwargs={progress_reward_factor: 1.0, progress_discount: 0.98}'",
         "runs/ppo_shaped_bc",
     ),
     "progress γ 1": (
         "the same with γ = 1 (pure progress, d − d')",
-        "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 "
+        "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 bc_dagger_rounds=0 bc_critic_steps=0 "
         "'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0}'",
         f"{ROOT}/a_g1",
     ),
     "progress γ 1, terminal × 4": (
         "γ = 1 and the success and collision rewards × 4",
-        "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 "
+        "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 bc_dagger_rounds=0 bc_critic_steps=0 "
         "'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0, terminal_reward_scale: 4.0}'",
         f"{ROOT}/b_t4",
     ),
     "progress γ 1, 800k steps": (
         "γ = 1 over 800k env steps (the learning rate decays over 800k)",
-        "--timesteps 800000 --hyperparams bc_episodes=1000 bc_epochs=10 "
+        "--timesteps 800000 --hyperparams bc_episodes=1000 bc_epochs=10 bc_dagger_rounds=0 bc_critic_steps=0 "
         "'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0}'",
         f"{ROOT}/c_800k",
     ),
     "progress γ 1, next states": (
         "γ = 1 (today's zoo_configs/ppo.yml) with each human's next state in its entity "
         "(`SARLExtractor(with_next=True)`: what DVL's lookahead sees)",
-        "--patience 0 --timesteps 400000 --hyperparams 'policy_kwargs=dict(features_extractor_class=SARLExtractor, "
+        "--patience 0 --timesteps 400000 --hyperparams bc_dagger_rounds=0 bc_critic_steps=0 'policy_kwargs=dict(features_extractor_class=SARLExtractor, "
         "features_extractor_kwargs=dict(with_next=True), net_arch=dict(pi=[150, 100], vf=[150, 100]))'",
         "runs/ppo17/next",
+    ),
+    "progress γ 1, DAgger × 3": (
+        "progress γ 1, and after the cloning 3 rounds of DAgger: the cloned policy drives 500 train "
+        "cases, ORCA labels the states it visits, cloning again on everything so far",
+        "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 bc_dagger_rounds=3 bc_critic_steps=0 "
+        "'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0}'",
+        "runs/ppo18/dagger3",
+    ),
+    "progress γ 1, DAgger × 3, critic warm-up": (
+        "the same, and for the first 50k env steps only the critic learns (the cloned actor stays as cloned)",
+        "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 bc_dagger_rounds=3 "
+        "bc_critic_steps=50000 'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0}'",
+        "runs/ppo18/dagger3_critic",
+    ),
+    "progress γ 1, DAgger × 3, critic warm-up, expert safety 0.3": (
+        "the same with the ORCA expert's safety space 0.3 m for the demonstrations and the DAgger labels "
+        "(0.15 m above; results/bc_teacher.md)",
+        "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 bc_dagger_rounds=3 "
+        "bc_critic_steps=50000 bc_safety_space=0.3 'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0}'",
+        "runs/ppo18/dagger3_critic_s03",
     ),
 }
 
@@ -64,6 +84,12 @@ CANDIDATES = {
 def command(name: str) -> str:
     _, extra, out = CANDIDATES[name]
     return f"{BASE} --out {out} {extra}"
+
+
+def _planned_steps(out: str) -> int:
+    """The run's ``n_timesteps`` (a run stopped by its patience at its last step just finished)."""
+    path = os.path.join(out, "hyperparameters.json")
+    return json.load(open(path)).get("n_timesteps", 0) if os.path.exists(path) else 0
 
 
 def curve(out: str) -> list:
@@ -77,16 +103,29 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--train", action="store_true", help="run (or resume) every candidate first")
     parser.add_argument("--report", action="store_true", help="evaluate the chosen run on the 500 test cases")
-    parser.add_argument("--chosen", default="progress γ 1", choices=sorted(CANDIDATES))
+    parser.add_argument(
+        "--chosen",
+        choices=sorted(CANDIDATES),
+        help="the recipe to report (default: the candidate whose best val point scores highest)",
+    )
     parser.add_argument("--results", default="results")
+    parser.add_argument(
+        "--only", nargs="+", choices=sorted(CANDIDATES), metavar="NAME", help="with --train: run these candidates only"
+    )
     args = parser.parse_args(argv)
     from sb3_crowd.callbacks import selection_score
 
     if args.train:
-        for name in CANDIDATES:
+        for name in args.only or CANDIDATES:
             subprocess.run(shlex.split(command(name)), check=True)
+    # a candidate whose run directory is gone keeps its row of the report it was run for
+    earlier_path = os.path.join(args.results, "ppo_recipe.json")
+    earlier = json.load(open(earlier_path)) if os.path.exists(earlier_path) else {}
     rows = {}
     for name, (what, _, out) in CANDIDATES.items():
+        if not os.path.isdir(out) and name in earlier.get("candidates", {}):
+            rows[name] = dict(earlier["candidates"][name], kept_from_earlier_report=True)
+            continue
         points = curve(out)
         summary_path = os.path.join(out, "summary.json")
         finished = os.path.exists(summary_path)
@@ -96,6 +135,7 @@ def main(argv=None) -> int:
             what=what,
             command=command(name),
             finished=finished,
+            stopped_early=bool(summary.get("stopped_early")) and summary.get("timesteps", 0) < _planned_steps(out),
             last_step=points[-1]["timesteps"] if points else 0,
             wall_clock_s=summary.get("wall_clock_s"),
             best=best,
@@ -104,8 +144,13 @@ def main(argv=None) -> int:
                 for p in points
             ],
         )
+    if args.chosen is None:
+        scored = {name: selection_score(r["best"]) for name, r in rows.items() if r["best"]}
+        args.chosen = max(scored, key=scored.get)
     report = dict(chosen=args.chosen, candidates=rows, test=None)
-    if args.report:
+    if args.report and rows[args.chosen].get("kept_from_earlier_report"):
+        report["test"] = earlier.get("test")  # its model is gone with its run directory
+    elif args.report:
         from sb3_crowd.evaluation import RESULT_KEYS, evaluate
         from sb3_crowd.models import load_model
 
@@ -165,17 +210,27 @@ def markdown(report: dict) -> str:
         "`--train` runs them first). Every candidate is one run, seed 0, of the command in its row; "
         "all were run beside other training jobs on the 2 cores, so their seconds are long. The choice "
         "reads the validation curves only (200 val cases; success / collision / time (s) / paper "
-        "reward, the best point by the selection score, success + reward).",
+        "reward, the best point by the selection score, success + reward). Runs made since early stopping "
+        "became `sb3-crowd train`'s default stop after 4 validations without a better model (their row says so).",
         "",
-        "| candidate | what changes | best val point (env steps) | its val metrics | its score | val at 200k steps | run |",
-        "|---|---|---|---|---|---|---|",
+        "| candidate | what changes | val after cloning (0 steps) | best val point (env steps) | its val metrics "
+        "| its score | val at 200k steps | run |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, r in rows.items():
         at_200k = next((p for p in r["curve"] if p["timesteps"] >= 200_000), None)
+        cloned = r["curve"][0] if r["curve"] and r["curve"][0]["timesteps"] == 0 else None
         state = "finished" if r["finished"] else f"stopped at {r['last_step']:,} steps"
+        if r.get("stopped_early"):
+            state = f"stopped by its patience at {r['last_step']:,} steps"
+        if r.get("kept_from_earlier_report"):
+            state += " (an earlier session's run)"
         best_step = f"{r['best']['timesteps']:,}" if r["best"] else "–"
         score = f"{r['best']['success_rate'] + r['best']['reward']:.3f}" if r["best"] else "–"
-        lines.append(f"| {name} | {r['what']} | {best_step} | {fmt(r['best'])} | {score} | {fmt(at_200k)} | {state} |")
+        lines.append(
+            f"| {name} | {r['what']} | {fmt(cloned)} | {best_step} | {fmt(r['best'])} | {score} | {fmt(at_200k)} "
+            f"| {state} |"
+        )
     lines += ["", "Commands:", ""]
     lines += [f"- {name}: `{r['command']}`" for name, r in rows.items()]
     lines += [

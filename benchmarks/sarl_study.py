@@ -11,7 +11,9 @@ Then, outside the timed run, evaluate on the paper's 500 test cases:
 - the final selected model (``model.zip``), also with ``lookahead="linear"``.
 
 Writes ``results/sarl_<setting>.json``, ``results/sarl_<setting>.md`` and the learning-curve plot
-``results/sarl_<setting>_curve.png``. Resumable: finished runs and evaluations are reused.
+``results/sarl_<setting>_curve.png``. Resumable: finished runs and evaluations are reused, and a
+seed whose run directory is gone (an earlier session's) keeps its row of the report's JSON, so a
+study larger than one session is run a few seeds at a time.
 
     python benchmarks/sarl_study.py --setting invisible --seeds 0 1 2
 """
@@ -65,7 +67,12 @@ def study_seed(
     env_id = SETTINGS[setting]
     out = os.path.join(root, f"{setting}_s{seed}")
     summary_path = os.path.join(out, "summary.json")
+    threads_path = os.path.join(out, "study_threads.json")  # the torch threads each span of the run had
     if not os.path.exists(summary_path):  # written when a run ends; a killed run resumes
+        spans = json.load(open(threads_path)) if os.path.exists(threads_path) else []
+        os.makedirs(out, exist_ok=True)
+        with open(threads_path, "w") as f:
+            json.dump(spans + [threads], f)
         train(
             "dvl",
             "sarl",
@@ -113,6 +120,7 @@ def study_seed(
     final_linear = cached_eval(cache, cache_path, best, env_id, planning, lookahead="linear")
     return dict(
         seed=seed,
+        threads=json.load(open(threads_path)) if os.path.exists(threads_path) else None,
         il_only=il_only,
         il_seconds=summary["pretrain_s"],
         il_wall_clock=history[0]["wall_clock"],
@@ -392,8 +400,17 @@ def main(argv=None) -> int:
         for seed in args.seeds:
             study_seed(args.setting, seed, args.root, overrides, args.threads, patience, train_only=True)
         return 0
+    # a seed studied in an earlier session, whose run directory is gone, keeps its row of the report
+    report_path = os.path.join(args.results, f"sarl_{args.setting}{args.tag}.json")
+    earlier = {}
+    if os.path.exists(report_path):
+        earlier = {row["seed"]: row for row in json.load(open(report_path))["seeds"]}
     rows = []
     for seed in args.seeds:
+        if seed in earlier and not os.path.isdir(os.path.join(args.root, f"{args.setting}_s{seed}")):
+            rows.append(earlier[seed])
+            print(f"seed {seed}: kept from {report_path} (its run directory is gone)", flush=True)
+            continue
         rows.append(study_seed(args.setting, seed, args.root, overrides, args.threads, patience))
         write_report(args.setting, rows, command, args.results, args.note, args.threads, args.tag)
         print(f"seed {seed}: time to quality {rows[-1]['time_to_quality']}, final {rows[-1]['final']}", flush=True)

@@ -326,7 +326,7 @@ def train_sb3(
     from stable_baselines3.common.vec_env import VecMonitor
 
     from sb3_crowd.hyperparams import algorithm_class
-    from sb3_crowd.model_free import clone_orca, split_bc
+    from sb3_crowd.model_free import CriticWarmUp, clone_orca, split_bc
     from sb3_crowd.training import validation_env_kwargs
     from sb3_crowd.vec_env import make_crowd_vec_env
 
@@ -351,7 +351,8 @@ def train_sb3(
     callback = BudgetCallback(
         env_id, budget, n_cases=val_cases, save_dir=out, verbose=verbose, **validation_env_kwargs(env_kwargs)
     )
-    model.learn(steps, callback=[callback, *callbacks] if callbacks else callback, progress_bar=False)
+    warm_up = [CriticWarmUp(bc["bc_critic_steps"])] if bc["bc_critic_steps"] and cloned else []
+    model.learn(steps, callback=[*warm_up, callback, *(callbacks or [])], progress_bar=False)
     final = os.path.join(out, "final.zip")
     model.save(final)
     episodes = int(env.episode_count)  # VecMonitor's (PPO does not count episodes itself)

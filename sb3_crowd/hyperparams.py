@@ -27,7 +27,17 @@ ZOO_KEYS = ("policy", "n_timesteps", "n_envs", "policy_kwargs", "env_kwargs")
 #: Behaviour-cloning keys of SB3 algorithms' entries (:mod:`sb3_crowd.model_free`): read by
 #: ``sb3-crowd train`` before the algorithm is built, never passed to its constructor (rl-zoo3,
 #: which would pass them, does not know them). ``bc_episodes: 0`` (the default) means no cloning.
-BC_KEYS = ("bc_episodes", "bc_epochs", "bc_batch_size", "bc_learning_rate")
+BC_KEYS = (
+    "bc_episodes",
+    "bc_epochs",
+    "bc_batch_size",
+    "bc_learning_rate",
+    "bc_dagger_rounds",
+    "bc_dagger_episodes",
+    "bc_safety_space",
+    "bc_critic_steps",
+)
+_BC_FLOATS = ("bc_learning_rate", "bc_safety_space")
 #: Keys of DVL entries read by ``sb3-crowd train`` after model selection, never passed to DVL's
 #: constructor (rl-zoo3, which would, does not get them: :func:`sb3_crowd.zoo.conf_without_cloning`).
 #: ``final_planning_discomfort_factor``: the selected model (``model.zip``) then plans with this
@@ -77,6 +87,10 @@ RANGES = {
     "bc_epochs": (1, _INF, True, False),
     "bc_batch_size": (1, _INF, True, False),
     "bc_learning_rate": (0.0, _INF, False, False),
+    "bc_dagger_rounds": (0, _INF, True, False),
+    "bc_dagger_episodes": (1, _INF, True, False),
+    "bc_safety_space": (0.0, _INF, True, False),
+    "bc_critic_steps": (0, _INF, True, False),
     "final_planning_discomfort_factor": (0.0, _INF, True, False),
     "patience": (0, _INF, True, False),
     "n_steps": (1, _INF, True, False),
@@ -365,7 +379,9 @@ def validate_entry(
             except ValueError as exc:
                 raise ValueError(f"{path_hint}: hyperparameter {exc}") from None
         elif key in bc_keys:
-            out[key] = as_float(key, value) if key == "bc_learning_rate" else as_int(key, value)
+            if key == "bc_safety_space" and value is None:
+                continue
+            out[key] = as_float(key, value) if key in _BC_FLOATS else as_int(key, value)
         elif key in dvl_keys:
             if value is not None:
                 out[key] = as_int(key, value) if key == "patience" else as_float(key, value)

@@ -96,15 +96,99 @@ def collect_demonstrations(
     # heading of motion as the robot's heading (heading_of_motion)
     demo_config = config.replace(action_type="velocity", case_split=None, kinematics="holonomic")
     policy = ORCAPolicy(safety_space=safety_space, config=demo_config)
+
+    def act(obs):
+        vel, _ = policy.predict(obs)
+        return vel, vel
+
+    parts, events = _episodes(act, demo_config, split, first_case, episodes, batch_size, gamma, keep_timeouts)
+    if not parts:
+        raise RuntimeError(f"no demonstration episode ended in success or collision ({events})")
+    return _demonstrations(parts, config, events)
+
+
+def collect_dagger_states(
+    model: Any,
+    config: CrowdNavConfig,
+    episodes: int,
+    *,
+    safety_space: Optional[float] = None,
+    split: str = "train",
+    first_case: int = 0,
+    gamma: float = GAMMA,
+    batch_size: int = 500,
+) -> Demonstrations:
+    """The states ``model``'s own greedy policy visits in ``episodes`` episodes on ``split``
+    cases, each labelled with what the ORCA robot (the expert) would do there: one round of
+    DAgger (Ross, Gordon & Bagnell 2011).
+
+    Cloning the expert's own episodes only (:func:`collect_demonstrations`) teaches the policy
+    the states ORCA visits; its first mistakes take it to states no demonstration shows, where
+    it has learnt nothing (covariate shift). The labels here are those states' expert actions.
+
+    ``config``: the model's env (holonomic; its action type is the model's: the labels are the
+    discrete action nearest to the ORCA velocity, and that velocity). Every episode is kept,
+    timeouts too (their states are the ones the policy gets stuck in); ``events``: the
+    *policy's* outcomes, a measure of the cloned policy on these training cases.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if config.kinematics != "holonomic":
+        raise ValueError("collect_dagger_states: the ORCA expert drives a holonomic robot (kinematics='holonomic')")
+    if safety_space is None:
+        safety_space = DEMO_SAFETY_SPACE[config.robot_visible]
+    config = config.replace(case_split=None)
+    expert = ORCAPolicy(safety_space=safety_space, config=config.replace(action_type="velocity"))
+
+    def act(obs):
+        action, _ = model.predict(obs, deterministic=True)
+        label, _ = expert.predict(obs)
+        return action, label
+
+    parts, events = _episodes(act, config, split, first_case, episodes, batch_size, gamma, keep_timeouts=True)
+    return _demonstrations(parts, config, events)
+
+
+def concat_demonstrations(*parts: Demonstrations) -> Demonstrations:
+    """The transitions of ``parts`` one after the other (episodes and event counts added)."""
+    if not parts:
+        raise ValueError("concat_demonstrations: nothing to concatenate")
+    cat = lambda name: np.concatenate([getattr(p, name) for p in parts])  # noqa: E731
+    obs = {k: np.concatenate([p.obs[k] for p in parts]) for k in parts[0].obs}
+    next_obs = {k: np.concatenate([p.next_obs[k] for p in parts]) for k in parts[0].obs}
+    events: Dict[str, int] = {}
+    for p in parts:
+        for key, count in p.events.items():
+            events[key] = events.get(key, 0) + count
+    return Demonstrations(
+        obs,
+        next_obs,
+        cat("actions"),
+        cat("velocities"),
+        cat("rewards"),
+        cat("returns"),
+        cat("dones"),
+        sum(p.episodes for p in parts),
+        events,
+    )
+
+
+def _episodes(act, config, split, first_case, episodes, batch_size, gamma, keep_timeouts):
+    """Run cases ``first_case ..`` of ``split`` in batches; ``act(obs) -> (env actions, demonstrated
+    velocities)``. Returns the kept episodes' parts and every episode's outcome count."""
     parts = []
     events = {"success": 0, "collision": 0, "timeout": 0}
     start = first_case
     while start < first_case + episodes:
         n = min(batch_size, first_case + episodes - start)
-        parts.extend(_run(policy, demo_config, split, np.arange(start, start + n), gamma, events, keep_timeouts))
+        parts.extend(_run(act, config, split, np.arange(start, start + n), gamma, events, keep_timeouts))
         start += n
-    if not parts:
-        raise RuntimeError(f"no demonstration episode ended in success or collision ({events})")
+    return parts, events
+
+
+def _demonstrations(parts, config, events) -> Demonstrations:
+    """One :class:`Demonstrations` of episode ``parts`` (:func:`_run`); the discrete action nearest
+    to each demonstrated velocity, in ``config``'s action set."""
     cat = lambda key: np.concatenate([p[key] for p in parts])  # noqa: E731
     obs = {k: np.concatenate([p["obs"][k] for p in parts]) for k in parts[0]["obs"]}
     next_obs = {k: np.concatenate([p["next_obs"][k] for p in parts]) for k in parts[0]["obs"]}
@@ -118,7 +202,7 @@ def collect_demonstrations(
     )
 
 
-def _run(policy, config, split, cases, gamma, events, keep_timeouts):
+def _run(act, config, split, cases, gamma, events, keep_timeouts):
     n = len(cases)
     venv = CrowdNavVectorEnv(num_envs=n, config=config)
     obs, _ = venv.reset(options={"split": split, "cases": cases})
@@ -126,8 +210,8 @@ def _run(policy, config, split, cases, gamma, events, keep_timeouts):
     active = np.ones(n, dtype=bool)
     outcome = [None] * n
     while active.any():
-        vel, _ = policy.predict(obs)
-        next_obs, reward, terminated, truncated, info = venv.step(vel)
+        action, vel = act(obs)
+        next_obs, reward, terminated, truncated, info = venv.step(action)
         done = terminated | truncated
         real_next = {k: v.copy() for k, v in next_obs.items()}
         if "_final_obs" in info:

@@ -27,7 +27,69 @@ from sb3_crowd.callbacks import CHECKPOINT, REPLAY_BUFFER
 #: The SB3 algorithms ``sb3-crowd train --algo`` trains besides DVL (``zoo_configs/<algo>.yml``).
 MODEL_FREE_ALGOS = ("ppo", "a2c", "dqn", "sac")
 #: Behaviour cloning's settings when a recipe does not give them; ``bc_episodes: 0``: no cloning.
-BC_DEFAULTS = {"bc_episodes": 0, "bc_epochs": 10, "bc_batch_size": 256, "bc_learning_rate": 1e-3}
+#: ``bc_dagger_rounds``: rounds of DAgger after the cloning, each rolling out the cloned policy in
+#: ``bc_dagger_episodes`` episodes, labelling its states with the ORCA expert's actions and cloning
+#: again on everything so far (:func:`sb3_crowd.imitation.collect_dagger_states`);
+#: ``bc_safety_space``: the ORCA expert's safety space (``None``: the demonstrations' default,
+#: :data:`sb3_crowd.imitation.DEMO_SAFETY_SPACE`); ``bc_critic_steps``: PPO and A2C's first env
+#: steps in which only the critic learns (:class:`CriticWarmUp`; with cloning only: a random actor
+#: has nothing to keep).
+BC_DEFAULTS = {
+    "bc_episodes": 0,
+    "bc_epochs": 10,
+    "bc_batch_size": 256,
+    "bc_learning_rate": 1e-3,
+    "bc_dagger_rounds": 0,
+    "bc_dagger_episodes": 500,
+    "bc_safety_space": None,
+    "bc_critic_steps": 0,
+}
+
+
+class CriticWarmUp(BaseCallback):
+    """For the run's first ``steps`` env steps, PPO and A2C update only their critic.
+
+    A cloned actor comes with an untrained value head: the first policy updates would follow
+    advantages of a random baseline and undo the cloning. Here the actor's parameters (the
+    features extractor, the policy layers, the action head; everything but ``value_net``,
+    ``mlp_extractor.value_net`` and a separate ``vf_features_extractor``) do not take gradients
+    until ``num_timesteps`` passes ``steps``, so the critic first learns the cloned policy's
+    values. Decided by ``num_timesteps``, so a resumed run is frozen exactly when an uninterrupted
+    one would be; the warm-up's env steps count as the run's.
+    """
+
+    CRITIC = ("value_net.", "mlp_extractor.value_net.", "vf_features_extractor.")
+
+    def __init__(self, steps: int):
+        super().__init__()
+        self.steps = int(steps)
+
+    def _init_callback(self) -> None:
+        from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+
+        if not isinstance(self.model, OnPolicyAlgorithm):
+            name = type(self.model).__name__
+            raise ValueError(f"bc_critic_steps: a critic warm-up is for PPO and A2C (actor and critic), not {name}")
+
+    def actor_parameters(self):
+        return [p for name, p in self.model.policy.named_parameters() if not name.startswith(self.CRITIC)]
+
+    def _set_frozen(self, frozen: bool) -> None:
+        for p in self.actor_parameters():
+            p.requires_grad_(not frozen)
+
+    def _on_training_start(self) -> None:
+        self._set_frozen(self.model.num_timesteps < self.steps)
+
+    def _on_rollout_end(self) -> None:
+        # called after each rollout, before the update on it: frozen for updates on the first steps only
+        self._set_frozen(self.model.num_timesteps <= self.steps)
+
+    def _on_training_end(self) -> None:
+        self._set_frozen(False)
+
+    def _on_step(self) -> bool:
+        return True
 
 
 class EpisodeCounter(BaseCallback):
@@ -52,24 +114,52 @@ def clone_orca(
     model: Any, env_id: str, env_kwargs: Dict[str, Any], bc: Dict[str, Any], seed: int = 0
 ) -> Dict[str, Any]:
     """Collect ``bc["bc_episodes"]`` ORCA demonstrations on the train cases of ``env_id`` (with
-    ``env_kwargs``: the training env's world) and clone them into ``model``; returns
+    ``env_kwargs``: the training env's world) and clone them into ``model``, then run
+    ``bc["bc_dagger_rounds"]`` rounds of DAgger on the next train cases; returns the last
     :func:`~sb3_crowd.imitation.behaviour_clone`'s record with ``demo_episodes`` (kept: the ones
-    that ended in success or collision), ``demo_events`` and ``demo_seconds``."""
+    that ended in success or collision), ``demo_events``, ``demo_seconds`` and ``dagger`` (per
+    round: the cloned policy's outcomes in its rollouts, which it is labelled on, the transitions
+    cloned and the accuracies or errors after cloning)."""
     from crowd_sim.env import env_config
-    from sb3_crowd.imitation import behaviour_clone, collect_demonstrations
+    from sb3_crowd.imitation import (
+        behaviour_clone,
+        collect_dagger_states,
+        collect_demonstrations,
+        concat_demonstrations,
+    )
 
+    config = env_config(env_id, **env_kwargs)
+    safety = bc.get("bc_safety_space")
+    safety = None if safety is None else float(safety)
+    n_demos = int(bc["bc_episodes"])
     started = time.perf_counter()
-    demos = collect_demonstrations(env_config(env_id, **env_kwargs), int(bc["bc_episodes"]), split="train")
+    demos = collect_demonstrations(config, n_demos, split="train", safety_space=safety)
     demo_seconds = time.perf_counter() - started
-    record = behaviour_clone(
-        model,
-        demos,
+    first = dict(demo_episodes=demos.episodes, demo_events=dict(demos.events), demo_seconds=demo_seconds)
+    fit = dict(
         epochs=int(bc["bc_epochs"]),
         batch_size=int(bc["bc_batch_size"]),
         learning_rate=float(bc["bc_learning_rate"]),
         seed=seed,
     )
-    return dict(record, demo_episodes=demos.episodes, demo_events=dict(demos.events), demo_seconds=demo_seconds)
+    record = behaviour_clone(model, demos, **fit)
+    rounds = []
+    n_rollouts = int(bc.get("bc_dagger_episodes", BC_DEFAULTS["bc_dagger_episodes"]))
+    for k in range(int(bc.get("bc_dagger_rounds", 0))):
+        visited = collect_dagger_states(
+            model, config, n_rollouts, safety_space=safety, split="train", first_case=n_demos + k * n_rollouts
+        )
+        demos = concat_demonstrations(demos, visited)
+        record = behaviour_clone(model, demos, **fit)
+        which = "accuracy" if record["kind"] == "discrete" else "mse"
+        rounds.append(
+            dict(
+                policy_events=dict(visited.events),
+                transitions=len(demos),
+                **{f"train_{which}": record[f"train_{which}"], f"held_out_{which}": record[f"held_out_{which}"]},
+            )
+        )
+    return dict(record, **first, dagger=rounds)
 
 
 def _method_for(policy: Optional[str], policy_kwargs: Dict[str, Any]) -> str:
@@ -211,6 +301,8 @@ def train(
     bc = split_bc(params)
     if bc["bc_episodes"] and env_cfg.kinematics != "holonomic":
         raise ValueError("bc_episodes: the ORCA demonstrations need a holonomic robot (kinematics='holonomic')")
+    if bc["bc_critic_steps"] and not issubclass(cls, OnPolicyAlgorithm):
+        raise ValueError(f"bc_critic_steps: a critic warm-up is for PPO and A2C (actor and critic), not {algo}")
     n_timesteps = params.pop("n_timesteps")
     n_envs = params.pop("n_envs")
     policy_name = params.pop("policy")
@@ -295,6 +387,13 @@ def train(
                     f" ({model.wall_clock['pretrain']:.0f} s)",
                     flush=True,
                 )
+                for k, r in enumerate(record["dagger"]):
+                    events = r["policy_events"]
+                    print(
+                        f"DAgger round {k + 1}: the cloned policy's rollouts {events} (labelled by ORCA), "
+                        f"{r['transitions']} transitions cloned, held-out {which} {r[f'held_out_{which}']:.3f}",
+                        flush=True,
+                    )
             clock.update(model)
             save_checkpoint(model, out)  # a kill from here on does not clone again
     model.set_logger(configure(os.path.join(out, "logs"), ["csv", "tensorboard"] + (["stdout"] if verbose > 1 else [])))
@@ -313,6 +412,8 @@ def train(
     )
     checkpoints = AtomicCheckpointCallback(out, save_freq=checkpoint_freq)
     counter = [] if off_policy else [EpisodeCounter()]
+    if bc["bc_critic_steps"] and bc["bc_episodes"]:  # a warm-up for the critic of a cloned actor
+        counter.append(CriticWarmUp(bc["bc_critic_steps"]))
     remaining = max(n_timesteps - model.num_timesteps, 0)
     if resumed and stopped_early(out, patience):
         remaining = 0  # it stopped: nothing left to gain

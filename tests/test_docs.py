@@ -494,20 +494,20 @@ def test_earlier_recipe_misses_claim():
         assert f"seed {seed} on {words} ({shown})" in text, (seed, words, shown)
 
 
-@pytest.mark.parametrize("setting", ["invisible", "visible"])
-def test_reliability_claim(setting):
+@pytest.mark.parametrize("setting, tag", [("invisible", ""), ("visible", ""), ("visible", "_v2")])
+def test_reliability_claim(setting, tag):
     """results/README.md's count of fresh seeds whose final model meets the line, and their time to
-    quality, are what the reliability study's JSON holds (each setting's own section)."""
+    quality, are what the reliability study's JSON holds (each study's own section)."""
     import statistics
 
     from sb3_crowd.paper import SARL_LINE, line_misses
 
-    study = load_json(f"sarl_{setting}_reliability.json")
+    study = load_json(f"sarl_{setting}_reliability{tag}.json")
     seeds = study["seeds"]
     met = sum(not line_misses(s["final"], SARL_LINE[setting]) for s in seeds)
     assert met == sum(bool(s["final_meets"]) for s in seeds)
     ttq = [s["time_to_quality"] if s["time_to_quality"] is not None else float("inf") for s in seeds]
-    title = f"`sarl_{setting}_reliability.md`"
+    title = f"`sarl_{setting}_reliability{tag}.md`"
     (body,) = [b for t, b in sections(read(RESULTS / "README.md")).items() if title in t]
     text = " ".join(body.split())
     assert f"the final model met the line on {met} of {len(seeds)} fresh seeds" in text

@@ -16,9 +16,17 @@ import torch as th
 import yaml
 
 import crowd_sim
-from crowd_sim.env import env_config
+from crowd_sim.env import CrowdNavVectorEnv, env_config
+from crowd_sim.fields import ROBOT
+from sb3_crowd.baselines import ORCAPolicy
 from sb3_crowd.extractors import CADRLExtractor, LSTMRLExtractor, SARLExtractor
-from sb3_crowd.imitation import behaviour_clone, collect_demonstrations
+from sb3_crowd.imitation import (
+    behaviour_clone,
+    collect_dagger_states,
+    collect_demonstrations,
+    concat_demonstrations,
+    nearest_actions,
+)
 from sb3_crowd.models import load_model
 from sb3_crowd.training import train
 from sb3_crowd.vec_env import make_crowd_vec_env
@@ -111,10 +119,15 @@ def test_train_learns_saves_loads_and_resumes(algo, tmp_path):
 def test_behaviour_cloning_runs_first_and_only_once(tmp_path):
     out = tmp_path / "ppo_bc"
     overrides = {**TINY["ppo"], "n_timesteps": 32, "bc_episodes": 8, "bc_epochs": 2, "bc_batch_size": 64}
+    overrides.update(bc_dagger_rounds=2, bc_dagger_episodes=3)
     summary = train("ppo", "sarl", ENV_ID, str(out), overrides=overrides, **RUN)
     bc = summary["behaviour_cloning"]
     assert bc["kind"] == "discrete" and bc["epochs"] == 2 and len(bc["losses"]) == 2
     assert bc["demo_episodes"] == sum(bc["demo_events"][k] for k in ("success", "collision"))
+    # two DAgger rounds of three rollouts each, every rollout kept, all cloned together at the end
+    rounds = bc["dagger"]
+    assert [sum(r["policy_events"].values()) for r in rounds] == [3, 3]
+    assert rounds[0]["transitions"] < rounds[1]["transitions"] == bc["train_transitions"] + bc["held_out_transitions"]
     assert bc["train_transitions"] + bc["held_out_transitions"] > 8 and bc["held_out_transitions"] > 0
     assert 0 < summary["pretrain_s"] <= summary["wall_clock_s"]
     # the first validation point is the cloned policy's; a resumed run keeps the record, no new cloning
@@ -159,8 +172,14 @@ def test_bc_keys_are_for_sb3_crowd_train_not_rl_zoo3():
     from sb3_crowd.hyperparams import validate_entry
 
     entry = {"policy": "MultiInputPolicy", "n_timesteps": 10, "bc_episodes": "5", "bc_learning_rate": "1e-3"}
+    entry.update(bc_dagger_rounds="2", bc_safety_space="0.3", bc_critic_steps=100)
     checked = validate_entry(entry, "x.yml", ENV_ID, algo="ppo", behaviour_cloning=True)
     assert checked["bc_episodes"] == 5 and checked["bc_learning_rate"] == 1e-3
+    assert checked["bc_dagger_rounds"] == 2 and checked["bc_safety_space"] == 0.3 and checked["bc_critic_steps"] == 100
+    with pytest.raises(ValueError, match="'bc_dagger_rounds' must be an integer"):
+        validate_entry({**entry, "bc_dagger_rounds": 1.5}, "x.yml", ENV_ID, algo="ppo", behaviour_cloning=True)
+    with pytest.raises(ValueError, match=r"'bc_safety_space' must be >= 0"):
+        validate_entry({**entry, "bc_safety_space": -0.1}, "x.yml", ENV_ID, algo="ppo", behaviour_cloning=True)
     with pytest.raises(
         ValueError, match=r"x\.yml: unknown hyperparameter.*for PPO \(the bc_\* keys .* not by rl-zoo3\)"
     ):
@@ -240,6 +259,76 @@ def test_cloned_velocities_beat_the_untrained_policy_on_held_out_episodes(algo, 
     assert err.mean() < 0.5 * untrained["held_out_mse"]
 
 
+def test_dagger_labels_the_policys_own_states_with_the_orca_expert(demos):
+    """collect_dagger_states: the states are the model's greedy rollouts (not ORCA's), each
+    labelled with the ORCA robot's action there, timeouts kept, on the cases asked for."""
+    config = env_config(ENV_ID)
+    model = _model("ppo", velocity=False)
+    visited = collect_dagger_states(model, config, 4, first_case=0)
+    assert visited.episodes == 4 == sum(visited.events.values())
+    assert visited.events["timeout"] >= 1  # an untrained policy wanders; those states are kept
+    # the first state is case 0's start, as in the ORCA demonstrations of the same case
+    for key in visited.obs:
+        np.testing.assert_array_equal(visited.obs[key][0], demos["discrete"].obs[key][0])
+    # the policy chose the moves: its next state follows its own greedy action
+    greedy = model.predict({k: v[:1] for k, v in visited.obs.items()}, deterministic=True)[0]
+    expert = ORCAPolicy(safety_space=0.15, config=config.replace(action_type="velocity"))
+    vel, _ = expert.predict(visited.obs)
+    theta = visited.obs["robot"][:, ROBOT.theta].astype(np.float64)
+    np.testing.assert_allclose(visited.velocities, vel, atol=1e-6)
+    np.testing.assert_array_equal(visited.actions, nearest_actions(config, vel, theta))
+    venv = CrowdNavVectorEnv(num_envs=1, config=config)
+    venv.reset(options={"split": "train", "cases": np.arange(1)})
+    stepped = venv.step(greedy)[0]
+    for key in visited.obs:
+        np.testing.assert_allclose(visited.next_obs[key][0], stepped[key][0], atol=1e-6)
+    both = concat_demonstrations(demos["discrete"], visited)
+    assert len(both) == len(demos["discrete"]) + len(visited) and both.episodes == demos["discrete"].episodes + 4
+    assert both.events["timeout"] == demos["discrete"].events["timeout"] + visited.events["timeout"]
+    with pytest.raises(ValueError, match="episodes must be >= 1"):
+        collect_dagger_states(model, config, 0)
+    with pytest.raises(ValueError, match="holonomic"):
+        collect_dagger_states(model, config.replace(kinematics="unicycle"), 2)
+
+
+def test_critic_warm_up_keeps_the_actor_as_cloned_then_lets_it_learn():
+    """bc_critic_steps: updates on the first steps change the critic only; later ones the actor too."""
+    from sb3_crowd.model_free import CriticWarmUp
+
+    env = make_crowd_vec_env(ENV_ID, n_envs=2, seed=0)
+    model = sb3.PPO(
+        "MultiInputPolicy",
+        env,
+        n_steps=16,
+        batch_size=16,
+        n_epochs=1,
+        policy_kwargs=dict(features_extractor_class=SARLExtractor),
+        seed=0,
+        device="cpu",
+    )
+    # two rollouts of 2 envs x 16 steps; each learn() below is one rollout and its update, with a
+    # new callback, as a resumed run has: the warm-up follows num_timesteps, not the callback's life
+
+    def params():
+        return {n: p.detach().clone() for n, p in model.policy.named_parameters()}
+
+    def changed(a, b):
+        return {n for n in a if not th.equal(a[n], b[n])}
+
+    seen = [params()]
+    for k in range(3):
+        model.learn(32, callback=CriticWarmUp(64), reset_num_timesteps=k == 0)
+        seen.append(params())
+        assert all(p.requires_grad for p in model.policy.parameters())  # learn() leaves nothing frozen
+    for before, after in zip(seen[:2], seen[1:3]):  # updates on env steps 1-32 and 33-64
+        moved = changed(before, after)
+        assert moved and all(n.startswith(CriticWarmUp.CRITIC) for n in moved), moved
+    moved = changed(seen[2], seen[3])  # steps 65-96: the actor learns too
+    assert any(n.startswith("features_extractor.") for n in moved) and "action_net.weight" in moved
+    with pytest.raises(ValueError, match="bc_critic_steps: a critic warm-up is for PPO and A2C"):
+        train("dqn", "sarl", ENV_ID, "unused", overrides=dict(bc_critic_steps=10))
+
+
 def test_behaviour_clone_checks_its_input(demos):
     model = _model("ppo", velocity=False)
     with pytest.raises(ValueError, match="epochs must be an integer >= 1"):
@@ -259,7 +348,15 @@ def test_cli_trains_ppo_then_evaluates_its_model(tmp_path, capsys):
 
     out = tmp_path / "ppo"
     argv = ["train", "--algo", "ppo", "--env", ENV_ID, "--out", str(out), "--timesteps", "32", "--n-envs", "2"]
-    argv += ["--hyperparams", "n_steps=16", "batch_size=16", "n_epochs=1", "bc_episodes=4", "bc_epochs=1"]
+    argv += [
+        "--hyperparams",
+        "n_steps=16",
+        "batch_size=16",
+        "n_epochs=1",
+        "bc_episodes=4",
+        "bc_epochs=1",
+        "bc_dagger_episodes=2",
+    ]
     argv += ["--val-cases", "3", "--val-freq", "16", "--threads", "1", "--no-progress", "--verbose", "0"]
     assert main(argv) == 0
     printed = capsys.readouterr().out

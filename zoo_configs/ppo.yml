@@ -7,8 +7,10 @@
 # dynamics, and a denser reward than +1 at the goal: the recipe trains on the paper's reward plus
 # the progress term (env_kwargs, docs/settings.md "Training reward options"; with
 # progress_discount 1: a discount below 1 pays the robot for lingering far from its goal) after
-# cloning 1,000 ORCA episodes (bc_*, run by `sb3-crowd train` only; rl-zoo3 drops them). Chosen on
-# the val split: results/ppo_recipe.md. Validation and every evaluation report the paper's reward.
+# cloning 1,000 ORCA episodes and three rounds of DAgger (ORCA labels the states the cloned policy
+# visits), then 50k env steps in which only the critic learns (bc_*, run by `sb3-crowd train`
+# only; rl-zoo3 drops them). Chosen on the val split: results/ppo_recipe.md. Validation and every
+# evaluation report the paper's reward.
 CrowdNav/CircleCrossing-v0: &ppo
   policy: 'MultiInputPolicy'
   n_timesteps: !!float 4e5
@@ -17,6 +19,8 @@ CrowdNav/CircleCrossing-v0: &ppo
     progress_discount: 1.0
   bc_episodes: 1000
   bc_epochs: 10
+  bc_dagger_rounds: 3
+  bc_critic_steps: 50000
   n_envs: 8
   n_steps: 256
   batch_size: 256
