@@ -78,6 +78,26 @@ CANDIDATES = {
         "bc_critic_steps=50000 bc_safety_space=0.3 'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0}'",
         "runs/ppo18/dagger3_critic_s03",
     ),
+    "progress γ 1, DAgger × 3, critic warm-up, progress w 0.25": (
+        "the chosen recipe with the progress term a quarter as large (w = 0.25: a collision forfeits "
+        "more, relative to the progress a faster robot earns)",
+        "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 bc_dagger_rounds=3 "
+        "bc_critic_steps=50000 'env_kwargs={progress_reward_factor: 0.25, progress_discount: 1.0}'",
+        "runs/ppo19/progress025",
+    ),
+    "progress γ 1, DAgger × 3, critic warm-up, terminal × 4": (
+        "the chosen recipe with the success and collision rewards × 4",
+        "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 bc_dagger_rounds=3 "
+        "bc_critic_steps=50000 'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0, "
+        "terminal_reward_scale: 4.0}'",
+        "runs/ppo19/terminal4",
+    ),
+    "progress γ 1, DAgger × 3, critic warm-up, no entropy bonus": (
+        "the chosen recipe with ent_coef 0 (the cloned policy is not pushed towards uniform moves)",
+        "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 bc_dagger_rounds=3 "
+        "bc_critic_steps=50000 ent_coef=0.0 'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0}'",
+        "runs/ppo19/ent0",
+    ),
 }
 
 

@@ -65,6 +65,10 @@ class TrainingClock:
         self._start = self._now()
         self._paused = [0.0, 0.0]
 
+    @property
+    def started(self) -> bool:
+        return self._start is not None
+
     def both(self) -> Tuple[float, float]:
         """(wall, cpu) seconds of training so far (0 before :meth:`start`)."""
         if self._start is None:
@@ -145,7 +149,9 @@ class BudgetCallback(ValidationCallback):
     has ``train_seconds`` and ``train_cpu_seconds``, the training clock's seconds when it ran.
 
     ``budget``: seconds (wall-clock) or a :class:`Budget`; ``clock``: a :class:`TrainingClock` to
-    use instead of a new one of the budget's kind. The other arguments are ``ValidationCallback``'s.
+    use instead of a new one of the budget's kind; one already started keeps its start, so work
+    done before ``learn()`` (an SB3 policy's ORCA cloning) is charged to the budget. The other
+    arguments are ``ValidationCallback``'s.
     """
 
     def __init__(
@@ -182,7 +188,8 @@ class BudgetCallback(ValidationCallback):
         super()._init_callback()
         if self.follow_schedule and self._base_class is None:
             self._base_class = follow_clock(self.model, self.progress_remaining)
-        self.clock.start()  # before DVL's imitation pretraining (run later in _setup_learn)
+        if not self.clock.started:
+            self.clock.start()  # before DVL's imitation pretraining (run later in _setup_learn)
 
     def _on_training_start(self) -> None:
         self._rl_start = self.clock.seconds()  # after DVL's imitation pretraining
@@ -281,9 +288,7 @@ def sb3_recipe(
     from sb3_crowd.hyperparams import config_path, load_entry, parse_schedule, validate_entry
 
     path = config_path(algo, config)
-    params = validate_entry(
-        load_entry(algo, env_id, config, overrides), path, env_id, overrides, algo=algo, behaviour_cloning=True
-    )
+    params = validate_entry(load_entry(algo, env_id, config, overrides), path, env_id, overrides, algo=algo)
     params["n_timesteps"] = int(float(params["n_timesteps"]))
     params["n_envs"] = int(params.get("n_envs", 1))
     params["policy_kwargs"] = _policy_kwargs(params.get("policy_kwargs"), path)
@@ -306,6 +311,7 @@ def train_sb3(
     val_cases: int = 500,
     threads: Optional[int] = None,
     callbacks: Optional[List[Any]] = None,
+    count_pretraining: bool = True,
     verbose: int = 1,
 ) -> Dict[str, Any]:
     """Train SB3 algorithm ``algo`` (``"ppo"``, ``"dqn"``, ``"a2c"``, ``"sac"``, ...) on batched
@@ -318,8 +324,11 @@ def train_sb3(
     ``logs/`` (CSV). Returns the callback's :meth:`~BudgetCallback.report` with ``timesteps``,
     ``episodes``, ``history`` (the validation points), ``final_model``, ``selected_model``,
     ``hyperparameters`` (the recipe, as strings) and ``behaviour_cloning``: with ``bc_episodes`` > 0
-    in the recipe the policy first clones ORCA demonstrations (:func:`sb3_crowd.model_free.clone_orca`),
-    before ``learn()`` and so outside the budget; this is its record (``None`` without cloning).
+    in the recipe the policy first clones ORCA demonstrations (:func:`sb3_crowd.model_free.clone_orca`)
+    before ``learn()``; this is its record (``None`` without cloning), with its wall-clock
+    ``seconds``. With ``count_pretraining`` (default) those seconds are charged to the budget,
+    as DVL's imitation is (the clock starts before the cloning, and a cloning longer than the
+    budget leaves ``learn()`` one validation of the clone); without, the budget is ``learn()``'s alone.
     """
     import torch as th
     from stable_baselines3.common.logger import configure
@@ -346,10 +355,23 @@ def train_sb3(
     os.makedirs(out, exist_ok=True)
     env = VecMonitor(make_crowd_vec_env(env_id, n_envs=n_envs, seed=seed, **env_kwargs))
     model = cls(policy, env, seed=seed, device="cpu", verbose=0, **params)
-    cloned = clone_orca(model, env_id, env_kwargs, bc, seed=seed) if bc["bc_episodes"] else None
+    spec = Budget.of(budget)
+    clock = TrainingClock(spec.clock)
+    cloned = None
+    if bc["bc_episodes"]:
+        if count_pretraining:
+            clock.start()
+        started = time.perf_counter()
+        cloned = dict(clone_orca(model, env_id, env_kwargs, bc, seed=seed), seconds=time.perf_counter() - started)
     model.set_logger(configure(os.path.join(out, "logs"), ["csv"]))
     callback = BudgetCallback(
-        env_id, budget, n_cases=val_cases, save_dir=out, verbose=verbose, **validation_env_kwargs(env_kwargs)
+        env_id,
+        spec,
+        n_cases=val_cases,
+        save_dir=out,
+        verbose=verbose,
+        clock=clock,
+        **validation_env_kwargs(env_kwargs),
     )
     warm_up = [CriticWarmUp(bc["bc_critic_steps"])] if bc["bc_critic_steps"] and cloned else []
     model.learn(steps, callback=[*warm_up, callback, *(callbacks or [])], progress_bar=False)

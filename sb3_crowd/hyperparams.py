@@ -24,9 +24,10 @@ import yaml
 
 #: Keys of an rl-zoo3 entry that are not constructor arguments of the algorithm.
 ZOO_KEYS = ("policy", "n_timesteps", "n_envs", "policy_kwargs", "env_kwargs")
-#: Behaviour-cloning keys of SB3 algorithms' entries (:mod:`sb3_crowd.model_free`): read by
-#: ``sb3-crowd train`` before the algorithm is built, never passed to its constructor (rl-zoo3,
-#: which would pass them, does not know them). ``bc_episodes: 0`` (the default) means no cloning.
+#: Behaviour-cloning keys of SB3 algorithms' entries (:mod:`sb3_crowd.model_free`), never passed
+#: to the constructor: ``sb3-crowd train`` clones before ``learn()``, and the rl-zoo3 bridge turns
+#: them into the callbacks ``ORCACloning`` and ``CriticWarmUp`` (:func:`sb3_crowd.zoo.conf_for_rl_zoo3`).
+#: ``bc_episodes: 0`` (the default) means no cloning.
 BC_KEYS = (
     "bc_episodes",
     "bc_epochs",
@@ -39,7 +40,7 @@ BC_KEYS = (
 )
 _BC_FLOATS = ("bc_learning_rate", "bc_safety_space")
 #: Keys of DVL entries read by ``sb3-crowd train`` after model selection, never passed to DVL's
-#: constructor (rl-zoo3, which would, does not get them: :func:`sb3_crowd.zoo.conf_without_cloning`).
+#: constructor (rl-zoo3, which would, does not get them: :func:`sb3_crowd.zoo.conf_for_rl_zoo3`).
 #: ``final_planning_discomfort_factor``: the selected model (``model.zip``) then plans with this
 #: discomfort penalty factor (:meth:`sb3_crowd.dvl.policies.ValuePolicy.set_planning_discomfort_factor`);
 #: training and selection plan with the recipe's own ``policy_kwargs``. ``patience``: the
@@ -302,14 +303,12 @@ def validate_entry(
     env_id: Optional[str] = None,
     overrides: Optional[Dict[str, Any]] = None,
     algo: str = "dvl",
-    *,
-    behaviour_cloning: bool = False,
 ) -> Dict[str, Any]:
     """Check the names, types and ranges of an entry: one clear ``ValueError`` naming the file
     and the key.
 
-    ``behaviour_cloning``: also accept the :data:`BC_KEYS` (for an SB3 algorithm, not DVL), which
-    ``sb3-crowd train`` reads and strips before the constructor; rl-zoo3's path leaves it off.
+    An SB3 algorithm's entry may hold the :data:`BC_KEYS`, which never reach its constructor
+    (``sb3-crowd train`` clones before ``learn()``, the rl-zoo3 bridge turns them into callbacks).
     DVL entries may hold the :data:`DVL_TRAIN_KEYS`, which the rl-zoo3 bridge strips.
 
     Names are checked against the constructor of ``algo``'s class, values against
@@ -319,13 +318,13 @@ def validate_entry(
     """
     signature = inspect.signature(algorithm_class(algo).__init__).parameters
     accepted = set(signature) - {"self", "policy", "env"}
-    bc_keys = set(BC_KEYS) if behaviour_cloning and algo != "dvl" else set()
+    bc_keys = set(BC_KEYS) if algo != "dvl" else set()
     dvl_keys = set(DVL_TRAIN_KEYS) if algo == "dvl" else set()  # the zoo path strips them first
     unknown = sorted(set(params) - accepted - set(ZOO_KEYS) - bc_keys - dvl_keys)
     if unknown:
         hint = ""
-        if algo != "dvl" and not bc_keys and set(unknown) & set(BC_KEYS):
-            hint = " (the bc_* keys are read by sb3-crowd train only, not by rl-zoo3)"
+        if set(unknown) & set(BC_KEYS):
+            hint = " (the bc_* keys clone ORCA into an SB3 algorithm; DVL imitates ORCA with its il_* keys)"
         raise ValueError(f"{path_hint}: unknown hyperparameter(s) {unknown} for {algo.upper()}{hint}")
     out = dict(params)
 

@@ -92,6 +92,50 @@ class CriticWarmUp(BaseCallback):
         return True
 
 
+class ORCACloning(BaseCallback):
+    """Clone the ORCA robot into the model when ``learn()`` starts (:func:`clone_orca`).
+
+    How a recipe's ``bc_*`` keys run where no ``sb3-crowd train`` builds the model: rl-zoo3 makes
+    it from the YAML and only takes callbacks, so the bridge turns the keys into this callback
+    (and a :class:`CriticWarmUp`; :func:`sb3_crowd.zoo.conf_for_rl_zoo3`). ``env_id`` and
+    ``env_kwargs``: the training env's world (the demonstrations are drawn from its train cases);
+    ``bc``: the ``bc_*`` keys (:data:`BC_DEFAULTS` for the missing ones, ``bc_critic_steps`` is
+    :class:`CriticWarmUp`'s and ignored here). A model that has taken env steps (a second
+    ``learn()``, a loaded checkpoint) is not cloned again. ``record``: :func:`clone_orca`'s record
+    with its ``seconds`` (``None`` until it cloned).
+    """
+
+    def __init__(self, env_id: str, env_kwargs: Optional[Dict[str, Any]] = None, verbose: int = 1, **bc: Any):
+        super().__init__(verbose)
+        unknown = sorted(set(bc) - set(BC_DEFAULTS))
+        if unknown:
+            raise ValueError(f"ORCACloning: unknown behaviour-cloning keys {unknown} (known: {', '.join(BC_DEFAULTS)})")
+        self.env_id = env_id
+        self.env_kwargs = dict(env_kwargs or {})
+        self.bc = {**BC_DEFAULTS, **bc}
+        self.record: Optional[Dict[str, Any]] = None
+
+    def _on_training_start(self) -> None:
+        if self.model.num_timesteps > 0 or not self.bc["bc_episodes"]:
+            return
+        started = time.perf_counter()
+        seed = self.model.seed if self.model.seed is not None else 0
+        record = clone_orca(self.model, self.env_id, self.env_kwargs, self.bc, seed=seed)
+        self.record = dict(record, seconds=time.perf_counter() - started)
+        if self.verbose:
+            which = "accuracy" if record["kind"] == "discrete" else "mse"
+            held_out = record[f"held_out_{which}"]
+            print(
+                f"ORCA cloning: {record['demo_episodes']} episodes and {len(record['dagger'])} DAgger rounds, "
+                f"held-out {which} {'n/a' if held_out is None else f'{held_out:.3f}'} "
+                f"({self.record['seconds']:.0f} s)",
+                flush=True,
+            )
+
+    def _on_step(self) -> bool:
+        return True
+
+
 class EpisodeCounter(BaseCallback):
     """Counts finished episodes in ``model._episode_num`` for on-policy algorithms (SB3 counts
     them for off-policy ones only), so that the validation points, the checkpoint and the summary
@@ -226,7 +270,8 @@ def train(
     env id's own crowd. With ``bc_episodes`` > 0 in the recipe or ``overrides`` the policy first
     clones that many ORCA demonstration episodes of the train split (``bc_epochs``,
     ``bc_batch_size``, ``bc_learning_rate``); a resumed run does not clone again. The cloning is
-    in ``wall_clock_s`` and ``pretrain_s``, and before ``learn()``, so outside a ``budget``.
+    in ``wall_clock_s`` and ``pretrain_s``, and in a ``budget`` (as DVL's imitation; a resumed run's
+    ``learn()`` gets the whole budget again).
 
     ``summary.json`` has DVL's keys (``selected``, ``history``, ``wall_clock_s``, ...) plus
     ``algo`` and ``behaviour_cloning`` (the cloning's record, ``None`` without it).
@@ -237,7 +282,7 @@ def train(
     from stable_baselines3.common.vec_env import VecMonitor
 
     from crowd_sim.env import env_config
-    from sb3_crowd.budget import Budget, BudgetCallback, sb3_recipe
+    from sb3_crowd.budget import Budget, BudgetCallback, TrainingClock, sb3_recipe
     from sb3_crowd.callbacks import (
         AtomicCheckpointCallback,
         ValidationCallback,
@@ -328,6 +373,7 @@ def train(
             **stopping_settings(patience, confirm),
         )
     )
+    budget_clock = None  # a clock already started charges the cloning to the budget
     if os.path.isdir(out):
         recover_checkpoint(out)  # finish or discard a checkpoint save that a kill interrupted
     if overwrite:
@@ -374,6 +420,9 @@ def train(
         model.wall_clock = {"pretrain": 0.0}
         model.behaviour_cloning = None
         if bc["bc_episodes"]:
+            if budget is not None:  # the budget's clock starts before the cloning, as before DVL's imitation
+                budget_clock = TrainingClock(budget.clock)
+                budget_clock.start()
             started = time.perf_counter()
             model.behaviour_cloning = clone_orca(model, env_id, env_kwargs, bc, seed=seed)
             model.wall_clock["pretrain"] = time.perf_counter() - started
@@ -408,7 +457,9 @@ def train(
             **validation_env_kwargs(env_kwargs),
         )
         if budget is None
-        else BudgetCallback(env_id, budget, **validation_kwargs, **validation_env_kwargs(env_kwargs))
+        else BudgetCallback(
+            env_id, budget, clock=budget_clock, **validation_kwargs, **validation_env_kwargs(env_kwargs)
+        )
     )
     checkpoints = AtomicCheckpointCallback(out, save_freq=checkpoint_freq)
     counter = [] if off_policy else [EpisodeCounter()]

@@ -480,44 +480,116 @@ def build_argv(command: str, argv: Sequence[str]) -> List[str]:
     return argv
 
 
-def conf_without_cloning(conf: str, folder: str) -> str:
+def _entry_for_rl_zoo3(env_id: str, entry: Dict[str, Any]) -> Dict[str, Any]:
+    """One entry of :func:`conf_for_rl_zoo3`: the ``bc_*`` keys as callbacks, the other keys only
+    ``sb3-crowd train`` reads removed."""
+    from sb3_crowd.hyperparams import BC_KEYS, TRAIN_ONLY_KEYS
+
+    kept = {k: v for k, v in entry.items() if k not in TRAIN_ONLY_KEYS}
+    bc = {k: entry[k] for k in BC_KEYS if k in entry}
+    if not bc.get("bc_episodes"):
+        return kept
+    cloning = {k: v for k, v in bc.items() if k != "bc_critic_steps"}
+    callbacks = [
+        {"sb3_crowd.model_free.ORCACloning": dict(env_id=env_id, env_kwargs=entry.get("env_kwargs") or {}, **cloning)}
+    ]
+    if bc.get("bc_critic_steps"):
+        callbacks.append({"sb3_crowd.model_free.CriticWarmUp": dict(steps=int(bc["bc_critic_steps"]))})
+    own = kept.get("callback") or []
+    kept["callback"] = callbacks + (own if isinstance(own, list) else [own])
+    return kept
+
+
+def _pop_train_only_hyperparams(argv: List[str]) -> Dict[str, Any]:
+    """Remove the ``--hyperparams`` items whose key only ``sb3-crowd train`` reads
+    (:data:`sb3_crowd.hyperparams.TRAIN_ONLY_KEYS`, e.g. ``bc_episodes:100``) from ``argv`` (in
+    place; a group left empty goes too) and return them, values read as Python literals."""
+    import ast
+
+    from sb3_crowd.hyperparams import TRAIN_ONLY_KEYS
+
+    popped: Dict[str, Any] = {}
+    out, i = [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a not in _HYPER_FLAGS:
+            out.append(a)
+            i += 1
+            continue
+        end = i + 1
+        while end < len(argv) and not argv[end].startswith("-"):
+            end += 1
+        kept = []
+        for item in argv[i + 1 : end]:
+            key, _, value = item.partition(":")
+            if key in TRAIN_ONLY_KEYS:
+                try:
+                    popped[key] = ast.literal_eval(value)
+                except (ValueError, SyntaxError):
+                    raise ValueError(f"--hyperparams {item!r}: {key} takes a number (or None)") from None
+            else:
+                kept.append(item)
+        if kept:
+            out += [a, *kept]
+        i = end
+    argv[:] = out
+    return popped
+
+
+def conf_for_rl_zoo3(conf: str, folder: str, overrides: Optional[Dict[str, Any]] = None) -> str:
     """``conf`` itself, or, when its entries hold keys only ``sb3-crowd train`` reads
-    (:data:`sb3_crowd.hyperparams.TRAIN_ONLY_KEYS`: the behaviour-cloning keys, e.g. the PPO recipe's
-    ORCA cloning, and DVL's ``final_planning_discomfort_factor`` and ``patience``), a copy without them written into
-    ``folder``: rl-zoo3 would pass them to the algorithm's constructor. rl-zoo3 then runs the rest
-    of the recipe, without the cloning, and its best model plans with the recipe's own factor."""
+    (:data:`sb3_crowd.hyperparams.TRAIN_ONLY_KEYS`), a copy for rl-zoo3 written into ``folder``,
+    since rl-zoo3 would pass those keys to the algorithm's constructor:
+
+    - the behaviour-cloning keys (``bc_*``, e.g. the PPO recipe's ORCA cloning) become the entry's
+      first callbacks, :class:`sb3_crowd.model_free.ORCACloning` (which clones when ``learn()``
+      starts, demonstrations from the entry's env id and ``env_kwargs``) and, with
+      ``bc_critic_steps``, :class:`sb3_crowd.model_free.CriticWarmUp`: rl-zoo3 runs the whole
+      recipe, in training and in ``--optimize`` trials alike;
+    - DVL's ``final_planning_discomfort_factor`` and ``patience`` are dropped: rl-zoo3 has its own
+      evaluation and best model, which plans with the recipe's own factor.
+
+    ``overrides``: such keys given on the command line (``--hyperparams bc_episodes:100``), set
+    in every entry first."""
     import yaml
 
     from sb3_crowd.hyperparams import TRAIN_ONLY_KEYS, read_table
 
     table = read_table(conf)
+    if overrides:
+        table = {k: {**e, **overrides} if isinstance(e, dict) else e for k, e in table.items()}
     if not any(isinstance(e, dict) and set(e) & set(TRAIN_ONLY_KEYS) for e in table.values()):
         return conf
-    stripped = {
-        env_id: {k: v for k, v in entry.items() if k not in TRAIN_ONLY_KEYS} if isinstance(entry, dict) else entry
+    rewritten = {
+        env_id: _entry_for_rl_zoo3(env_id, entry) if isinstance(entry, dict) else entry
         for env_id, entry in table.items()
     }
     os.makedirs(folder, exist_ok=True)
-    copy = os.path.join(os.path.abspath(folder), os.path.basename(conf).rsplit(".", 1)[0] + "_without_cloning.yml")
+    copy = os.path.join(os.path.abspath(folder), os.path.basename(conf).rsplit(".", 1)[0] + "_for_rl_zoo3.yml")
     with open(copy, "w") as f:
-        f.write(f"# {conf} without the keys only sb3-crowd train reads ({', '.join(TRAIN_ONLY_KEYS)})\n")
-        yaml.safe_dump(stripped, f, sort_keys=False)
+        f.write(
+            f"# {conf} for rl-zoo3: the bc_* keys as callbacks, without the keys only sb3-crowd train reads "
+            f"({', '.join(k for k in TRAIN_ONLY_KEYS if not k.startswith('bc_'))})\n"
+        )
+        yaml.safe_dump(rewritten, f, sort_keys=False)
     return copy
 
 
-def without_cloning(argv: Sequence[str]) -> List[str]:
-    """``argv`` with its ``-conf`` YAML through :func:`conf_without_cloning` (the copy in the log
-    folder), and a note on stderr when keys only ``sb3-crowd train`` reads were dropped."""
+def argv_for_rl_zoo3(argv: Sequence[str]) -> List[str]:
+    """``argv`` with its ``-conf`` YAML through :func:`conf_for_rl_zoo3` (the copy in the log
+    folder; ``--hyperparams`` items of keys only ``sb3-crowd train`` reads move into it), and a
+    note on stderr when the file was rewritten."""
     argv = list(argv)
     conf = _option(argv, _CONF_FLAGS)
     if conf is None or not conf.endswith((".yml", ".yaml")) or not os.path.isfile(conf):
         return argv
-    copy = conf_without_cloning(conf, _option(argv, _LOG_FLAGS) or "logs")
+    overrides = _pop_train_only_hyperparams(argv)
+    copy = conf_for_rl_zoo3(conf, _option(argv, _LOG_FLAGS) or "logs", overrides)
     if copy == conf:
         return argv
     print(
-        f"sb3_crowd.zoo: {conf}: rl-zoo3 does not run the behaviour cloning of its bc_* keys nor "
-        f"set the final planning factor (sb3-crowd train does); training with {copy}",
+        f"sb3_crowd.zoo: {conf}: its bc_* keys run as the callbacks sb3_crowd.model_free.ORCACloning and "
+        f"CriticWarmUp, and the final planning factor and patience are sb3-crowd train's only; training with {copy}",
         file=sys.stderr,
     )
     return _replace_option(argv, _CONF_FLAGS, copy)
@@ -572,6 +644,15 @@ TRUST_FLAG = "--trust-model-file"
 #: ``config.yml`` keys that rl-zoo3's enjoy turns into code: classes it imports and calls, and
 #: ``normalize`` (``eval``-ed; its statistics are unpickled from ``vecnormalize.pkl``).
 CODE_KEYS = ("env_wrapper", "vec_env_wrapper", "callback", "normalize")
+#: The callbacks the bridge itself writes (:func:`conf_for_rl_zoo3`): a ``callback`` naming only
+#: these is this package's, not code from the log folder.
+BRIDGE_CALLBACKS = ("sb3_crowd.model_free.ORCACloning", "sb3_crowd.model_free.CriticWarmUp")
+
+
+def _bridge_callbacks_only(value: Any) -> bool:
+    entries = value if isinstance(value, list) else [value]
+    names = [next(iter(e)) if isinstance(e, dict) and len(e) == 1 else e for e in entries]
+    return all(isinstance(n, str) and n in BRIDGE_CALLBACKS for n in names)
 
 
 class UntrustedLogFolder(ValueError):
@@ -652,6 +733,8 @@ def check_saved_hyperparams(stats_path: str, loader=None) -> None:
         hyperparams = yaml.load(f, Loader=loader or _zoo_yaml_loader())
     hyperparams = hyperparams if isinstance(hyperparams, dict) else {}
     named = [k for k in CODE_KEYS if hyperparams.get(k)]
+    if "callback" in named and _bridge_callbacks_only(hyperparams["callback"]):
+        named.remove("callback")
     if named:
         raise UntrustedLogFolder(_refusal(f"{path}: sets {', '.join(named)}"))
 
@@ -721,8 +804,8 @@ def run(command: str, argv: Sequence[str]) -> int:
         return 2
     if command == "train" and "-h" not in full and "--help" not in full:
         try:
-            full = without_cloning(full)
-            check_conf(full)
+            check_conf(full)  # the user's file, before the bridge rewrites it for rl-zoo3
+            full = argv_for_rl_zoo3(full)
         except (ValueError, FileNotFoundError) as exc:
             print(f"sb3_crowd.zoo: error: {exc}", file=sys.stderr)
             return 2

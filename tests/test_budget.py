@@ -314,3 +314,60 @@ def test_train_sb3_trains_ppo_under_a_budget(tmp_path, fake_time):
     assert type(loaded) is sb3.PPO and type(loaded.policy.features_extractor) is SARLExtractor
     with pytest.raises(ValueError, match="train DVL with sb3_crowd.training.train"):
         train_sb3("dvl", ENV_ID, str(tmp_path / "dvl"), 1.0)
+
+
+def test_sb3_crowd_train_charges_the_orca_cloning_to_its_budget(tmp_path, fake_time, monkeypatch):
+    """sb3-crowd train's PPO under a budget: a cloning of 3 of the 6 s leaves learn() the other 3."""
+    import sb3_crowd.model_free
+    from sb3_crowd.training import train
+
+    def clone(model, *args, **kwargs):
+        fake_time.t += 3.0
+        return dict(kind="discrete", demo_episodes=1, epochs=1, train_accuracy=0.5, held_out_accuracy=None, dagger=[])
+
+    monkeypatch.setattr(sb3_crowd.model_free, "clone_orca", clone)
+    tick = Tick(fake_time)
+    out = tmp_path / "ppo"
+    train(
+        "ppo",
+        "sarl",
+        ENV_ID,
+        str(out),
+        overrides=dict(n_envs=2, n_steps=4, batch_size=8, n_epochs=1, bc_episodes=1, bc_critic_steps=0),
+        val_cases=2,
+        progress_bar=False,
+        verbose=0,
+        callbacks=[tick],
+        budget=Budget(6.0, validations=2),
+    )
+    with open(out / BUDGET_FILE) as f:
+        report = json.load(f)
+    assert report["stopped_by_budget"] and tick.steps == 4 and report["env_steps_start_seconds"] == 3.0
+
+
+@pytest.mark.parametrize("count_pretraining, steps", [(True, 4), (False, 7)])
+def test_train_sb3_charges_the_orca_cloning_to_the_budget(tmp_path, fake_time, monkeypatch, count_pretraining, steps):
+    """As DVL's imitation is: a cloning that takes 3 of the 6 s leaves learn() the other 3."""
+    import sb3_crowd.model_free
+
+    def clone(model, *args, **kwargs):
+        fake_time.t += 3.0
+        return dict(kind="discrete", demo_episodes=1)
+
+    monkeypatch.setattr(sb3_crowd.model_free, "clone_orca", clone)
+    tick = Tick(fake_time)
+    record = train_sb3(
+        "ppo",
+        ENV_ID,
+        str(tmp_path / "ppo"),
+        Budget(6.0, validations=2),
+        overrides=dict(n_envs=2, n_steps=4, batch_size=8, n_epochs=1, bc_episodes=1, bc_critic_steps=0),
+        n_timesteps=10**9,
+        val_cases=2,
+        callbacks=[tick],
+        count_pretraining=count_pretraining,
+        verbose=0,
+    )
+    assert record["stopped_by_budget"] and tick.steps == steps and record["timesteps"] == steps * 2
+    assert record["env_steps_start_seconds"] == (3.0 if count_pretraining else 0.0)
+    assert record["behaviour_cloning"]["demo_episodes"] == 1 and "seconds" in record["behaviour_cloning"]

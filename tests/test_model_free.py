@@ -168,22 +168,20 @@ def test_bad_arguments_are_one_clear_error(tmp_path):
     assert not out.exists()
 
 
-def test_bc_keys_are_for_sb3_crowd_train_not_rl_zoo3():
+def test_bc_keys_are_for_sb3_algorithms_not_dvl():
     from sb3_crowd.hyperparams import validate_entry
 
     entry = {"policy": "MultiInputPolicy", "n_timesteps": 10, "bc_episodes": "5", "bc_learning_rate": "1e-3"}
     entry.update(bc_dagger_rounds="2", bc_safety_space="0.3", bc_critic_steps=100)
-    checked = validate_entry(entry, "x.yml", ENV_ID, algo="ppo", behaviour_cloning=True)
+    checked = validate_entry(entry, "x.yml", ENV_ID, algo="ppo")
     assert checked["bc_episodes"] == 5 and checked["bc_learning_rate"] == 1e-3
     assert checked["bc_dagger_rounds"] == 2 and checked["bc_safety_space"] == 0.3 and checked["bc_critic_steps"] == 100
     with pytest.raises(ValueError, match="'bc_dagger_rounds' must be an integer"):
-        validate_entry({**entry, "bc_dagger_rounds": 1.5}, "x.yml", ENV_ID, algo="ppo", behaviour_cloning=True)
+        validate_entry({**entry, "bc_dagger_rounds": 1.5}, "x.yml", ENV_ID, algo="ppo")
     with pytest.raises(ValueError, match=r"'bc_safety_space' must be >= 0"):
-        validate_entry({**entry, "bc_safety_space": -0.1}, "x.yml", ENV_ID, algo="ppo", behaviour_cloning=True)
-    with pytest.raises(
-        ValueError, match=r"x\.yml: unknown hyperparameter.*for PPO \(the bc_\* keys .* not by rl-zoo3\)"
-    ):
-        validate_entry(entry, "x.yml", ENV_ID, algo="ppo")
+        validate_entry({**entry, "bc_safety_space": -0.1}, "x.yml", ENV_ID, algo="ppo")
+    with pytest.raises(ValueError, match=r"x\.yml: unknown hyperparameter.*for DVL \(the bc_\* keys .* il_\* keys\)"):
+        validate_entry({"bc_episodes": 5}, "x.yml", ENV_ID, algo="dvl")
 
 
 def test_a2c_and_sac_recipes_cover_every_env_id():
@@ -327,6 +325,37 @@ def test_critic_warm_up_keeps_the_actor_as_cloned_then_lets_it_learn():
     assert any(n.startswith("features_extractor.") for n in moved) and "action_net.weight" in moved
     with pytest.raises(ValueError, match="bc_critic_steps: a critic warm-up is for PPO and A2C"):
         train("dqn", "sarl", ENV_ID, "unused", overrides=dict(bc_critic_steps=10))
+
+
+def test_orca_cloning_callback_clones_when_learn_starts_and_only_once(monkeypatch):
+    """The callback rl-zoo3 runs a recipe's bc_* keys with: the model is cloned before its first
+    env step (above chance on its demonstrations),
+    and a later learn() on the same model does not clone again."""
+    import sb3_crowd.model_free as model_free
+    from sb3_crowd.model_free import ORCACloning
+
+    env = make_crowd_vec_env(ENV_ID, n_envs=2, seed=0)
+    model = sb3.PPO(
+        "MultiInputPolicy", env, n_steps=16, batch_size=16, n_epochs=1, seed=0, device="cpu",
+        policy_kwargs=dict(features_extractor_class=SARLExtractor),
+    )  # fmt: skip
+    calls = []
+    real = model_free.clone_orca
+
+    def counted(m, *args, **kwargs):
+        assert m.num_timesteps == 0  # before the first env step
+        calls.append(kwargs["seed"])
+        return real(m, *args, **kwargs)
+
+    monkeypatch.setattr(model_free, "clone_orca", counted)
+    cloning = ORCACloning(ENV_ID, bc_episodes=30, bc_epochs=3, verbose=0)
+    model.learn(32, callback=cloning)
+    assert calls == [0] and cloning.record["kind"] == "discrete" and cloning.record["seconds"] > 0
+    assert cloning.record["demo_episodes"] > 0 and cloning.record["train_accuracy"] > 2 / 81  # above chance
+    model.learn(32, callback=ORCACloning(ENV_ID, bc_episodes=30), reset_num_timesteps=False)
+    assert calls == [0]
+    with pytest.raises(ValueError, match=r"unknown behaviour-cloning keys \['bc_epoch'\]"):
+        ORCACloning(ENV_ID, bc_epoch=3)
 
 
 def test_behaviour_clone_checks_its_input(demos):

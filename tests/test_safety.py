@@ -259,6 +259,21 @@ def test_zoo_yaml_loader_reads_what_rl_zoo3_writes_and_refuses_other_tags(tmp_pa
         (d / "config.yml").write_text(yaml.safe_dump({key: value}))
         with pytest.raises(UntrustedLogFolder, match=f"config.yml: sets {key}; rl-zoo3 would run code"):
             check_saved_hyperparams(str(d))
+    # the callbacks the bridge writes for a recipe's ORCA cloning are this package's own; one
+    # other entry beside them is refused
+    ours = [
+        {"sb3_crowd.model_free.ORCACloning": {"env_id": ENV, "bc_episodes": 4}},
+        "sb3_crowd.model_free.CriticWarmUp",
+    ]
+    for callbacks, refused in ((ours, False), (ours + ["x.Y"], True)):
+        d = tmp_path / f"bridge_{refused}"
+        d.mkdir()
+        (d / "config.yml").write_text(yaml.safe_dump({"callback": callbacks}))
+        if refused:
+            with pytest.raises(UntrustedLogFolder, match="sets callback"):
+                check_saved_hyperparams(str(d))
+        else:
+            check_saved_hyperparams(str(d))
     assert not marker.exists()
 
 

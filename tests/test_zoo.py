@@ -29,7 +29,12 @@ CADRL_ENV = {"human_num": 1, "max_humans": 5}
 DVL_TINY = (200, ["il_episodes:10", "il_epochs:1", "n_envs:2", "batch_size:16"])
 OVERRIDES = {
     "dvl": DVL_TINY,
-    "ppo": (256, ["n_envs:2", "n_steps:64", "batch_size:32", "n_epochs:1"]),
+    # the recipe's ORCA cloning, small: rl-zoo3 runs it as the callbacks the bridge writes
+    "ppo": (
+        256,
+        ["n_envs:2", "n_steps:64", "batch_size:32", "n_epochs:1", "bc_episodes:4", "bc_epochs:1"]
+        + ["bc_dagger_rounds:1", "bc_dagger_episodes:2", "bc_critic_steps:128"],
+    ),
     "dqn": (200, ["n_envs:2", "batch_size:16", "learning_starts:50"]),
 }
 #: Every shipped (file, method) with the policy it trains; DVL methods via `--method` on the
@@ -208,7 +213,7 @@ def test_every_entry_builds_in_rl_zoo3(tmp_path, capsys):
     zoo.register()
     for (name, method), path in _entry_files().items():
         algo = name.split("_")[0]
-        path = zoo.conf_without_cloning(path, str(tmp_path))  # the bc_* keys are sb3-crowd train's
+        path = zoo.conf_for_rl_zoo3(path, str(tmp_path))  # the bc_* keys as callbacks
         with open(path) as f:
             env_ids = list(yaml.safe_load(f))
         extra = {"policy": METHODS[method]["policy"]} if name == "dvl_paper" else {}
@@ -299,6 +304,11 @@ def test_train_then_enjoy(name, method, env_id, tmp_path, capsys):
     else:
         extractor = model.policy.q_net.features_extractor if algo == "dqn" else model.policy.features_extractor
         assert type(extractor).__name__ == ENTRIES[(name, method)]
+    if algo == "ppo":  # the bridge's callbacks ran the cloning, from the --hyperparams bc_* values
+        out = capsys.readouterr().out
+        assert "ORCA cloning: " in out and "and 1 DAgger rounds" in out
+        (cloning,) = [c["sb3_crowd.model_free.ORCACloning"] for c in saved["callback"] if "ORCACloning" in str(c)]
+        assert cloning["bc_episodes"] == 4 and cloning["env_id"] == env_id
     capsys.readouterr()
     # rl-zoo3's enjoy replays the training env_kwargs; CADRL is then watched among five humans
     five = ["--env-kwargs", "human_num:5"] if method == "cadrl" else []
@@ -326,32 +336,50 @@ def test_train_then_enjoy(name, method, env_id, tmp_path, capsys):
     assert "Episode Length" in out  # at least one episode finished (timeouts at 97 steps)
 
 
-def test_the_bridge_drops_the_cloning_keys_for_rl_zoo3(tmp_path, capsys):
+def test_the_bridge_runs_the_cloning_keys_as_callbacks_for_rl_zoo3(tmp_path, capsys):
+    from rl_zoo3.utils import get_callback_list
+
+    from sb3_crowd.model_free import CriticWarmUp, ORCACloning
+
     conf = tmp_path / "ppo.yml"
     conf.write_text(
         f"{ENV_ID}: &ppo\n  policy: 'MultiInputPolicy'\n  n_timesteps: !!float 1e3\n  bc_episodes: 50\n"
-        "  env_kwargs: {progress_reward_factor: 1.0}\nCrowdNav/Mixed-v0:\n  <<: *ppo\n"
+        "  bc_dagger_rounds: 2\n  bc_critic_steps: 500\n  env_kwargs: {progress_reward_factor: 1.0}\n"
+        "CrowdNav/Mixed-v0:\n  <<: *ppo\n  bc_critic_steps: 0\n"
     )
-    argv = zoo.without_cloning(["--algo", "ppo", "--env", ENV_ID, "-conf", str(conf), "-f", str(tmp_path / "logs")])
+    zoo.check_conf(["--algo", "ppo", "--env", ENV_ID, "-conf", str(conf)])  # the user's file passes the check
+    argv = zoo.argv_for_rl_zoo3(["--algo", "ppo", "--env", ENV_ID, "-conf", str(conf), "-f", str(tmp_path / "logs")])
     copy = argv[argv.index("-conf") + 1]
-    assert copy != str(conf) and "rl-zoo3 does not run the behaviour cloning" in capsys.readouterr().err
+    assert copy != str(conf) and "run as the callbacks sb3_crowd.model_free.ORCACloning" in capsys.readouterr().err
     with open(copy) as f:
         table = yaml.safe_load(f)
-    for env_id in (ENV_ID, "CrowdNav/Mixed-v0"):
-        assert table[env_id] == {
-            "policy": "MultiInputPolicy",
-            "n_timesteps": 1000.0,
-            "env_kwargs": {"progress_reward_factor": 1.0},
-        }
-    zoo.check_conf(argv)  # what rl-zoo3 gets passes the bridge's own check
-    # DVL's final planning factor and the entry's patience are sb3-crowd train's too (DVL's
+    cloning = dict(bc_episodes=50, bc_dagger_rounds=2, env_kwargs={"progress_reward_factor": 1.0})
+    assert table[ENV_ID] == {
+        "policy": "MultiInputPolicy",
+        "n_timesteps": 1000.0,
+        "env_kwargs": {"progress_reward_factor": 1.0},
+        "callback": [
+            {"sb3_crowd.model_free.ORCACloning": dict(env_id=ENV_ID, **cloning)},
+            {"sb3_crowd.model_free.CriticWarmUp": {"steps": 500}},
+        ],
+    }
+    # no warm-up without its steps; each entry's demonstrations come from its own env id
+    assert table["CrowdNav/Mixed-v0"]["callback"] == [
+        {"sb3_crowd.model_free.ORCACloning": dict(env_id="CrowdNav/Mixed-v0", **cloning)}
+    ]
+    # rl-zoo3 builds the callbacks from the entry, in order: cloning first, then the warm-up
+    built = get_callback_list({"callback": table[ENV_ID]["callback"]})
+    assert [type(c) for c in built] == [ORCACloning, CriticWarmUp]
+    assert built[0].bc["bc_episodes"] == 50 and built[0].bc["bc_dagger_rounds"] == 2 and built[1].steps == 500
+    # DVL's final planning factor and the entry's patience are sb3-crowd train's only (DVL's
     # constructor has no such arguments)
     dvl = zoo.default_config("dvl")
     visible = load_hyperparameters("dvl", "CrowdNav/CircleCrossingVisible-v0", dvl)
     assert visible["final_planning_discomfort_factor"] == 8.0 and visible["patience"] == 0
-    with open(zoo.conf_without_cloning(dvl, str(tmp_path / "dvl"))) as f:
+    with open(zoo.conf_for_rl_zoo3(dvl, str(tmp_path / "dvl"))) as f:
         stripped = yaml.safe_load(f)["CrowdNav/CircleCrossingVisible-v0"]
     assert "final_planning_discomfort_factor" not in stripped and "patience" not in stripped
+    assert "callback" not in stripped
     # a file without them is passed on as it is
     plain = [
         "--algo",
@@ -361,7 +389,7 @@ def test_the_bridge_drops_the_cloning_keys_for_rl_zoo3(tmp_path, capsys):
         "-f",
         str(tmp_path),
     ]
-    assert zoo.without_cloning(plain) == plain
+    assert zoo.argv_for_rl_zoo3(plain) == plain
 
 
 def test_register():

@@ -8,9 +8,10 @@
 # the progress term (env_kwargs, docs/settings.md "Training reward options"; with
 # progress_discount 1: a discount below 1 pays the robot for lingering far from its goal) after
 # cloning 1,000 ORCA episodes and three rounds of DAgger (ORCA labels the states the cloned policy
-# visits), then 50k env steps in which only the critic learns (bc_*, run by `sb3-crowd train`
-# only; rl-zoo3 drops them). Chosen on the val split: results/ppo_recipe.md. Validation and every
-# evaluation report the paper's reward.
+# visits), then 50k env steps in which only the critic learns (bc_*: `sb3-crowd train` runs them
+# before learn(); the rl-zoo3 bridge turns them into callbacks). No entropy bonus (ent_coef 0):
+# the cloned policy is not pushed towards uniform moves. Chosen on the val split:
+# results/ppo_recipe.md. Validation and every evaluation report the paper's reward.
 CrowdNav/CircleCrossing-v0: &ppo
   policy: 'MultiInputPolicy'
   n_timesteps: !!float 4e5
@@ -29,7 +30,7 @@ CrowdNav/CircleCrossing-v0: &ppo
   gamma: 0.98
   gae_lambda: 0.95
   clip_range: 0.2
-  ent_coef: 0.01
+  ent_coef: 0.0
   vf_coef: 0.5
   max_grad_norm: 0.5
   policy_kwargs: "dict(features_extractor_class=SARLExtractor, net_arch=dict(pi=[150, 100], vf=[150, 100]))"
