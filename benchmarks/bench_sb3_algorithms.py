@@ -92,7 +92,7 @@ QUICK_OVERRIDES = {
     "dvl": dict(il_episodes=10, il_epochs=1, n_envs=4, batch_size=32),
     "ppo": _QUICK_PPO,
     "ppo_lstm": _QUICK_PPO,
-    "a2c": dict(n_envs=2, n_steps=8),
+    "a2c": dict(n_envs=2, n_steps=8, bc_episodes=4, bc_epochs=1, bc_dagger_rounds=0, bc_critic_steps=16),
     "dqn": dict(n_envs=2, learning_starts=50, batch_size=16),
     "sac": dict(n_envs=2, learning_starts=50, batch_size=16),
 }

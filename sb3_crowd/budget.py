@@ -28,7 +28,7 @@ import os
 import re
 import time
 from dataclasses import dataclass
-from typing import Any, Callable, Dict, List, Optional, Tuple, Union
+from typing import Any, Callable, ContextManager, Dict, List, Optional, Tuple, Union
 
 from sb3_crowd.callbacks import ValidationCallback, write_json_atomic
 from sb3_crowd.training import VALIDATIONS_PER_RUN
@@ -164,11 +164,18 @@ class BudgetCallback(ValidationCallback):
         verbose: int = 0,
         *,
         clock: Optional[TrainingClock] = None,
+        averaging: Optional[Callable[[], ContextManager[Any]]] = None,
         **env_overrides: Any,
     ):
         # eval_freq stays ValidationCallback's default: _on_step below replaces its step-based use
         super().__init__(
-            env_id, n_cases=n_cases, save_dir=save_dir, snapshots=snapshots, verbose=verbose, **env_overrides
+            env_id,
+            n_cases=n_cases,
+            save_dir=save_dir,
+            snapshots=snapshots,
+            verbose=verbose,
+            averaging=averaging,
+            **env_overrides,
         )
         spec = Budget.of(budget)
         self.budget = float(spec.seconds)
@@ -335,7 +342,7 @@ def train_sb3(
     from stable_baselines3.common.vec_env import VecMonitor
 
     from sb3_crowd.hyperparams import algorithm_class
-    from sb3_crowd.model_free import CriticWarmUp, clone_orca, split_bc
+    from sb3_crowd.model_free import CriticWarmUp, clone_orca, split_averaging, split_bc
     from sb3_crowd.training import validation_env_kwargs
     from sb3_crowd.vec_env import make_crowd_vec_env
 
@@ -352,6 +359,7 @@ def train_sb3(
     policy = params.pop("policy")
     env_kwargs = params.pop("env_kwargs", None) or {}
     bc = split_bc(params)
+    averaging = split_averaging(params)
     os.makedirs(out, exist_ok=True)
     env = VecMonitor(make_crowd_vec_env(env_id, n_envs=n_envs, seed=seed, **env_kwargs))
     model = cls(policy, env, seed=seed, device="cpu", verbose=0, **params)
@@ -371,14 +379,17 @@ def train_sb3(
         save_dir=out,
         verbose=verbose,
         clock=clock,
+        averaging=None if averaging is None else averaging.averaged,
         **validation_env_kwargs(env_kwargs),
     )
     warm_up = [CriticWarmUp(bc["bc_critic_steps"])] if bc["bc_critic_steps"] and cloned else []
-    model.learn(steps, callback=[*warm_up, callback, *(callbacks or [])], progress_bar=False)
+    first = [] if averaging is None else [averaging]
+    model.learn(steps, callback=[*first, *warm_up, callback, *(callbacks or [])], progress_bar=False)
     final = os.path.join(out, "final.zip")
     model.save(final)
     episodes = int(env.episode_count)  # VecMonitor's (PPO does not count episodes itself)
     env.close()
+    model.logger.close()  # its CSV file
     return dict(
         callback.report(),
         timesteps=int(model.num_timesteps),

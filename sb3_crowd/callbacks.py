@@ -6,7 +6,7 @@ import contextlib
 import json
 import os
 import time
-from typing import Any, Dict, List, Optional
+from typing import Any, Callable, ContextManager, Dict, List, Optional
 
 from stable_baselines3.common.callbacks import BaseCallback
 
@@ -120,7 +120,10 @@ class ValidationCallback(BaseCallback):
     ``patience``: stop training after that many validations in a row without a better model
     (:func:`stop_index`; ``None``: train to the end). ``keep_top``: keep the models of the
     ``keep_top`` best points in ``<save_dir>/candidates/`` (for the confirmation pass of
-    :func:`sb3_crowd.training.train`; 0: none kept).
+    :func:`sb3_crowd.training.train`; 0: none kept). ``averaging``: a context manager factory in
+    whose block the model holds its averaged weights, for validating and saving the average
+    (:meth:`sb3_crowd.model_free.PolicyAveraging.averaged`; default: a DVL model's own
+    ``averaged_value_net``, if any).
     """
 
     def __init__(
@@ -133,9 +136,11 @@ class ValidationCallback(BaseCallback):
         verbose: int = 0,
         patience: Optional[int] = None,
         keep_top: int = 0,
+        averaging: Optional[Callable[[], ContextManager[Any]]] = None,
         **env_overrides: Any,
     ):
         super().__init__(verbose)
+        self.averaging = averaging
         if patience is not None and int(patience) < 1:
             raise ValueError(f"patience must be >= 1 (or None: no early stopping), got {patience}")
         if int(keep_top) < 0:
@@ -200,8 +205,9 @@ class ValidationCallback(BaseCallback):
     def validate(self) -> Dict[str, Any]:
         self._last_eval = self.num_timesteps
         began = time.perf_counter()
-        # A DVL model with averaging_tau is validated (and saved) as its averaged value network.
-        averaged = getattr(self.model, "averaged_value_net", contextlib.nullcontext)
+        # A model with averaging_tau is validated (and saved) as its average: DVL's averaged value
+        # network, an SB3 algorithm's averaged policy (``averaging``, model_free.PolicyAveraging).
+        averaged = self.averaging or getattr(self.model, "averaged_value_net", contextlib.nullcontext)
         with averaged():
             self._validate(began)
         return self.history[-1]

@@ -47,6 +47,11 @@ _BC_FLOATS = ("bc_learning_rate", "bc_safety_space")
 #: entry's early stopping, what ``sb3-crowd train`` uses without ``--patience`` (0: train all
 #: ``n_timesteps``; absent: :data:`sb3_crowd.training.DEFAULT_PATIENCE`).
 DVL_TRAIN_KEYS = ("final_planning_discomfort_factor", "patience")
+#: Keys of SB3 algorithms' entries that are DVL constructor arguments but not SB3's:
+#: ``averaging_tau``, a Polyak average of the policy's parameters validated and saved in place of
+#: the policy (:class:`sb3_crowd.model_free.PolicyAveraging`; DVL averages its V). ``sb3-crowd
+#: train`` makes it a callback, and so does the rl-zoo3 bridge (:func:`sb3_crowd.zoo.conf_for_rl_zoo3`).
+SB3_TRAIN_KEYS = ("averaging_tau",)
 #: Every key ``sb3-crowd train`` reads and rl-zoo3 must not see.
 TRAIN_ONLY_KEYS = BC_KEYS + DVL_TRAIN_KEYS
 #: The algorithms whose entries can be checked, by rl-zoo3 name: ``module:class``.
@@ -307,8 +312,9 @@ def validate_entry(
     """Check the names, types and ranges of an entry: one clear ``ValueError`` naming the file
     and the key.
 
-    An SB3 algorithm's entry may hold the :data:`BC_KEYS`, which never reach its constructor
-    (``sb3-crowd train`` clones before ``learn()``, the rl-zoo3 bridge turns them into callbacks).
+    An SB3 algorithm's entry may hold the :data:`BC_KEYS` and :data:`SB3_TRAIN_KEYS`, which never
+    reach its constructor (``sb3-crowd train`` clones before ``learn()`` and averages in a callback,
+    the rl-zoo3 bridge turns them into callbacks).
     DVL entries may hold the :data:`DVL_TRAIN_KEYS`, which the rl-zoo3 bridge strips.
 
     Names are checked against the constructor of ``algo``'s class, values against
@@ -319,8 +325,9 @@ def validate_entry(
     signature = inspect.signature(algorithm_class(algo).__init__).parameters
     accepted = set(signature) - {"self", "policy", "env"}
     bc_keys = set(BC_KEYS) if algo != "dvl" else set()
+    sb3_keys = set(SB3_TRAIN_KEYS) if algo != "dvl" else set()  # DVL's are constructor arguments
     dvl_keys = set(DVL_TRAIN_KEYS) if algo == "dvl" else set()  # the zoo path strips them first
-    unknown = sorted(set(params) - accepted - set(ZOO_KEYS) - bc_keys - dvl_keys)
+    unknown = sorted(set(params) - accepted - set(ZOO_KEYS) - bc_keys - sb3_keys - dvl_keys)
     if unknown:
         hint = ""
         if set(unknown) & set(BC_KEYS):
@@ -381,6 +388,8 @@ def validate_entry(
             if key == "bc_safety_space" and value is None:
                 continue
             out[key] = as_float(key, value) if key in _BC_FLOATS else as_int(key, value)
+        elif key in sb3_keys:
+            out[key] = as_float(key, value)
         elif key in dvl_keys:
             if value is not None:
                 out[key] = as_int(key, value) if key == "patience" else as_float(key, value)

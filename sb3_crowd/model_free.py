@@ -15,14 +15,15 @@ only (:func:`sb3_crowd.training.check_resume`).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 import warnings
-from typing import Any, Dict, List, Optional, Union
+from typing import Any, Dict, Iterator, List, Optional, Union
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_crowd.callbacks import CHECKPOINT, REPLAY_BUFFER
+from sb3_crowd.callbacks import CHECKPOINT, REPLAY_BUFFER, AtomicCheckpointCallback
 
 #: The SB3 algorithms ``sb3-crowd train --algo`` trains besides DVL (``zoo_configs/<algo>.yml``).
 MODEL_FREE_ALGOS = ("ppo", "a2c", "dqn", "sac")
@@ -136,6 +137,137 @@ class ORCACloning(BaseCallback):
         return True
 
 
+class PolicyAveraging(BaseCallback):
+    """A Polyak average of the policy's parameters, θ̄ ← (1 − τ) θ̄ + τ θ after every update (the
+    recipe key ``averaging_tau``, as DVL's average of V): validated, selected and saved in place of
+    the online policy, which keeps learning.
+
+    The average starts from the policy when ``learn()`` starts (after an :class:`ORCACloning`
+    earlier in the callback list has cloned it) and is updated when each rollout starts, i.e.
+    after each of PPO/A2C's updates (after each ``train_freq`` collection and its gradient steps
+    for DQN and SAC), and when ``learn()`` ends (after its last update); callbacks that validate
+    or save the average come after it. :meth:`averaged` holds it in
+    the policy for a block (evaluations and saves there see the average). ``finish_with_average``:
+    the policy keeps the average after ``learn()`` (the rl-zoo3 bridge's choice, so its final model
+    is the average); ``sb3-crowd train`` selects among validated averages instead. For resuming,
+    :meth:`save` writes ``policy_average_<env steps>.pt`` beside each checkpoint (the checkpoint's
+    file is kept until the next checkpoint is written) and :meth:`load` reads the one of the
+    checkpoint's step.
+    """
+
+    PREFIX = "policy_average_"
+
+    def __init__(self, tau: float, finish_with_average: bool = False, verbose: int = 0):
+        super().__init__(verbose)
+        if not 0.0 < float(tau) <= 1.0:
+            raise ValueError(f"averaging_tau must be in (0, 1], got {tau!r}")
+        self.tau = float(tau)
+        self.finish_with_average = bool(finish_with_average)
+        self.average: Optional[List[Any]] = None
+        self._updated_at: Optional[int] = None
+
+    def _parameters(self) -> List[Any]:
+        return list(self.model.policy.parameters())
+
+    def _on_training_start(self) -> None:
+        # here, not at init: a cloning callback before this one (rl-zoo3's order) has cloned by now
+        if self.average is None:
+            self.average = [p.detach().clone() for p in self._parameters()]
+        self._updated_at = self.model.num_timesteps
+
+    def _on_rollout_start(self) -> None:
+        # a rollout starts after the previous one's update: one averaging step per update
+        if self.model.num_timesteps > self._updated_at:
+            from stable_baselines3.common.utils import polyak_update
+
+            polyak_update(self._parameters(), self.average, self.tau)
+            self._updated_at = self.model.num_timesteps
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        # the last update has no rollout after it: averaged here, before the final validation
+        # (a callback after this one) and the run's last checkpoint see the average
+        self._on_rollout_start()
+        if self.finish_with_average:
+            self._load_into_policy(self.average)
+
+    def _load_into_policy(self, values: List[Any]) -> None:
+        import torch as th
+
+        with th.no_grad():
+            for p, v in zip(self._parameters(), values):
+                p.copy_(v)
+
+    @contextlib.contextmanager
+    def averaged(self) -> Iterator["PolicyAveraging"]:
+        """Within the block the policy holds the average; on exit its own weights come back exactly
+        (before ``learn()`` starts there is no average yet: the policy is left as it is)."""
+        if self.average is None:
+            yield self
+            return
+        online = [p.detach().clone() for p in self._parameters()]
+        self._load_into_policy(self.average)
+        try:
+            yield self
+        finally:
+            self._load_into_policy(online)
+
+    def path(self, save_dir: str, timesteps: int) -> str:
+        return os.path.join(save_dir, f"{self.PREFIX}{int(timesteps)}.pt")
+
+    def save(self, save_dir: str, timesteps: int) -> None:
+        import torch as th
+
+        path = self.path(save_dir, timesteps)
+        th.save({"timesteps": int(timesteps), "tau": self.tau, "average": self.average}, path + ".tmp")
+        os.replace(path + ".tmp", path)
+
+    def prune(self, save_dir: str, keep: int) -> None:
+        """Delete the average files of other steps than ``keep`` (once its checkpoint is written)."""
+        for name in os.listdir(save_dir):
+            if name.startswith(self.PREFIX) and name != os.path.basename(self.path(save_dir, keep)):
+                os.remove(os.path.join(save_dir, name))
+
+    def load(self, model: Any, save_dir: str) -> bool:
+        """Read the average of ``model``'s checkpoint (the file of its ``num_timesteps``) before
+        ``learn()`` resumes; ``False`` (the average then starts afresh from the checkpoint's
+        policy, with a warning) when that file is missing or does not fit the policy."""
+        import torch as th
+
+        path = self.path(save_dir, model.num_timesteps)
+        if os.path.exists(path):
+            average = th.load(path, weights_only=True)["average"]
+            if [tuple(v.shape) for v in average] == [tuple(p.shape) for p in model.policy.parameters()]:
+                self.average = average
+                return True
+        warnings.warn(
+            f"{save_dir}: no policy average for the checkpoint at {model.num_timesteps} env steps "
+            f"({os.path.basename(path)}): the average starts afresh from the checkpoint's policy",
+            stacklevel=2,
+        )
+        return False
+
+
+class _CheckpointWithAverage(AtomicCheckpointCallback):
+    """The checkpoint and, written before it, the policy average of its step (:meth:`PolicyAveraging.save`);
+    the averages of earlier steps go once the checkpoint is written."""
+
+    def __init__(self, averaging: PolicyAveraging, save_dir: str, **kwargs: Any):
+        super().__init__(save_dir, **kwargs)
+        self.averaging = averaging
+
+    def save(self) -> None:
+        if self.averaging.average is None:  # learn() has not started: the checkpoint's policy is the average
+            super().save()
+            return
+        steps = self.model.num_timesteps
+        self.averaging.save(self.save_dir, steps)
+        super().save()
+        self.averaging.prune(self.save_dir, steps)
+
+
 class EpisodeCounter(BaseCallback):
     """Counts finished episodes in ``model._episode_num`` for on-policy algorithms (SB3 counts
     them for off-policy ones only), so that the validation points, the checkpoint and the summary
@@ -152,6 +284,13 @@ def split_bc(params: Dict[str, Any]) -> Dict[str, Any]:
     """Remove the behaviour-cloning keys from a recipe ``params`` (in place); return them, with
     :data:`BC_DEFAULTS` for the missing ones."""
     return {key: params.pop(key, default) for key, default in BC_DEFAULTS.items()}
+
+
+def split_averaging(params: Dict[str, Any]) -> Optional[PolicyAveraging]:
+    """Remove ``averaging_tau`` from a recipe ``params`` (in place); return its
+    :class:`PolicyAveraging` (``None`` without the key)."""
+    tau = params.pop("averaging_tau", None)
+    return None if tau is None else PolicyAveraging(float(tau))
 
 
 def clone_orca(
@@ -344,6 +483,7 @@ def train(
     if method.needs_obstacles and not env_cfg.obstacles:
         raise ValueError(f"policy {method.name!r} reads static obstacles: {env_id} has none (use an obstacle env)")
     bc = split_bc(params)
+    averaging = split_averaging(params)
     if bc["bc_episodes"] and env_cfg.kinematics != "holonomic":
         raise ValueError("bc_episodes: the ORCA demonstrations need a holonomic robot (kinematics='holonomic')")
     if bc["bc_critic_steps"] and not issubclass(cls, OnPolicyAlgorithm):
@@ -368,6 +508,7 @@ def train(
             policy_kwargs=policy_kwargs,
             **params,
             **bc,
+            **({} if averaging is None else {"averaging_tau": averaging.tau}),
             val_freq=eval_freq,
             val_cases=int(val_cases),
             **stopping_settings(patience, confirm),
@@ -411,6 +552,8 @@ def train(
         if not isinstance(getattr(model, "wall_clock", None), dict):
             model.wall_clock = {}
         clock = RunClock(*_clock_base(model, previous, out))
+        if averaging is not None:
+            averaging.load(model, out)
         if verbose:
             print(f"resuming {out} at {model.num_timesteps} steps")
     else:
@@ -446,7 +589,13 @@ def train(
             clock.update(model)
             save_checkpoint(model, out)  # a kill from here on does not clone again
     model.set_logger(configure(os.path.join(out, "logs"), ["csv", "tensorboard"] + (["stdout"] if verbose > 1 else [])))
-    validation_kwargs = dict(n_cases=val_cases, save_dir=out, snapshots=snapshots, verbose=verbose)
+    validation_kwargs = dict(
+        n_cases=val_cases,
+        save_dir=out,
+        snapshots=snapshots,
+        verbose=verbose,
+        averaging=None if averaging is None else averaging.averaged,
+    )
     validation = (
         ValidationCallback(
             env_id,
@@ -461,8 +610,14 @@ def train(
             env_id, budget, clock=budget_clock, **validation_kwargs, **validation_env_kwargs(env_kwargs)
         )
     )
-    checkpoints = AtomicCheckpointCallback(out, save_freq=checkpoint_freq)
+    checkpoints = (
+        AtomicCheckpointCallback(out, save_freq=checkpoint_freq)
+        if averaging is None
+        else _CheckpointWithAverage(averaging, out, save_freq=checkpoint_freq)
+    )
     counter = [] if off_policy else [EpisodeCounter()]
+    if averaging is not None:  # first: each rollout's checkpoint and validation see the updated average
+        counter.insert(0, averaging)
     if bc["bc_critic_steps"] and bc["bc_episodes"]:  # a warm-up for the critic of a cloned actor
         counter.append(CriticWarmUp(bc["bc_critic_steps"]))
     remaining = max(n_timesteps - model.num_timesteps, 0)
@@ -502,4 +657,5 @@ def train(
     }
     write_json_atomic(summary_path, summary, indent=2)  # a kill never truncates it
     env.close()
+    model.logger.close()  # its CSV and TensorBoard files
     return summary

@@ -364,6 +364,7 @@ def train(
     }
     write_json_atomic(summary_path, summary, indent=2)  # a kill never truncates it
     env.close()
+    model.logger.close()  # its CSV and TensorBoard files
     return summary
 
 

@@ -480,34 +480,45 @@ def build_argv(command: str, argv: Sequence[str]) -> List[str]:
     return argv
 
 
-def _entry_for_rl_zoo3(env_id: str, entry: Dict[str, Any]) -> Dict[str, Any]:
-    """One entry of :func:`conf_for_rl_zoo3`: the ``bc_*`` keys as callbacks, the other keys only
-    ``sb3-crowd train`` reads removed."""
-    from sb3_crowd.hyperparams import BC_KEYS, TRAIN_ONLY_KEYS
+def _train_only_keys(algo: Optional[str]) -> tuple:
+    """The keys rl-zoo3 must not pass to ``algo``'s constructor (``None``: any algorithm's file)."""
+    from sb3_crowd.hyperparams import SB3_TRAIN_KEYS, TRAIN_ONLY_KEYS
 
-    kept = {k: v for k, v in entry.items() if k not in TRAIN_ONLY_KEYS}
+    return TRAIN_ONLY_KEYS + (SB3_TRAIN_KEYS if algo not in (None, "dvl") else ())
+
+
+def _entry_for_rl_zoo3(env_id: str, entry: Dict[str, Any], algo: Optional[str] = None) -> Dict[str, Any]:
+    """One entry of :func:`conf_for_rl_zoo3`: the ``bc_*`` keys (and an SB3 algorithm's
+    ``averaging_tau``) as callbacks, the other keys only ``sb3-crowd train`` reads removed."""
+    from sb3_crowd.hyperparams import BC_KEYS
+
+    kept = {k: v for k, v in entry.items() if k not in _train_only_keys(algo)}
     bc = {k: entry[k] for k in BC_KEYS if k in entry}
-    if not bc.get("bc_episodes"):
+    callbacks: List[Dict[str, Any]] = []
+    if bc.get("bc_episodes"):
+        cloning = {k: v for k, v in bc.items() if k != "bc_critic_steps"}
+        env_kwargs = entry.get("env_kwargs") or {}
+        callbacks.append({"sb3_crowd.model_free.ORCACloning": dict(env_id=env_id, env_kwargs=env_kwargs, **cloning)})
+        if bc.get("bc_critic_steps"):
+            callbacks.append({"sb3_crowd.model_free.CriticWarmUp": dict(steps=int(bc["bc_critic_steps"]))})
+    if algo not in (None, "dvl") and entry.get("averaging_tau") is not None:
+        # rl-zoo3 saves the policy learn() ends with: the average, as sb3-crowd train ships it
+        tau = float(entry["averaging_tau"])
+        callbacks.append({"sb3_crowd.model_free.PolicyAveraging": dict(tau=tau, finish_with_average=True)})
+    if not callbacks:
         return kept
-    cloning = {k: v for k, v in bc.items() if k != "bc_critic_steps"}
-    callbacks = [
-        {"sb3_crowd.model_free.ORCACloning": dict(env_id=env_id, env_kwargs=entry.get("env_kwargs") or {}, **cloning)}
-    ]
-    if bc.get("bc_critic_steps"):
-        callbacks.append({"sb3_crowd.model_free.CriticWarmUp": dict(steps=int(bc["bc_critic_steps"]))})
     own = kept.get("callback") or []
     kept["callback"] = callbacks + (own if isinstance(own, list) else [own])
     return kept
 
 
-def _pop_train_only_hyperparams(argv: List[str]) -> Dict[str, Any]:
+def _pop_train_only_hyperparams(argv: List[str], algo: Optional[str] = None) -> Dict[str, Any]:
     """Remove the ``--hyperparams`` items whose key only ``sb3-crowd train`` reads
     (:data:`sb3_crowd.hyperparams.TRAIN_ONLY_KEYS`, e.g. ``bc_episodes:100``) from ``argv`` (in
     place; a group left empty goes too) and return them, values read as Python literals."""
     import ast
 
-    from sb3_crowd.hyperparams import TRAIN_ONLY_KEYS
-
+    train_only = _train_only_keys(algo)
     popped: Dict[str, Any] = {}
     out, i = [], 0
     while i < len(argv):
@@ -522,7 +533,7 @@ def _pop_train_only_hyperparams(argv: List[str]) -> Dict[str, Any]:
         kept = []
         for item in argv[i + 1 : end]:
             key, _, value = item.partition(":")
-            if key in TRAIN_ONLY_KEYS:
+            if key in train_only:
                 try:
                     popped[key] = ast.literal_eval(value)
                 except (ValueError, SyntaxError):
@@ -536,7 +547,9 @@ def _pop_train_only_hyperparams(argv: List[str]) -> Dict[str, Any]:
     return popped
 
 
-def conf_for_rl_zoo3(conf: str, folder: str, overrides: Optional[Dict[str, Any]] = None) -> str:
+def conf_for_rl_zoo3(
+    conf: str, folder: str, overrides: Optional[Dict[str, Any]] = None, algo: Optional[str] = None
+) -> str:
     """``conf`` itself, or, when its entries hold keys only ``sb3-crowd train`` reads
     (:data:`sb3_crowd.hyperparams.TRAIN_ONLY_KEYS`), a copy for rl-zoo3 written into ``folder``,
     since rl-zoo3 would pass those keys to the algorithm's constructor:
@@ -547,10 +560,14 @@ def conf_for_rl_zoo3(conf: str, folder: str, overrides: Optional[Dict[str, Any]]
       ``bc_critic_steps``, :class:`sb3_crowd.model_free.CriticWarmUp`: rl-zoo3 runs the whole
       recipe, in training and in ``--optimize`` trials alike;
     - DVL's ``final_planning_discomfort_factor`` and ``patience`` are dropped: rl-zoo3 has its own
-      evaluation and best model, which plans with the recipe's own factor.
+      evaluation and best model, which plans with the recipe's own factor;
+    - for an SB3 ``algo`` (DVL's constructor takes it), ``averaging_tau`` becomes the callback
+      :class:`sb3_crowd.model_free.PolicyAveraging` with ``finish_with_average``: the model
+      rl-zoo3 saves at the end is the average.
 
     ``overrides``: such keys given on the command line (``--hyperparams bc_episodes:100``), set
-    in every entry first."""
+    in every entry first. ``algo``: the algorithm the file is for (``None``: DVL's or unknown, so
+    ``averaging_tau`` stays a constructor argument)."""
     import yaml
 
     from sb3_crowd.hyperparams import TRAIN_ONLY_KEYS, read_table
@@ -558,17 +575,17 @@ def conf_for_rl_zoo3(conf: str, folder: str, overrides: Optional[Dict[str, Any]]
     table = read_table(conf)
     if overrides:
         table = {k: {**e, **overrides} if isinstance(e, dict) else e for k, e in table.items()}
-    if not any(isinstance(e, dict) and set(e) & set(TRAIN_ONLY_KEYS) for e in table.values()):
+    if not any(isinstance(e, dict) and set(e) & set(_train_only_keys(algo)) for e in table.values()):
         return conf
     rewritten = {
-        env_id: _entry_for_rl_zoo3(env_id, entry) if isinstance(entry, dict) else entry
+        env_id: _entry_for_rl_zoo3(env_id, entry, algo) if isinstance(entry, dict) else entry
         for env_id, entry in table.items()
     }
     os.makedirs(folder, exist_ok=True)
     copy = os.path.join(os.path.abspath(folder), os.path.basename(conf).rsplit(".", 1)[0] + "_for_rl_zoo3.yml")
     with open(copy, "w") as f:
         f.write(
-            f"# {conf} for rl-zoo3: the bc_* keys as callbacks, without the keys only sb3-crowd train reads "
+            f"# {conf} for rl-zoo3: the bc_* keys (and an SB3 algorithm's averaging_tau) as callbacks, without the keys only sb3-crowd train reads "
             f"({', '.join(k for k in TRAIN_ONLY_KEYS if not k.startswith('bc_'))})\n"
         )
         yaml.safe_dump(rewritten, f, sort_keys=False)
@@ -583,13 +600,15 @@ def argv_for_rl_zoo3(argv: Sequence[str]) -> List[str]:
     conf = _option(argv, _CONF_FLAGS)
     if conf is None or not conf.endswith((".yml", ".yaml")) or not os.path.isfile(conf):
         return argv
-    overrides = _pop_train_only_hyperparams(argv)
-    copy = conf_for_rl_zoo3(conf, _option(argv, _LOG_FLAGS) or "logs", overrides)
+    algo = _algo(argv)
+    overrides = _pop_train_only_hyperparams(argv, algo)
+    copy = conf_for_rl_zoo3(conf, _option(argv, _LOG_FLAGS) or "logs", overrides, algo)
     if copy == conf:
         return argv
     print(
-        f"sb3_crowd.zoo: {conf}: its bc_* keys run as the callbacks sb3_crowd.model_free.ORCACloning and "
-        f"CriticWarmUp, and the final planning factor and patience are sb3-crowd train's only; training with {copy}",
+        f"sb3_crowd.zoo: {conf}: its bc_* keys (and an SB3 algorithm's averaging_tau) run as the callbacks "
+        f"sb3_crowd.model_free.ORCACloning, CriticWarmUp (and PolicyAveraging), and the final planning factor "
+        f"and patience are sb3-crowd train's only; training with {copy}",
         file=sys.stderr,
     )
     return _replace_option(argv, _CONF_FLAGS, copy)
@@ -646,7 +665,11 @@ TRUST_FLAG = "--trust-model-file"
 CODE_KEYS = ("env_wrapper", "vec_env_wrapper", "callback", "normalize")
 #: The callbacks the bridge itself writes (:func:`conf_for_rl_zoo3`): a ``callback`` naming only
 #: these is this package's, not code from the log folder.
-BRIDGE_CALLBACKS = ("sb3_crowd.model_free.ORCACloning", "sb3_crowd.model_free.CriticWarmUp")
+BRIDGE_CALLBACKS = (
+    "sb3_crowd.model_free.ORCACloning",
+    "sb3_crowd.model_free.CriticWarmUp",
+    "sb3_crowd.model_free.PolicyAveraging",
+)
 
 
 def _bridge_callbacks_only(value: Any) -> bool:

@@ -6,6 +6,8 @@
   each row its seeds' spread; a rerun trains nothing again.
 - benchmarks/ppo_seeds.py (PPO's default run on fresh seeds): a tiny run, its test evaluations and
   the report's counts.
+- benchmarks/sb3_recipes.py (the recipes of PPO, A2C, DQN, SAC): the choice among candidates' val
+  curves, what the report says of the yml file, and its errors.
 """
 
 import importlib.util
@@ -92,3 +94,60 @@ def test_ppo_seeds_runs_a_seed_evaluates_it_and_keeps_rows_of_gone_runs(tmp_path
     shutil.rmtree(tmp_path / "runs" / "s3")
     assert study.main(["--seeds", "3", *args]) == 0
     assert json.loads((tmp_path / "ppo_seeds.json").read_text())["seeds"] == doc["seeds"]
+
+
+def _fake_run(out, points, finished=True):
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, "validation.jsonl"), "w") as f:
+        for steps, success, reward in points:
+            row = dict(timesteps=steps, wall_clock=steps / 100, success_rate=success, reward=reward)
+            f.write(json.dumps(dict(row, collision_rate=1 - success, nav_time=10.5)) + "\n")
+    with open(os.path.join(out, "hyperparameters.json"), "w") as f:
+        json.dump({"n_timesteps": points[-1][0]}, f)
+    if finished:
+        with open(os.path.join(out, "summary.json"), "w") as f:
+            json.dump({"timesteps": points[-1][0], "wall_clock_s": 99.0, "stopped_early": False}, f)
+
+
+def test_recipe_choice_reads_the_val_curves_only(tmp_path, monkeypatch):
+    recipes = _script("sb3_recipes")
+    plain, cloned = str(tmp_path / "plain"), str(tmp_path / "cloned")
+    monkeypatch.setitem(
+        recipes.CANDIDATES,
+        "a2c",
+        {"a2c.yml": ("as it is", "--timesteps 200", plain), "cloned": ("cloning", "--timesteps 400", cloned)},
+    )
+    monkeypatch.setitem(recipes.IN_ZOO_CONFIG, "a2c", "a2c.yml")  # what the yml file holds, here
+    _fake_run(plain, [(0, 0.0, -0.1), (100, 0.2, 0.0)])
+    # the cloned run's best point is in the middle of its (unfinished) curve
+    _fake_run(cloned, [(0, 0.7, 0.15), (100, 0.99, 0.34), (200, 0.95, 0.30)], finished=False)
+    results = tmp_path / "results"
+    results.mkdir()
+    # an earlier report chose the yml's recipe and tested it: that result stays, under its name
+    test = dict(command="sb3-crowd eval ...", success_rate=0.5, collision_rate=0.25, nav_time=12.0, reward=0.125)
+    (results / "a2c_recipe.json").write_text(json.dumps(dict(chosen="a2c.yml", candidates={}, test=test)))
+    assert recipes.main(["--algo", "a2c", "--results", str(results)]) == 0
+    report = json.loads((results / "a2c_recipe.json").read_text())
+    assert report["algo"] == "a2c" and report["chosen"] == "cloned" and report["test"] is None
+    assert report["earlier_tests"] == [dict(test, chosen="a2c.yml")]
+    assert "Chosen before (an earlier round of candidates): **a2c.yml**" in (results / "a2c_recipe.md").read_text()
+    assert report["candidates"]["cloned"]["best"]["timesteps"] == 100
+    md = (results / "a2c_recipe.md").read_text()
+    assert md.startswith("# The A2C+SARL recipe") and "sb3_recipes.py --algo a2c" in md
+    assert "zoo_configs/a2c.yml still holds **a2c.yml**, not the chosen candidate." in md
+    assert "0.990 / 0.010 / 10.50 / 0.340" in md and "stopped at 200 steps" in md
+    # a candidate the user names is chosen whatever the curves say
+    assert recipes.main(["--algo", "a2c", "--results", str(results), "--chosen", "a2c.yml"]) == 0
+    assert "zoo_configs/a2c.yml is this recipe." in (results / "a2c_recipe.md").read_text()
+
+
+def test_recipe_script_names_the_candidates_it_knows(tmp_path, capsys, monkeypatch):
+    recipes = _script("sb3_recipes")
+    with pytest.raises(SystemExit):
+        recipes.main(["--algo", "dqn", "--only", "no such", "--results", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert "no dqn candidate 'no such'" in err and "'dqn.yml'" in err
+    monkeypatch.setitem(recipes.CANDIDATES, "dqn", {"dqn.yml": ("as it is", "", str(tmp_path / "never_run"))})
+    assert recipes.main(["--algo", "dqn", "--results", str(tmp_path)]) == 1
+    assert "no dqn candidate has a validation point yet" in capsys.readouterr().err
+    assert not (tmp_path / "dqn_recipe.md").exists()

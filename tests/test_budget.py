@@ -7,7 +7,6 @@ import os
 
 import pytest
 import stable_baselines3 as sb3
-import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_crowd.budget import (
@@ -36,12 +35,7 @@ TINY_DQN = dict(
 TINY_DVL = dict(il_episodes=10, il_epochs=1, n_envs=4, batch_size=32)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 class FakeTime:

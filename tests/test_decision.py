@@ -132,14 +132,6 @@ def test_session_options_threads_checked():
             session_options(bad)
 
 
-@pytest.fixture
-def one_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
-
 # -- the compiled lookahead -------------------------------------------------------------------
 def random_lookahead(rng, b=6, h=5, config=None):
     """Observations around random robots: humans near and far (some touching, some padded, one

@@ -50,16 +50,6 @@ MIN_ACTION_PARITY = 0.999
 MAX_SUCCESS_GAP = 0.02
 
 
-@pytest.fixture
-def one_thread():
-    """Torch on one thread for the duration of a test (the batched lookahead runs faster than
-    with two threads fighting other processes for the two cores)."""
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
-
 @pytest.fixture(scope="module")
 def sarl_onnx(tmp_path_factory):
     """``sarl-invisible`` exported once through ``sb3-crowd export`` (the slowest part: about half

@@ -36,19 +36,16 @@ CLASSES = {"ppo": sb3.PPO, "a2c": sb3.A2C, "dqn": sb3.DQN, "sac": sb3.SAC}
 #: A few dozen env steps' worth of each algorithm, with updates within them.
 TINY = {
     "ppo": dict(n_envs=2, n_steps=16, batch_size=16, n_epochs=1, bc_episodes=0),  # the recipe clones 1,000
-    "a2c": dict(n_envs=2, n_steps=4),
+    "a2c": dict(n_envs=2, n_steps=4, bc_episodes=0),  # the recipe clones 1,000, as PPO's
     "dqn": dict(n_envs=2, batch_size=16, learning_starts=16, buffer_size=400, target_update_interval=20),
     "sac": dict(n_envs=2, batch_size=16, learning_starts=16, buffer_size=400),
 }
 RUN = dict(val_cases=3, val_freq=32, progress_bar=False, verbose=0, threads=1)
+#: The training reward of the PPO and A2C recipes: the paper's plus the progress term.
+PROGRESS = {"progress_reward_factor": 1.0, "progress_discount": 1.0}
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def extractors_of(model):
@@ -63,10 +60,11 @@ def extractors_of(model):
 def fresh_model(algo, **kwargs):
     """The model train() builds at step 0 (same seed, same recipe): what learning must change."""
     from sb3_crowd.budget import sb3_recipe
-    from sb3_crowd.model_free import split_bc
+    from sb3_crowd.model_free import split_averaging, split_bc
 
     params = sb3_recipe(algo, ENV_ID, {**TINY[algo], **kwargs})
     split_bc(params)
+    split_averaging(params)
     for key in ("n_timesteps",):
         params.pop(key)
     env = make_crowd_vec_env(ENV_ID, n_envs=params.pop("n_envs"), seed=0, **(params.pop("env_kwargs", None) or {}))
@@ -86,7 +84,7 @@ def test_train_learns_saves_loads_and_resumes(algo, tmp_path):
     assert (out / "replay_buffer.pkl").is_file() == (algo in ("dqn", "sac"))
     hyper = json.loads((out / "hyperparameters.json").read_text())
     assert hyper["algo"] == algo and hyper["n_timesteps"] == 64 and hyper["bc_episodes"] == 0
-    recipe_env_kwargs = {"progress_reward_factor": 1.0, "progress_discount": 1.0} if algo == "ppo" else {}
+    recipe_env_kwargs = PROGRESS if algo in ("ppo", "a2c") else {}
     assert hyper["env_kwargs"] == ({"action_type": "velocity"} if algo == "sac" else recipe_env_kwargs)
 
     # the safe loader reads every file of the run, as the algorithm that wrote it
@@ -145,7 +143,8 @@ def test_method_extractors_and_their_crowds(tmp_path):
     summary = train(
         "a2c", "cadrl", ENV_ID, str(tmp_path / "cadrl"), overrides=dict(n_timesteps=8, **TINY["a2c"]), **RUN
     )
-    assert summary["env_kwargs"] == {"human_num": 1, "max_humans": 5}
+    # (over the recipe's own training reward: A2C's adds the progress term)
+    assert summary["env_kwargs"] == {"human_num": 1, "max_humans": 5, **PROGRESS}
     model = load_model(summary["model"])
     assert type(model.policy.features_extractor) is CADRLExtractor
     assert model.observation_space["humans"].shape[0] == 5
@@ -195,7 +194,7 @@ def test_a2c_and_sac_recipes_cover_every_env_id():
         for env_id in table:
             params = sb3_recipe(algo, env_id)
             assert params["policy_kwargs"]["features_extractor_class"] is SARLExtractor
-            assert (params.get("env_kwargs") or {}) == ({"action_type": "velocity"} if algo == "sac" else {})
+            assert (params.get("env_kwargs") or {}) == ({"action_type": "velocity"} if algo == "sac" else PROGRESS)
             assert env_config(env_id, **(params.get("env_kwargs") or {})).action_type == (
                 "velocity" if algo == "sac" else "discrete"
             )

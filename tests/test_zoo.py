@@ -213,7 +213,7 @@ def test_every_entry_builds_in_rl_zoo3(tmp_path, capsys):
     zoo.register()
     for (name, method), path in _entry_files().items():
         algo = name.split("_")[0]
-        path = zoo.conf_for_rl_zoo3(path, str(tmp_path))  # the bc_* keys as callbacks
+        path = zoo.conf_for_rl_zoo3(path, str(tmp_path), algo=algo)  # the bc_* keys (and averaging) as callbacks
         with open(path) as f:
             env_ids = list(yaml.safe_load(f))
         extra = {"policy": METHODS[method]["policy"]} if name == "dvl_paper" else {}

@@ -10,8 +10,10 @@
 # cloning 1,000 ORCA episodes and three rounds of DAgger (ORCA labels the states the cloned policy
 # visits), then 50k env steps in which only the critic learns (bc_*: `sb3-crowd train` runs them
 # before learn(); the rl-zoo3 bridge turns them into callbacks). No entropy bonus (ent_coef 0):
-# the cloned policy is not pushed towards uniform moves. Chosen on the val split:
-# results/ppo_recipe.md. Validation and every evaluation report the paper's reward.
+# the cloned policy is not pushed towards uniform moves. The run validates and ships a Polyak
+# average of the policy (averaging_tau 0.1 per update, about the last 10 updates; the bridge makes
+# it a callback too). Chosen on the val split: results/ppo_recipe.md. Validation and every
+# evaluation report the paper's reward.
 CrowdNav/CircleCrossing-v0: &ppo
   policy: 'MultiInputPolicy'
   n_timesteps: !!float 4e5
@@ -22,6 +24,7 @@ CrowdNav/CircleCrossing-v0: &ppo
   bc_epochs: 10
   bc_dagger_rounds: 3
   bc_critic_steps: 50000
+  averaging_tau: 0.1
   n_envs: 8
   n_steps: 256
   batch_size: 256

@@ -1,14 +1,16 @@
-"""How the PPO+SARL recipe (zoo_configs/ppo.yml) was chosen: candidate runs compared on the val split.
+"""How the recipes of SB3's own algorithms with SARL (zoo_configs/ppo.yml, a2c.yml, dqn.yml,
+sac.yml) are chosen: candidate runs compared on the val split.
 
-Each candidate is one `sb3-crowd train --algo ppo` command (seed 0, 200 val cases, one torch
+Each candidate is one `sb3-crowd train --algo ALGO` command (seed 0, 200 val cases, one torch
 thread); the choice is made on their validation curves (val cases 0-199) only. The test cases
 then report the chosen recipe's run, once (``--report``).
 
-    python benchmarks/ppo_recipe.py --train            # run (or resume) every candidate
-    python benchmarks/ppo_recipe.py --report           # + the chosen run on the 500 test cases
+    python benchmarks/sb3_recipes.py --algo ppo --train     # run (or resume) every PPO candidate
+    python benchmarks/sb3_recipes.py --algo ppo --report    # + the chosen run on the 500 test cases
 
 Without ``--train`` the script reads the run directories it finds and says which candidates were
-stopped early (a killed run shows its curve up to where it was stopped).
+stopped early (a killed run shows its curve up to where it was stopped). Writes
+``results/<algo>_recipe.{md,json}``.
 """
 
 from __future__ import annotations
@@ -21,12 +23,18 @@ import subprocess
 import sys
 
 ROOT = "runs/ppo15"
+ALGOS = ("ppo", "a2c", "dqn", "sac")
+LABELS = {"ppo": "PPO", "a2c": "A2C", "dqn": "DQN", "sac": "SAC"}
 BASE = (
-    "sb3-crowd train --algo ppo --policy sarl --env CrowdNav/CircleCrossing-v0 --threads 1 --val-cases 200 "
+    "sb3-crowd train --algo {algo} --policy sarl --env CrowdNav/CircleCrossing-v0 --threads 1 --val-cases 200 "
     "--no-progress"
 )
-#: name -> (what changes, extra arguments, run directory)
-CANDIDATES = {
+#: what PPO's recipe learned (zoo_configs/ppo.yml), for the other algorithms' first candidates:
+#: ORCA cloning with three rounds of DAgger, and the progress term with gamma 1
+CLONING = "bc_episodes=1000 bc_epochs=10 bc_dagger_rounds=3"
+PROGRESS = "progress_reward_factor: 1.0, progress_discount: 1.0"
+#: algo -> candidate name -> (what changes, extra arguments, run directory)
+PPO_CANDIDATES = {
     "progress γ 0.98": (
         "1,000 cloned ORCA episodes; progress term w = 1 with γ = 0.98 (the learner's own γ)",
         "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 bc_dagger_rounds=0 bc_critic_steps=0 "
@@ -98,12 +106,87 @@ CANDIDATES = {
         "bc_critic_steps=50000 ent_coef=0.0 'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0}'",
         "runs/ppo19/ent0",
     ),
+    "progress γ 1, DAgger × 3, critic warm-up, no entropy bonus, lr 1e-4": (
+        "the chosen recipe with the learning rate 1e-4 (was 3e-4), decaying linearly: smaller steps away "
+        "from the cloned policy",
+        "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 bc_dagger_rounds=3 "
+        "bc_critic_steps=50000 ent_coef=0.0 learning_rate=lin_1e-4 "
+        "'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0}'",
+        "runs/ppo20/lr1e4",
+    ),
+    "progress γ 1, DAgger × 3, critic warm-up, no entropy bonus, 16 envs": (
+        "the chosen recipe with 16 envs (was 8): 4,096 steps per update, a less noisy gradient",
+        "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 bc_dagger_rounds=3 "
+        "bc_critic_steps=50000 ent_coef=0.0 n_envs=16 "
+        "'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0}'",
+        "runs/ppo20/envs16",
+    ),
+    "progress γ 1, DAgger × 3, critic warm-up, no entropy bonus, policy average": (
+        "the chosen recipe, validated and shipped as a Polyak average of the policy, τ = 0.1 per update "
+        "(`averaging_tau`: about the last 10 updates, 20k env steps), as DVL averages its V",
+        "--timesteps 400000 --hyperparams bc_episodes=1000 bc_epochs=10 bc_dagger_rounds=3 "
+        "bc_critic_steps=50000 ent_coef=0.0 averaging_tau=0.1 "
+        "'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0}'",
+        "runs/ppo20/avg01",
+    ),
 }
 
+A2C_CANDIDATES = {
+    "a2c.yml": (
+        "zoo_configs/a2c.yml as it was: no cloning, the paper's reward, 200k env steps",
+        "--timesteps 200000 --hyperparams bc_episodes=0 bc_critic_steps=0 ent_coef=0.01 'env_kwargs={progress_reward_factor: 0.0}'",
+        "runs/a2c20/plain",
+    ),
+    "PPO's cloning and reward": (
+        "PPO's recipe around A2C's own update: ORCA cloning with 3 DAgger rounds, 50k env steps of "
+        "critic warm-up, no entropy bonus, the progress term (γ 1), 400k env steps",
+        f"--timesteps 400000 --hyperparams {CLONING} bc_critic_steps=50000 ent_coef=0.0 'env_kwargs={{{PROGRESS}}}'",
+        "runs/a2c20/ppo_like",
+    ),
+}
 
-def command(name: str) -> str:
-    _, extra, out = CANDIDATES[name]
-    return f"{BASE} --out {out} {extra}"
+DQN_CANDIDATES = {
+    "dqn.yml": (
+        "zoo_configs/dqn.yml as it is: no cloning, the paper's reward, ε from 1.0",
+        "--timesteps 200000",
+        "runs/dqn20/plain",
+    ),
+    "cloning, progress, ε 0.05": (
+        "ORCA cloning with 3 DAgger rounds into the Q network (the demonstrated move the argmax), "
+        "the progress term (γ 1), ε fixed at 0.05 (a cloned policy needs no random start), 400k env steps",
+        f"--timesteps 400000 --hyperparams {CLONING} exploration_initial_eps=0.05 exploration_final_eps=0.05 "
+        f"'env_kwargs={{{PROGRESS}}}'",
+        "runs/dqn20/cloned",
+    ),
+}
+
+SAC_CANDIDATES = {
+    "sac.yml": (
+        "zoo_configs/sac.yml as it is: velocity actions, no cloning, the paper's reward",
+        "--timesteps 200000",
+        "runs/sac20/plain",
+    ),
+    "cloning, progress": (
+        "ORCA's velocities cloned into the actor with 3 DAgger rounds, the progress term (γ 1), 400k env steps",
+        f"--timesteps 400000 --hyperparams {CLONING} 'env_kwargs={{action_type: velocity, {PROGRESS}}}'",
+        "runs/sac20/cloned",
+    ),
+}
+
+#: the candidate each zoo_configs/<algo>.yml holds today (what the report compares its choice with)
+IN_ZOO_CONFIG = {
+    "ppo": "progress γ 1, DAgger × 3, critic warm-up, no entropy bonus, policy average",
+    "a2c": "PPO's cloning and reward",
+    "dqn": "dqn.yml",
+    "sac": "sac.yml",
+}
+
+CANDIDATES = {"ppo": PPO_CANDIDATES, "a2c": A2C_CANDIDATES, "dqn": DQN_CANDIDATES, "sac": SAC_CANDIDATES}
+
+
+def command(algo: str, name: str) -> str:
+    _, extra, out = CANDIDATES[algo][name]
+    return f"{BASE.format(algo=algo)} --out {out} {extra}"
 
 
 def _planned_steps(out: str) -> int:
@@ -121,28 +204,32 @@ def curve(out: str) -> list:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--algo", choices=ALGOS, default="ppo", help="whose recipe (default: ppo)")
     parser.add_argument("--train", action="store_true", help="run (or resume) every candidate first")
     parser.add_argument("--report", action="store_true", help="evaluate the chosen run on the 500 test cases")
     parser.add_argument(
         "--chosen",
-        choices=sorted(CANDIDATES),
+        metavar="NAME",
         help="the recipe to report (default: the candidate whose best val point scores highest)",
     )
     parser.add_argument("--results", default="results")
-    parser.add_argument(
-        "--only", nargs="+", choices=sorted(CANDIDATES), metavar="NAME", help="with --train: run these candidates only"
-    )
+    parser.add_argument("--only", nargs="+", metavar="NAME", help="with --train: run these candidates only")
     args = parser.parse_args(argv)
+    candidates = CANDIDATES[args.algo]
+    for name in (args.only or []) + ([args.chosen] if args.chosen else []):
+        if name not in candidates:
+            parser.error(f"no {args.algo} candidate {name!r}; the candidates: {', '.join(map(repr, candidates))}")
     from sb3_crowd.callbacks import selection_score
 
     if args.train:
-        for name in args.only or CANDIDATES:
-            subprocess.run(shlex.split(command(name)), check=True)
+        for name in args.only or candidates:
+            subprocess.run(shlex.split(command(args.algo, name)), check=True)
     # a candidate whose run directory is gone keeps its row of the report it was run for
-    earlier_path = os.path.join(args.results, "ppo_recipe.json")
+    stem = f"{args.algo}_recipe"
+    earlier_path = os.path.join(args.results, f"{stem}.json")
     earlier = json.load(open(earlier_path)) if os.path.exists(earlier_path) else {}
     rows = {}
-    for name, (what, _, out) in CANDIDATES.items():
+    for name, (what, _, out) in candidates.items():
         if not os.path.isdir(out) and name in earlier.get("candidates", {}):
             rows[name] = dict(earlier["candidates"][name], kept_from_earlier_report=True)
             continue
@@ -153,7 +240,8 @@ def main(argv=None) -> int:
         best = max(points, key=selection_score) if points else None
         rows[name] = dict(
             what=what,
-            command=command(name),
+            command=command(args.algo, name),
+            started=os.path.isdir(out),
             finished=finished,
             stopped_early=bool(summary.get("stopped_early")) and summary.get("timesteps", 0) < _planned_steps(out),
             last_step=points[-1]["timesteps"] if points else 0,
@@ -166,27 +254,36 @@ def main(argv=None) -> int:
         )
     if args.chosen is None:
         scored = {name: selection_score(r["best"]) for name, r in rows.items() if r["best"]}
+        if not scored:
+            print(f"no {args.algo} candidate has a validation point yet (run them with --train)", file=sys.stderr)
+            return 1
         args.chosen = max(scored, key=scored.get)
-    report = dict(chosen=args.chosen, candidates=rows, test=None)
-    if args.report and rows[args.chosen].get("kept_from_earlier_report"):
-        report["test"] = earlier.get("test")  # its model is gone with its run directory
+    # the test results of recipes chosen before this one stay in the report, with their names
+    earlier_tests = list(earlier.get("earlier_tests", []))
+    if earlier.get("test") and earlier.get("chosen") != args.chosen:
+        earlier_tests.append(dict(earlier["test"], chosen=earlier["chosen"]))
+    report = dict(algo=args.algo, chosen=args.chosen, candidates=rows, test=None, earlier_tests=earlier_tests)
+    if not args.report and earlier.get("chosen") == args.chosen:
+        report["test"] = earlier.get("test")  # the same choice: its test result stands
+    elif args.report and rows[args.chosen].get("kept_from_earlier_report"):
+        # its model is gone with its run directory: only a test result of that same choice stands
+        report["test"] = earlier.get("test") if earlier.get("chosen") == args.chosen else None
     elif args.report:
         from sb3_crowd.evaluation import RESULT_KEYS, evaluate
-        from sb3_crowd.models import load_model
+        from sb3_crowd.models import load_model, model_env_kwargs
 
-        out = CANDIDATES[args.chosen][2]
-        metrics = evaluate(
-            load_model(os.path.join(out, "model.zip")), "CrowdNav/CircleCrossing-v0", 500, progress=False
-        )
+        out = candidates[args.chosen][2]
+        model = load_model(os.path.join(out, "model.zip"))
+        metrics = evaluate(model, "CrowdNav/CircleCrossing-v0", 500, progress=False, **model_env_kwargs(model))
         report["test"] = dict(
             model=os.path.join(out, "model.zip"),
             command=f"sb3-crowd eval --model {out}/model.zip --env CrowdNav/CircleCrossing-v0",
             **{k: metrics[k] for k in RESULT_KEYS},
         )
     os.makedirs(args.results, exist_ok=True)
-    with open(os.path.join(args.results, "ppo_recipe.json"), "w") as f:
+    with open(os.path.join(args.results, f"{stem}.json"), "w") as f:
         json.dump(report, f, indent=1)
-    with open(os.path.join(args.results, "ppo_recipe.md"), "w") as f:
+    with open(os.path.join(args.results, f"{stem}.md"), "w") as f:
         f.write(markdown(report))
     print(markdown(report))
     return 0
@@ -221,12 +318,21 @@ def fmt(point) -> str:
     return f"{point['success_rate']:.3f} / {point['collision_rate']:.3f} / {t} / {point['reward']:.3f}"
 
 
+def _test_result(test: dict) -> str:
+    t = "n/a" if test["nav_time"] is None else f"{test['nav_time']:.2f}"
+    return (
+        f"`{test['command']}`): success {test['success_rate']:.3f}, collision {test['collision_rate']:.3f}, "
+        f"time {t} s, paper reward {test['reward']:.3f}."
+    )
+
+
 def markdown(report: dict) -> str:
     rows = report["candidates"]
+    algo = report.get("algo", "ppo")
     lines = [
-        "# The PPO+SARL recipe, chosen on the val split",
+        f"# The {LABELS[algo]}+SARL recipe, chosen on the val split",
         "",
-        "Command: `python benchmarks/ppo_recipe.py --report` (reads the candidates' run directories; "
+        f"Command: `python benchmarks/sb3_recipes.py --algo {algo} --report` (reads the candidates' run directories; "
         "`--train` runs them first). Every candidate is one run, seed 0, of the command in its row; "
         "all were run beside other training jobs on the 2 cores, so their seconds are long. The choice "
         "reads the validation curves only (200 val cases; success / collision / time (s) / paper "
@@ -241,6 +347,8 @@ def markdown(report: dict) -> str:
         at_200k = next((p for p in r["curve"] if p["timesteps"] >= 200_000), None)
         cloned = r["curve"][0] if r["curve"] and r["curve"][0]["timesteps"] == 0 else None
         state = "finished" if r["finished"] else f"stopped at {r['last_step']:,} steps"
+        if not r["curve"] and not r["finished"]:
+            state = "not run yet" if not r.get("started", True) else "started, no validation yet"
         if r.get("stopped_early"):
             state = f"stopped by its patience at {r['last_step']:,} steps"
         if r.get("kept_from_earlier_report"):
@@ -255,17 +363,22 @@ def markdown(report: dict) -> str:
     lines += [f"- {name}: `{r['command']}`" for name, r in rows.items()]
     lines += [
         "",
-        f"Chosen: **{report['chosen']}** (zoo_configs/ppo.yml), the highest score of a best val point. "
+        f"Chosen: **{report['chosen']}**, the highest score of a best val point. "
         + _stopped_behind(rows, report["chosen"]),
     ]
+    held = IN_ZOO_CONFIG[algo]
+    if held == report["chosen"]:
+        lines += ["", f"zoo_configs/{algo}.yml is this recipe."]
+    else:
+        lines += ["", f"zoo_configs/{algo}.yml still holds **{held}**, not the chosen candidate."]
     test = report.get("test")
     if test:
-        t = "n/a" if test["nav_time"] is None else f"{test['nav_time']:.2f}"
+        lines += ["", f"Its selected model on the 500 test cases (reporting only; {_test_result(test)}"]
+    for old in report.get("earlier_tests", []):
         lines += [
             "",
-            f"Its selected model on the 500 test cases (reporting only; `{test['command']}`): success "
-            f"{test['success_rate']:.3f}, collision {test['collision_rate']:.3f}, time {t} s, paper reward "
-            f"{test['reward']:.3f}.",
+            f"Chosen before (an earlier round of candidates): **{old['chosen']}**; its model on the 500 test "
+            f"cases ({_test_result(old)}",
         ]
     return "\n".join(lines) + "\n"
 
