@@ -559,7 +559,8 @@ def _add_reproduce(sub) -> None:
     p.add_argument(
         "--ship",
         action="store_true",
-        help="with --train: copy the first seed's models into the package's shipped models",
+        help="with --train: copy each method's model of the seed that scored best on the val split "
+        "into the package's shipped models",
     )
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_reproduce)
@@ -585,11 +586,14 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     )
     print(f"wrote {args.out}/table_*.md, results.json, results.csv, figures/reproduce_*.png")
     if args.ship:
-        from sb3_crowd.reproduce import learned_methods, run_dir, settings_of, ship
+        from sb3_crowd.reproduce import learned_methods, run_dir, settings_of, ship, val_choice
 
         for setting in settings_of(args.setting):
             for method in [m for m in (args.methods or learned_methods()) if m in learned_methods()]:
-                print("shipped", ship(run_dir(args.runs, setting, method, args.seeds[0]), method, setting))
+                run, points = val_choice([run_dir(args.runs, setting, method, seed) for seed in args.seeds])
+                print(
+                    "shipped", ship(run, method, setting, candidates=points), "(best on val of seeds", args.seeds, ")"
+                )
     return 0
 
 

@@ -29,7 +29,7 @@ import json
 import os
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -180,13 +180,46 @@ def learned_models(
     return out
 
 
-def ship(run: str, method: str, setting: str, dest: Optional[str] = None, variant: Optional[str] = None) -> str:
+def val_choice(runs: Sequence[str]) -> Tuple[str, List[Dict[str, Any]]]:
+    """The run whose selected model (``model.zip``) scored best on the val split, and every run's
+    val point: ``(run, [{"run", "seed", "score", "success_rate", "reward", ...}, ...])``.
+
+    Each run's ``summary.json`` keeps the val metrics of the model it ended with (after a final
+    planning factor, when its recipe has one); they are ordered by
+    :func:`sb3_crowd.callbacks.selection_score`, the rule that chose each run's model among its own
+    validations. A tie goes to the first run given. The test cases play no part."""
+    from sb3_crowd.callbacks import selection_score
+
+    if not runs:
+        raise ValueError("no runs to choose from")
+    points = []
+    for run in runs:
+        path = os.path.join(run, "summary.json")
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"{run} has no summary.json: the run has not finished")
+        summary = json.load(open(path))
+        val = {k: summary["selected"][k] for k in METRICS if k in summary["selected"]}
+        points.append(dict(run=os.path.normpath(run), seed=summary.get("seed"), score=selection_score(val)[0], **val))
+    best = max(range(len(points)), key=lambda i: (selection_score(points[i]), -i))
+    return points[best]["run"], points
+
+
+def ship(
+    run: str,
+    method: str,
+    setting: str,
+    dest: Optional[str] = None,
+    variant: Optional[str] = None,
+    candidates: Optional[List[Dict[str, Any]]] = None,
+) -> str:
     """Copy a training run's selected model into the package's shipped models (for maintainers).
 
     Writes ``{method}-{setting}.zip`` and ``{method}-{setting}.json`` (the run's seed, wall-clock,
     CPU time, env steps and directory) to ``dest`` (default ``sb3_crowd/pretrained/``); with a
     ``variant`` (:data:`sb3_crowd.models.SHIPPED_VARIANTS`), ``{method}-{setting}-{variant}.*``,
-    whose run must have been trained with the variant's env kwargs.
+    whose run must have been trained with the variant's env kwargs. ``candidates``: the val points
+    :func:`val_choice` chose the run among, kept in the metadata beside the run's recipe
+    (its ``hyperparameters.json``).
     """
     import shutil
 
@@ -218,7 +251,10 @@ def ship(run: str, method: str, setting: str, dest: Optional[str] = None, varian
         cpu_time_s=history[-1].get("cpu_time"),
         timesteps=summary.get("timesteps"),
         run=os.path.normpath(run),
+        recipe=json.load(open(hp_path)) if os.path.exists(hp_path) else None,
     )
+    if candidates is not None:
+        meta.update(chosen_on="val split: the best selection score of the seeds' models", candidates=candidates)
     if variant is not None:
         meta.update(variant=variant, env_kwargs=env_kwargs)
     with open(os.path.join(dest, f"{name}.json"), "w") as f:

@@ -205,3 +205,45 @@ def test_ship_copies_a_run_with_its_metadata(trained, tmp_path):
     from sb3_crowd.cli import main
 
     assert main(["reproduce", "--use-shipped", "--ship", "--out", str(tmp_path / "o")]) == 2  # needs --train
+
+
+def _fake_run(path, seed, success, reward):
+    path.mkdir(parents=True)
+    selected = dict(success_rate=success, collision_rate=1 - success, timeout_rate=0.0, nav_time=10.0, reward=reward)
+    (path / "summary.json").write_text(json.dumps(dict(seed=seed, selected=selected)))
+    return str(path)
+
+
+def test_val_choice_ships_the_seed_best_on_val(tmp_path):
+    a = _fake_run(tmp_path / "s0", 0, 0.990, 0.340)
+    b = _fake_run(tmp_path / "s1", 1, 0.996, 0.335)  # 2 x 0.996 + 0.335 > 2 x 0.990 + 0.340
+    c = _fake_run(tmp_path / "s2", 2, 0.996, 0.335)  # ties with s1: the first given wins
+    run, points = rp.val_choice([a, b, c])
+    assert run == b
+    assert [p["seed"] for p in points] == [0, 1, 2] and points[1]["score"] > points[0]["score"]
+    assert rp.val_choice([c, b])[0] == c
+    with pytest.raises(FileNotFoundError, match="has not finished"):
+        rp.val_choice([a, str(tmp_path / "missing")])
+    with pytest.raises(ValueError, match="no runs"):
+        rp.val_choice([])
+
+
+def test_ship_keeps_the_recipe_and_the_val_candidates(trained, tmp_path):
+    root, _ = trained
+    run, points = rp.val_choice([str(root / "runs" / "invisible_sarl_s0")])
+    rp.ship(run, "sarl", "invisible", dest=str(tmp_path), candidates=points)
+    meta = json.loads((tmp_path / "sarl-invisible.json").read_text())
+    assert meta["recipe"]["n_timesteps"] == 64 and meta["recipe"]["seed"] == 0
+    assert meta["candidates"][0]["seed"] == 0 and "val" in meta["chosen_on"]
+
+
+def test_cli_ship_chooses_among_the_seeds_on_val(trained, tmp_path, monkeypatch):
+    root, _ = trained
+    monkeypatch.setattr("sb3_crowd.models.PRETRAINED_DIR", tmp_path)
+    from sb3_crowd.cli import main
+
+    argv = ["reproduce", "--setting", "invisible", "--train", "--seeds", "0", "--runs", str(root / "runs")]
+    argv += ["--out", str(tmp_path / "o"), "--episodes", "2", "--methods", "sarl", "--ship", "--no-progress"]
+    assert main(argv) == 0
+    meta = json.loads((tmp_path / "sarl-invisible.json").read_text())
+    assert [p["seed"] for p in meta["candidates"]] == [0] and (tmp_path / "sarl-invisible.zip").is_file()
