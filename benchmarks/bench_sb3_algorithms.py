@@ -93,7 +93,7 @@ QUICK_OVERRIDES = {
     "ppo": _QUICK_PPO,
     "ppo_lstm": _QUICK_PPO,
     "a2c": dict(n_envs=2, n_steps=8, bc_episodes=4, bc_epochs=1, bc_dagger_rounds=0, bc_critic_steps=16),
-    "dqn": dict(n_envs=2, learning_starts=50, batch_size=16),
+    "dqn": dict(n_envs=2, learning_starts=50, batch_size=16, bc_episodes=4, bc_epochs=1, bc_dagger_rounds=0),
     "sac": dict(n_envs=2, learning_starts=50, batch_size=16),
 }
 

@@ -147,8 +147,8 @@ A2C_CANDIDATES = {
 
 DQN_CANDIDATES = {
     "dqn.yml": (
-        "zoo_configs/dqn.yml as it is: no cloning, the paper's reward, ε from 1.0",
-        "--timesteps 200000",
+        "zoo_configs/dqn.yml as it was: no cloning, the paper's reward, ε from 1.0, 200k env steps",
+        "--timesteps 200000 --hyperparams bc_episodes=0 exploration_initial_eps=1.0 'env_kwargs={progress_reward_factor: 0.0}'",
         "runs/dqn20/plain",
     ),
     "cloning, progress, ε 0.05": (
@@ -157,6 +157,13 @@ DQN_CANDIDATES = {
         f"--timesteps 400000 --hyperparams {CLONING} exploration_initial_eps=0.05 exploration_final_eps=0.05 "
         f"'env_kwargs={{{PROGRESS}}}'",
         "runs/dqn20/cloned",
+    ),
+    "Q-value cloning, progress, ε 0.05": (
+        "the same with Q-values cloned, not logits: the cross-entropy of Q / 0.05 and Q at ORCA's move "
+        "regressed to its return (bc_q_temperature; the logits' run lost its cloned policy by 50k steps)",
+        f"--timesteps 400000 --hyperparams {CLONING} bc_q_temperature=0.05 exploration_initial_eps=0.05 "
+        f"exploration_final_eps=0.05 'env_kwargs={{{PROGRESS}}}'",
+        "runs/dqn20/q_values",
     ),
 }
 
@@ -171,13 +178,19 @@ SAC_CANDIDATES = {
         f"--timesteps 400000 --hyperparams {CLONING} 'env_kwargs={{action_type: velocity, {PROGRESS}}}'",
         "runs/sac20/cloned",
     ),
+    "cloning, critic warm-up, progress": (
+        "the same with the critic warm-up: only the Q-networks learn for the first 50k env steps",
+        f"--timesteps 400000 --hyperparams {CLONING} bc_critic_steps=50000 "
+        f"'env_kwargs={{action_type: velocity, {PROGRESS}}}'",
+        "runs/sac20/warm_up",
+    ),
 }
 
 #: the candidate each zoo_configs/<algo>.yml holds today (what the report compares its choice with)
 IN_ZOO_CONFIG = {
     "ppo": "progress γ 1, DAgger × 3, critic warm-up, no entropy bonus, policy average",
     "a2c": "PPO's cloning and reward",
-    "dqn": "dqn.yml",
+    "dqn": "Q-value cloning, progress, ε 0.05",
     "sac": "sac.yml",
 }
 
@@ -359,6 +372,12 @@ def markdown(report: dict) -> str:
             f"| {name} | {r['what']} | {fmt(cloned)} | {best_step} | {fmt(r['best'])} | {score} | {fmt(at_200k)} "
             f"| {state} |"
         )
+    lines += ["", "Val success at each validation (env steps):", ""]
+    lines += [
+        f"- {name}: " + ", ".join(f"{p['success_rate']:.3f} ({p['timesteps']:,})" for p in r["curve"])
+        for name, r in rows.items()
+        if r["curve"]
+    ]
     lines += ["", "Commands:", ""]
     lines += [f"- {name}: `{r['command']}`" for name, r in rows.items()]
     lines += [

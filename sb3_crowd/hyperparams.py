@@ -37,8 +37,9 @@ BC_KEYS = (
     "bc_dagger_episodes",
     "bc_safety_space",
     "bc_critic_steps",
+    "bc_q_temperature",
 )
-_BC_FLOATS = ("bc_learning_rate", "bc_safety_space")
+_BC_FLOATS = ("bc_learning_rate", "bc_safety_space", "bc_q_temperature")
 #: Keys of DVL entries read by ``sb3-crowd train`` after model selection, never passed to DVL's
 #: constructor (rl-zoo3, which would, does not get them: :func:`sb3_crowd.zoo.conf_for_rl_zoo3`).
 #: ``final_planning_discomfort_factor``: the selected model (``model.zip``) then plans with this
@@ -97,6 +98,7 @@ RANGES = {
     "bc_dagger_episodes": (1, _INF, True, False),
     "bc_safety_space": (0.0, _INF, True, False),
     "bc_critic_steps": (0, _INF, True, False),
+    "bc_q_temperature": (0.0, _INF, False, False),
     "final_planning_discomfort_factor": (0.0, _INF, True, False),
     "patience": (0, _INF, True, False),
     "n_steps": (1, _INF, True, False),
@@ -385,7 +387,7 @@ def validate_entry(
             except ValueError as exc:
                 raise ValueError(f"{path_hint}: hyperparameter {exc}") from None
         elif key in bc_keys:
-            if key == "bc_safety_space" and value is None:
+            if key in ("bc_safety_space", "bc_q_temperature") and value is None:
                 continue
             out[key] = as_float(key, value) if key in _BC_FLOATS else as_int(key, value)
         elif key in sb3_keys:

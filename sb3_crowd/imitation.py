@@ -257,6 +257,20 @@ def _run(act, config, split, cases, gamma, events, keep_timeouts):
 
 
 # -- behaviour cloning ------------------------------------------------------------------------------
+def discounted_returns(rewards: np.ndarray, dones: np.ndarray, gamma: float) -> np.ndarray:
+    """``Σ_{t≥i} γ^(t−i) r_t`` within each episode (``dones`` marks the last step of each; the
+    transitions in episode order, as :class:`Demonstrations` keeps them), ``γ`` per step."""
+    rewards = np.asarray(rewards, dtype=np.float64)
+    out = np.zeros_like(rewards)
+    acc = 0.0
+    for k in range(len(rewards) - 1, -1, -1):
+        if dones[k]:
+            acc = 0.0
+        acc = rewards[k] + gamma * acc
+        out[k] = acc
+    return out.astype(np.float32)
+
+
 def _episode_ids(dones: np.ndarray) -> np.ndarray:
     """The episode index of each transition (episodes are contiguous and end with a done)."""
     dones = np.asarray(dones, dtype=bool)
@@ -266,7 +280,7 @@ def _episode_ids(dones: np.ndarray) -> np.ndarray:
 class _Cloner:
     """The loss and the greedy action of one kind of SB3 model, on a batch of demonstrations."""
 
-    def __init__(self, model: Any):
+    def __init__(self, model: Any, q_temperature: Optional[float] = None):
         from gymnasium import spaces
         from stable_baselines3 import DQN, SAC
         from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
@@ -283,15 +297,27 @@ class _Cloner:
             raise ValueError(f"model: behaviour cloning supports PPO, A2C, DQN and SAC, got {type(model).__name__}")
         if not self.discrete and not isinstance(model.action_space, spaces.Box):
             raise ValueError(f"model: behaviour cloning needs a Discrete or Box action space, got {model.action_space}")
+        if q_temperature is not None and self.kind != "dqn":
+            raise ValueError(f"q_temperature: cloning Q-values is for DQN, not {type(model).__name__}")
+        self.q_temperature = q_temperature
 
-    def loss(self, obs, target):
+    def loss(self, obs, target, q_return=None):
+        import torch as th
         import torch.nn.functional as F
 
         if self.kind == "on_policy":
             _, log_prob, _ = self.policy.evaluate_actions(obs, target)
             return -log_prob.mean()
-        if self.kind == "dqn":
+        if self.kind == "dqn" and self.q_temperature is None:
             return F.cross_entropy(self.policy.q_net(obs), target)
+        if self.kind == "dqn":
+            q = self.policy.q_net(obs)  # [B, 81]
+            q_demo = q.gather(1, target[:, None])[:, 0]
+            loss = F.cross_entropy(q / float(self.q_temperature), target)
+            known = th.isfinite(q_return)
+            if known.any():  # Q at the demonstrated move is that move's return
+                loss = loss + F.mse_loss(q_demo[known], q_return[known])
+            return loss
         return F.mse_loss(self.policy.actor(obs, deterministic=True), target)
 
     def act(self, obs):
@@ -334,6 +360,8 @@ def behaviour_clone(
     learning_rate: float,
     held_out: float = 0.1,
     seed: int = 0,
+    q_temperature: Optional[float] = None,
+    q_returns: Optional[np.ndarray] = None,
 ) -> Dict[str, Any]:
     """Fit ``model``'s policy to the actions of ``demos`` (:func:`collect_demonstrations`), in place.
 
@@ -341,7 +369,13 @@ def behaviour_clone(
     actions (``Discrete(81)``) the target is ``demos.actions`` (the discrete action nearest to the
     ORCA velocity): PPO and A2C maximise the log-probability of it (``policy.evaluate_actions``),
     DQN minimises the cross-entropy of its Q-values read as logits (its target network is then
-    set to the cloned Q-network). With velocity actions (``action_type="velocity"``) the target is
+    set to the cloned Q-network). With ``q_temperature`` a DQN learns Q-values instead of logits:
+    the cross-entropy of ``Q / q_temperature`` (the demonstrated move on top, the others a few
+    temperatures below it: the gaps are on the scale of one step's reward, not unbounded logits),
+    and Q(s, a_E) regressed to ``q_returns``, the demonstration's own discounted return in DQN's γ
+    per step (:func:`discounted_returns`; ``NaN`` where the move's return is unknown, as on
+    DAgger's states, whose rollouts did not take it). Its TD updates then start from values on the
+    returns' scale. With velocity actions (``action_type="velocity"``) the target is
     ``demos.velocities``: PPO and A2C maximise its log-probability under their Gaussian; SAC fits
     its deterministic action, the tanh-squashed mean, to the velocity rescaled to [-1, 1] (mean
     squared error). Adam with ``learning_rate``, ``epochs`` passes over the training transitions
@@ -368,7 +402,13 @@ def behaviour_clone(
         raise ValueError(f"held_out must be in [0, 1), got {held_out!r}")
     if len(demos) == 0:
         raise ValueError("demos: no transitions")
-    cloner = _Cloner(model)
+    if q_temperature is not None and (
+        isinstance(q_temperature, bool) or not isinstance(q_temperature, numbers.Real) or not q_temperature > 0
+    ):
+        raise ValueError(f"q_temperature must be a number > 0, got {q_temperature!r}")
+    if q_returns is not None and np.shape(q_returns) != (len(demos),):
+        raise ValueError(f"q_returns: one return per transition ({len(demos)}), got shape {np.shape(q_returns)}")
+    cloner = _Cloner(model, q_temperature)
     space = model.observation_space
     keys = list(getattr(space, "spaces", {}))
     for key in keys:
@@ -391,6 +431,8 @@ def behaviour_clone(
     policy = cloner.policy
     device = policy.device
 
+    returns = np.full(len(demos), np.nan, np.float32) if q_returns is None else np.asarray(q_returns, np.float32)
+
     def batch(idx):
         obs = {k: th.as_tensor(demos.obs[k][idx], device=device) for k in keys}
         return obs, th.as_tensor(target[idx], device=device)
@@ -405,7 +447,7 @@ def behaviour_clone(
         for start in range(0, len(order), int(batch_size)):
             idx = order[start : start + int(batch_size)]
             obs, tgt = batch(idx)
-            loss = cloner.loss(obs, tgt)
+            loss = cloner.loss(obs, tgt, th.as_tensor(returns[idx], device=device))
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()

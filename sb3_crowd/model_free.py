@@ -21,6 +21,7 @@ import time
 import warnings
 from typing import Any, Dict, Iterator, List, Optional, Union
 
+import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_crowd.callbacks import CHECKPOINT, REPLAY_BUFFER, AtomicCheckpointCallback
@@ -32,9 +33,11 @@ MODEL_FREE_ALGOS = ("ppo", "a2c", "dqn", "sac")
 #: ``bc_dagger_episodes`` episodes, labelling its states with the ORCA expert's actions and cloning
 #: again on everything so far (:func:`sb3_crowd.imitation.collect_dagger_states`);
 #: ``bc_safety_space``: the ORCA expert's safety space (``None``: the demonstrations' default,
-#: :data:`sb3_crowd.imitation.DEMO_SAFETY_SPACE`); ``bc_critic_steps``: PPO and A2C's first env
+#: :data:`sb3_crowd.imitation.DEMO_SAFETY_SPACE`); ``bc_critic_steps``: PPO, A2C and SAC's first env
 #: steps in which only the critic learns (:class:`CriticWarmUp`; with cloning only: a random actor
-#: has nothing to keep).
+#: has nothing to keep); ``bc_q_temperature``: DQN clones Q-values, not logits (the cross-entropy
+#: of Q / temperature, and Q at the demonstrated move regressed to its return:
+#: :func:`sb3_crowd.imitation.behaviour_clone`; ``None``: the plain cross-entropy).
 BC_DEFAULTS = {
     "bc_episodes": 0,
     "bc_epochs": 10,
@@ -44,19 +47,21 @@ BC_DEFAULTS = {
     "bc_dagger_episodes": 500,
     "bc_safety_space": None,
     "bc_critic_steps": 0,
+    "bc_q_temperature": None,
 }
 
 
 class CriticWarmUp(BaseCallback):
-    """For the run's first ``steps`` env steps, PPO and A2C update only their critic.
+    """For the run's first ``steps`` env steps, PPO, A2C and SAC update only their critic.
 
-    A cloned actor comes with an untrained value head: the first policy updates would follow
-    advantages of a random baseline and undo the cloning. Here the actor's parameters (the
-    features extractor, the policy layers, the action head; everything but ``value_net``,
-    ``mlp_extractor.value_net`` and a separate ``vf_features_extractor``) do not take gradients
-    until ``num_timesteps`` passes ``steps``, so the critic first learns the cloned policy's
-    values. Decided by ``num_timesteps``, so a resumed run is frozen exactly when an uninterrupted
-    one would be; the warm-up's env steps count as the run's.
+    A cloned actor comes with an untrained critic: the first policy updates would follow a random
+    value (PPO and A2C's advantages, SAC's Q) and undo the cloning. Here the actor's parameters do
+    not take gradients until ``num_timesteps`` passes ``steps``, so the critic first learns the
+    cloned policy's values. PPO and A2C's actor is everything but ``value_net``,
+    ``mlp_extractor.value_net`` and a separate ``vf_features_extractor``; SAC's is
+    ``policy.actor`` (its own features extractor included; SAC's entropy coefficient still
+    adapts). Decided by ``num_timesteps``, so a resumed run is frozen exactly when an
+    uninterrupted one would be; the warm-up's env steps count as the run's.
     """
 
     CRITIC = ("value_net.", "mlp_extractor.value_net.", "vf_features_extractor.")
@@ -66,13 +71,13 @@ class CriticWarmUp(BaseCallback):
         self.steps = int(steps)
 
     def _init_callback(self) -> None:
-        from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
-
-        if not isinstance(self.model, OnPolicyAlgorithm):
-            name = type(self.model).__name__
-            raise ValueError(f"bc_critic_steps: a critic warm-up is for PPO and A2C (actor and critic), not {name}")
+        check_critic_warm_up(type(self.model))
 
     def actor_parameters(self):
+        from stable_baselines3 import SAC
+
+        if isinstance(self.model, SAC):
+            return list(self.model.policy.actor.parameters())
         return [p for name, p in self.model.policy.named_parameters() if not name.startswith(self.CRITIC)]
 
     def _set_frozen(self, frozen: bool) -> None:
@@ -91,6 +96,17 @@ class CriticWarmUp(BaseCallback):
 
     def _on_step(self) -> bool:
         return True
+
+
+def check_critic_warm_up(cls: type) -> None:
+    """A ``ValueError`` unless ``cls`` has an actor and a critic to warm up (PPO, A2C, SAC)."""
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+
+    if not issubclass(cls, (OnPolicyAlgorithm, SAC)):
+        raise ValueError(
+            f"bc_critic_steps: a critic warm-up is for PPO, A2C and SAC (actor and critic), not {cls.__name__}"
+        )
 
 
 class ORCACloning(BaseCallback):
@@ -309,6 +325,7 @@ def clone_orca(
         collect_dagger_states,
         collect_demonstrations,
         concat_demonstrations,
+        discounted_returns,
     )
 
     config = env_config(env_id, **env_kwargs)
@@ -325,6 +342,11 @@ def clone_orca(
         learning_rate=float(bc["bc_learning_rate"]),
         seed=seed,
     )
+    if bc.get("bc_q_temperature") is not None:  # the returns of ORCA's own moves; DAgger's states have none
+        fit.update(
+            q_temperature=float(bc["bc_q_temperature"]),
+            q_returns=discounted_returns(demos.rewards, demos.dones, model.gamma),
+        )
     record = behaviour_clone(model, demos, **fit)
     rounds = []
     n_rollouts = int(bc.get("bc_dagger_episodes", BC_DEFAULTS["bc_dagger_episodes"]))
@@ -333,6 +355,8 @@ def clone_orca(
             model, config, n_rollouts, safety_space=safety, split="train", first_case=n_demos + k * n_rollouts
         )
         demos = concat_demonstrations(demos, visited)
+        if "q_returns" in fit:
+            fit["q_returns"] = np.concatenate([fit["q_returns"], np.full(len(visited), np.nan, np.float32)])
         record = behaviour_clone(model, demos, **fit)
         which = "accuracy" if record["kind"] == "discrete" else "mse"
         rounds.append(
@@ -486,8 +510,8 @@ def train(
     averaging = split_averaging(params)
     if bc["bc_episodes"] and env_cfg.kinematics != "holonomic":
         raise ValueError("bc_episodes: the ORCA demonstrations need a holonomic robot (kinematics='holonomic')")
-    if bc["bc_critic_steps"] and not issubclass(cls, OnPolicyAlgorithm):
-        raise ValueError(f"bc_critic_steps: a critic warm-up is for PPO and A2C (actor and critic), not {algo}")
+    if bc["bc_critic_steps"]:
+        check_critic_warm_up(cls)
     n_timesteps = params.pop("n_timesteps")
     n_envs = params.pop("n_envs")
     policy_name = params.pop("policy")

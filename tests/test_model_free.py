@@ -25,6 +25,7 @@ from sb3_crowd.imitation import (
     collect_dagger_states,
     collect_demonstrations,
     concat_demonstrations,
+    discounted_returns,
     nearest_actions,
 )
 from sb3_crowd.models import load_model
@@ -37,11 +38,11 @@ CLASSES = {"ppo": sb3.PPO, "a2c": sb3.A2C, "dqn": sb3.DQN, "sac": sb3.SAC}
 TINY = {
     "ppo": dict(n_envs=2, n_steps=16, batch_size=16, n_epochs=1, bc_episodes=0),  # the recipe clones 1,000
     "a2c": dict(n_envs=2, n_steps=4, bc_episodes=0),  # the recipe clones 1,000, as PPO's
-    "dqn": dict(n_envs=2, batch_size=16, learning_starts=16, buffer_size=400, target_update_interval=20),
+    "dqn": dict(n_envs=2, batch_size=16, learning_starts=16, buffer_size=400, target_update_interval=20, bc_episodes=0),
     "sac": dict(n_envs=2, batch_size=16, learning_starts=16, buffer_size=400),
 }
 RUN = dict(val_cases=3, val_freq=32, progress_bar=False, verbose=0, threads=1)
-#: The training reward of the PPO and A2C recipes: the paper's plus the progress term.
+#: The training reward of the PPO, A2C and DQN recipes: the paper's plus the progress term.
 PROGRESS = {"progress_reward_factor": 1.0, "progress_discount": 1.0}
 
 
@@ -84,7 +85,7 @@ def test_train_learns_saves_loads_and_resumes(algo, tmp_path):
     assert (out / "replay_buffer.pkl").is_file() == (algo in ("dqn", "sac"))
     hyper = json.loads((out / "hyperparameters.json").read_text())
     assert hyper["algo"] == algo and hyper["n_timesteps"] == 64 and hyper["bc_episodes"] == 0
-    recipe_env_kwargs = PROGRESS if algo in ("ppo", "a2c") else {}
+    recipe_env_kwargs = PROGRESS if algo in ("ppo", "a2c", "dqn") else {}
     assert hyper["env_kwargs"] == ({"action_type": "velocity"} if algo == "sac" else recipe_env_kwargs)
 
     # the safe loader reads every file of the run, as the algorithm that wrote it
@@ -179,15 +180,20 @@ def test_bc_keys_are_for_sb3_algorithms_not_dvl():
         validate_entry({**entry, "bc_dagger_rounds": 1.5}, "x.yml", ENV_ID, algo="ppo")
     with pytest.raises(ValueError, match=r"'bc_safety_space' must be >= 0"):
         validate_entry({**entry, "bc_safety_space": -0.1}, "x.yml", ENV_ID, algo="ppo")
+    assert (
+        validate_entry({**entry, "bc_q_temperature": "0.05"}, "x.yml", ENV_ID, algo="dqn")["bc_q_temperature"] == 0.05
+    )
+    with pytest.raises(ValueError, match=r"'bc_q_temperature' must be > 0"):
+        validate_entry({**entry, "bc_q_temperature": 0}, "x.yml", ENV_ID, algo="dqn")
     with pytest.raises(ValueError, match=r"x\.yml: unknown hyperparameter.*for DVL \(the bc_\* keys .* il_\* keys\)"):
         validate_entry({"bc_episodes": 5}, "x.yml", ENV_ID, algo="dvl")
 
 
-def test_a2c_and_sac_recipes_cover_every_env_id():
+def test_a2c_dqn_and_sac_recipes_cover_every_env_id():
     from sb3_crowd.budget import sb3_recipe
     from sb3_crowd.hyperparams import config_path
 
-    for algo in ("a2c", "sac"):
+    for algo in ("a2c", "dqn", "sac"):
         with open(config_path(algo)) as f:
             table = yaml.safe_load(f)
         assert sorted(table) == sorted(crowd_sim.ENV_IDS), algo
@@ -256,6 +262,48 @@ def test_cloned_velocities_beat_the_untrained_policy_on_held_out_episodes(algo, 
     assert err.mean() < 0.5 * untrained["held_out_mse"]
 
 
+def test_discounted_returns_restart_at_each_episode_end():
+    rewards = np.array([1.0, 0.0, 2.0, 0.5, 1.0])
+    dones = np.array([False, False, True, False, True])
+    expected = [1 + 0.5**2 * 2, 0.5 * 2, 2, 0.5 + 0.5 * 1, 1]
+    np.testing.assert_allclose(discounted_returns(rewards, dones, 0.5), expected, rtol=1e-6)
+
+
+def test_dqn_q_temperature_cloning_learns_values_with_the_demonstrated_move_on_top(demos):
+    """bc_q_temperature: Q at the demonstrated move near its return and on top of the others;
+    without it the cloned Q-values are logits, on no scale of the returns."""
+    d = demos["discrete"]
+    model = _model("dqn", velocity=False)
+    returns = discounted_returns(d.rewards, d.dones, model.gamma)
+    record = behaviour_clone(
+        model, d, epochs=8, batch_size=64, learning_rate=2e-3, held_out=0, q_temperature=0.05, q_returns=returns
+    )
+    assert record["train_accuracy"] > 0.4, record
+    with th.no_grad():
+        obs = {k: th.as_tensor(v) for k, v in d.obs.items()}
+        q = model.policy.q_net(obs).numpy()
+    q_demo = q[np.arange(len(d)), d.actions]
+    assert np.abs(q_demo - returns).mean() < 0.5 * np.abs(returns).mean(), (q_demo[:5], returns[:5])
+    plain = _model("dqn", velocity=False)
+    behaviour_clone(plain, d, epochs=8, batch_size=64, learning_rate=2e-3, held_out=0)
+    with th.no_grad():
+        logits = plain.policy.q_net(obs).numpy()[np.arange(len(d)), d.actions]
+    assert np.abs(logits - returns).mean() > 2 * np.abs(q_demo - returns).mean()
+    for a, b in zip(model.policy.q_net.parameters(), model.policy.q_net_target.parameters()):
+        assert th.equal(a, b)
+    # states whose return is unknown (NaN, DAgger's) get the cross-entropy term only
+    unknown = np.full(len(d), np.nan, np.float32)
+    behaviour_clone(model, d, epochs=1, batch_size=64, learning_rate=1e-3, q_temperature=0.1, q_returns=unknown)
+    with pytest.raises(ValueError, match="q_temperature: cloning Q-values is for DQN"):
+        behaviour_clone(
+            _model("ppo", velocity=False), d, epochs=1, batch_size=64, learning_rate=1e-3, q_temperature=0.1
+        )
+    with pytest.raises(ValueError, match="q_temperature must be a number > 0"):
+        behaviour_clone(model, d, epochs=1, batch_size=64, learning_rate=1e-3, q_temperature=0.0)
+    with pytest.raises(ValueError, match="q_returns: one return per transition"):
+        behaviour_clone(model, d, epochs=1, batch_size=64, learning_rate=1e-3, q_temperature=0.1, q_returns=returns[:3])
+
+
 def test_dagger_labels_the_policys_own_states_with_the_orca_expert(demos):
     """collect_dagger_states: the states are the model's greedy rollouts (not ORCA's), each
     labelled with the ORCA robot's action there, timeouts kept, on the cases asked for."""
@@ -322,8 +370,35 @@ def test_critic_warm_up_keeps_the_actor_as_cloned_then_lets_it_learn():
         assert moved and all(n.startswith(CriticWarmUp.CRITIC) for n in moved), moved
     moved = changed(seen[2], seen[3])  # steps 65-96: the actor learns too
     assert any(n.startswith("features_extractor.") for n in moved) and "action_net.weight" in moved
-    with pytest.raises(ValueError, match="bc_critic_steps: a critic warm-up is for PPO and A2C"):
+    with pytest.raises(ValueError, match="bc_critic_steps: a critic warm-up is for PPO, A2C and SAC"):
         train("dqn", "sarl", ENV_ID, "unused", overrides=dict(bc_critic_steps=10))
+
+
+def test_sac_critic_warm_up_trains_its_critics_and_keeps_its_actor():
+    from sb3_crowd.model_free import CriticWarmUp
+
+    env = make_crowd_vec_env(ENV_ID, n_envs=1, seed=0, action_type="velocity")
+    model = sb3.SAC(
+        "MultiInputPolicy",
+        env,
+        learning_starts=8,
+        batch_size=8,
+        buffer_size=200,
+        policy_kwargs=dict(features_extractor_class=SARLExtractor, net_arch=[32]),
+        seed=0,
+        device="cpu",
+    )
+
+    def state(module):
+        return [p.detach().clone() for p in module.parameters()]
+
+    actor, critic = state(model.policy.actor), state(model.policy.critic)
+    model.learn(24, callback=CriticWarmUp(1000))
+    assert all(th.equal(a, b) for a, b in zip(actor, state(model.policy.actor)))
+    assert not all(th.equal(a, b) for a, b in zip(critic, state(model.policy.critic)))
+    assert all(p.requires_grad for p in model.policy.parameters())
+    model.learn(24, callback=CriticWarmUp(0), reset_num_timesteps=False)  # the warm-up is over: the actor learns
+    assert not all(th.equal(a, b) for a, b in zip(actor, state(model.policy.actor)))
 
 
 def test_orca_cloning_callback_clones_when_learn_starts_and_only_once(monkeypatch):

@@ -35,7 +35,10 @@ OVERRIDES = {
         ["n_envs:2", "n_steps:64", "batch_size:32", "n_epochs:1", "bc_episodes:4", "bc_epochs:1"]
         + ["bc_dagger_rounds:1", "bc_dagger_episodes:2", "bc_critic_steps:128"],
     ),
-    "dqn": (200, ["n_envs:2", "batch_size:16", "learning_starts:50"]),
+    "dqn": (
+        200,
+        ["n_envs:2", "batch_size:16", "learning_starts:50", "bc_episodes:4", "bc_epochs:1", "bc_dagger_rounds:0"],
+    ),
 }
 #: Every shipped (file, method) with the policy it trains; DVL methods via `--method` on the
 #: default fast recipe (dvl.yml / dvl_<method>.yml) and on the paper's recipe (-conf dvl_paper.yml).
