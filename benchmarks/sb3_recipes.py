@@ -184,6 +184,13 @@ SAC_CANDIDATES = {
         f"'env_kwargs={{action_type: velocity, {PROGRESS}}}'",
         "runs/sac20/warm_up",
     ),
+    "cloning, critic warm-up, progress, entropy 0.01": (
+        "the same with SAC's entropy coefficient starting at 0.01, not 1.0 (still learned): the warm-up's run "
+        "lost its cloned actor in the first 25k env steps after the warm-up (0.960 to 0.000 val success)",
+        f"--timesteps 400000 --hyperparams {CLONING} bc_critic_steps=50000 ent_coef=auto_0.01 "
+        f"'env_kwargs={{action_type: velocity, {PROGRESS}}}'",
+        "runs/sac20/entropy001",
+    ),
 }
 
 #: the candidate each zoo_configs/<algo>.yml holds today (what the report compares its choice with)
