@@ -36,7 +36,8 @@ drives every run, with the same ``Budget``):
 
 Resumable: each (budget, algorithm, seed) trains in ``<root>/<settings>/<algo>_s<seed>/``; a
 finished training writes ``trained.json`` and test evaluations are cached in ``test_evals.json``,
-so a rerun redoes neither, and a long study can be spread over sessions. A directory without
+so a rerun redoes neither; a run whose directory is gone (an earlier session's) keeps its row of
+the report's JSON when the settings are the same, so a long study can be spread over sessions. A directory without
 ``trained.json`` (a run that was killed) is deleted and trained again from scratch: a wall-clock
 budget cannot be resumed fairly.
 
@@ -47,7 +48,8 @@ budget cannot be resumed fairly.
 Writes ``<results>/sb3_algorithms.md``, ``.json`` and ``_curves.png`` (validation success
 against training seconds; ``--results``, default ``results/``; ``--quick`` writes under
 ``runs/sb3_algorithms_quick/`` unless told otherwise). The report holds every finished run
-under ``--root`` for the settings asked, not only those of this invocation.
+under ``--root`` for the settings asked (and the rows kept from its JSON), not only those of this
+invocation.
 """
 
 from __future__ import annotations
@@ -487,6 +489,25 @@ def write_report(
         f.write("\n".join(lines))
 
 
+def kept_rows(
+    report_path: str, common: Dict[str, Any], root: str, every: Dict[float, Dict[str, Any]]
+) -> Dict[tuple, Dict]:
+    """The rows of an earlier report (``{(budget, algo, seed): row}``) whose run directory is gone:
+    same settings, a budget of this invocation's. They stay in the report, so a study larger than one
+    session is run a few runs at a time (runs/ need not survive between sessions)."""
+    if not os.path.exists(report_path):
+        return {}
+    with open(report_path) as f:
+        report = json.load(f)
+    if report.get("settings") != common:
+        return {}
+    return {
+        (row["budget"], row["algo"], row["seed"]): row
+        for row in report["runs"]
+        if row["budget"] in every and not os.path.exists(run_dir(row["algo"], row["seed"], root, every[row["budget"]]))
+    }
+
+
 def seeds_of(algo: str, seeds: Optional[List[int]]) -> List[int]:
     return list(seeds) if seeds is not None else list(DEFAULT_SEEDS.get(algo, (0,)))
 
@@ -550,8 +571,13 @@ def main(argv: Optional[List[str]] = None) -> int:
         row["test"] = test_metrics(record, args.episodes)
         return row
 
+    common = {key: v for key, v in next(iter(every.values())).items() if key != "budget"}
+    kept = kept_rows(os.path.join(results, "sb3_algorithms.json"), common, root, every)
     for k, (budget, algo, seed) in enumerate(plan, 1):  # one after the other, never in parallel
         print(f"[{k}/{len(plan)}] budget {budget:g} s, {LABELS[algo]}, seed {seed}", flush=True)
+        if (budget, algo, seed) in kept:
+            print(f"{LABELS[algo]} seed {seed}: kept from the report's JSON (its run directory is gone)", flush=True)
+            continue
         row = row_of(trained(algo, seed, root, every[budget]))
         f, s = row["test"]["final"], row["test"]["selected"]
         print(
@@ -562,7 +588,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         )
         # the report holds every finished run of these settings, this invocation's and earlier ones
         report = [row_of(done) for b in sorted(every) for done in finished_runs(root, every[b])]
-        common = {key: v for key, v in every[budget].items() if key != "budget"}
+        report = sorted(report + list(kept.values()), key=lambda r: (r["budget"], ALGOS.index(r["algo"]), r["seed"]))
         write_report(report, common, args.episodes, command, results, args.note)
     print(f"wrote {os.path.join(results, 'sb3_algorithms.md')}, .json and _curves.png", flush=True)
     return 0

@@ -28,7 +28,7 @@ import sys
 import time
 
 from sb3_crowd.paper import SARL_LINE, line_misses
-from sb3_crowd.reproduce import SETTINGS
+from sb3_crowd.reproduce import SETTINGS, label, learned_methods
 
 #: The development split: train-split scenes this far on are never drawn by a training run (a run
 #: of the default recipe draws a few thousand; the split has 2**32 - 2001).
@@ -42,8 +42,11 @@ def run_dir(root: str, setting: str, seed: int) -> str:
     return os.path.join(root, f"{setting}_s{seed}")
 
 
-def train_seeds(setting: str, seeds: list, root: str, threads: int, overrides: dict = None) -> None:
-    """Train the default recipe (with ``overrides``, a candidate's changes) on each seed into ``root``."""
+def train_seeds(
+    setting: str, seeds: list, root: str, threads: int, overrides: dict = None, policy: str = "sarl"
+) -> None:
+    """Train the default recipe of ``policy`` (a method; with ``overrides``, a candidate's changes)
+    on each seed into ``root``."""
     from sb3_crowd.training import train
 
     for seed in seeds:
@@ -54,7 +57,7 @@ def train_seeds(setting: str, seeds: list, root: str, threads: int, overrides: d
         started = time.perf_counter()
         train(
             "dvl",
-            "sarl",
+            policy,
             SETTINGS[setting],
             out,
             seed=seed,
@@ -265,6 +268,7 @@ def compare(
     line_first: list = None,
     full_run: list = None,
     report_name: str = None,
+    policy: str = "sarl",
 ) -> dict:
     """Candidate recipes side by side, paired by seed: each root's runs (one per seed, the same
     seeds), the model the default stopping rule picks (patience :data:`DEFAULT_PATIENCE`), judged
@@ -338,11 +342,12 @@ def compare(
             if chosen
         )
         + (f" --name {report_name}" if report_name else "")
+        + (f" --policy {policy}" if policy != "sarl" else "")
     )
     # the visible line bounds the discomfort frequency too: then the tables show it
     with_discomfort = "discomfort_freq" in line
     lines = [
-        f"# Candidate recipes for SARL ({setting}), paired by seed, judged on the development split",
+        f"# Candidate recipes for {label(policy)} ({setting}), paired by seed, judged on the development split",
         "",
         f"Command: `{report['command']}` (each root's runs: `python benchmarks/selection_study.py train "
         "--root ROOT --hyperparams ...`, the candidate's changes to the default recipe).",
@@ -522,6 +527,7 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--name", default=None, help="compare: the report's file name (default: recipe_candidates_<setting>)"
     )
+    parser.add_argument("--policy", choices=learned_methods(), default="sarl", help="the method (train, compare)")
     parser.add_argument("--results", default="results")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--note", default="", help="what ran beside the training runs, for the report")
@@ -536,7 +542,8 @@ def main(argv=None) -> int:
     if args.phase == "train":
         from sb3_crowd.cli import _parse_kv
 
-        train_seeds(args.setting, args.seeds, args.root, args.threads, dict(map(_parse_kv, args.hyperparams)))
+        overrides = dict(map(_parse_kv, args.hyperparams))
+        train_seeds(args.setting, args.seeds, args.root, args.threads, overrides, args.policy)
     elif args.phase == "compare":
         if not args.roots or len(args.roots) != len(args.names or []):
             parser.error("compare needs --roots and as many --names")
@@ -561,6 +568,7 @@ def main(argv=None) -> int:
             line_first=args.line_first,
             full_run=args.full_run,
             report_name=args.name,
+            policy=args.policy,
         )
     else:
         study(args.setting, args.seeds, args.root, args.results, args.note)

@@ -22,13 +22,17 @@ import os
 import subprocess
 import sys
 
+from sb3_crowd.reproduce import TOLERANCE_AMOUNTS, paper_row
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-#: (slow row, its SARL reference, env id): the rows whose time misses the paper's tolerance.
+#: (slow row, its SARL reference, env id): the rows whose time missed the paper's tolerance with the
+#: earlier recipe's models.
 PAIRS = [
     ("lm_sarl-invisible", "sarl-invisible", "CrowdNav/CircleCrossing-v0"),
     ("cadrl-visible", "sarl-visible", "CrowdNav/CircleCrossingVisible-v0"),
 ]
+TIME_TOLERANCE = TOLERANCE_AMOUNTS["nav_time"]
 COLUMNS = (
     ("nav_time", "time (s)", 2),
     ("path_length", "path (m)", 2),
@@ -85,7 +89,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     doc = {}
     lines = [
-        "# Why LM-SARL (invisible) and CADRL (visible) are slower than the paper's rows",
+        "# LM-SARL (invisible) and CADRL (visible), the rows once slower than the paper's, against SARL",
         "",
         "Command: `python benchmarks/slow_rows.py` (the shipped models, the 500 test cases of each "
         "setting, per-episode records of `sb3-crowd eval --episodes-out`; means over the successful "
@@ -99,7 +103,9 @@ def main(argv=None) -> int:
     for slow, ref, env_id in PAIRS:
         a, b = summary(episodes(args.runs, slow, env_id)), summary(episodes(args.runs, ref, env_id))
         gap = split_of_gap(a, b)
-        doc[slow] = dict(reference=ref, env=env_id, slow=a, sarl=b, gap=gap)
+        method, setting = slow.split("-", 1)
+        paper_time = paper_row(setting, method)["nav_time"]
+        doc[slow] = dict(reference=ref, env=env_id, slow=a, sarl=b, gap=gap, paper_nav_time=paper_time)
         lines += [
             f"## {slow} against {ref} (`{env_id}`)",
             "",
@@ -119,25 +125,38 @@ def main(argv=None) -> int:
     lines += ["## What it says", ""]
     for slow, d in doc.items():
         a, b, gap = d["slow"], d["sarl"], d["gap"]
+        paper = d["paper_nav_time"]
+        verdict = "within" if a["nav_time"] <= paper + TIME_TOLERANCE else "outside"
+        shape = (
+            f"{'faster' if a['speed_mean'] > b['speed_mean'] else 'slower'} than SARL ({a['speed_mean']:.3f} "
+            f"against {b['speed_mean']:.3f} m/s) along a path {gap['path_ratio']:.2f}x as long (SPL {a['spl']:.3f} "
+            f"against {b['spl']:.3f}), turning {a['path_irregularity'] / b['path_irregularity']:.2f}x as much per "
+            f"metre, and keeps {a['min_dist'] / b['min_dist']:.2f}x SARL's smallest distance from the humans"
+        )
+        if gap["time_ratio"] <= 1:
+            why = ": it is not slower than SARL, so there is no gap to split."
+        else:
+            why = f": the {'longer path' if gap['path_share'] > 0.5 else 'lower speed'} is most of its gap" + (
+                " (its higher speed makes up part of it)."
+                if a["speed_mean"] > b["speed_mean"] and gap["path_share"] > 0.5
+                else "."
+            )
         lines.append(
-            f"- **{slow}** drives {'faster' if a['speed_mean'] > b['speed_mean'] else 'slower'} than SARL "
-            f"({a['speed_mean']:.3f} against {b['speed_mean']:.3f} m/s) along a path {gap['path_ratio']:.2f}x as "
-            f"long (SPL {a['spl']:.3f} against {b['spl']:.3f}), turning {a['path_irregularity'] / b['path_irregularity']:.2f}x "
-            f"as much per metre, and keeps {a['min_dist'] / b['min_dist']:.2f}x SARL's smallest distance from the "
-            f"humans: the {'longer path' if gap['path_share'] > 0.5 else 'lower speed'} is most of its gap"
-            + (" (its higher speed makes up part of it)." if a["speed_mean"] > b["speed_mean"] else ".")
+            f"- **{slow}** takes {a['nav_time']:.2f} s against the paper's {paper:.2f} s ({verdict} the "
+            f"tolerance of +{TIME_TOLERANCE} s) and drives {shape}{why}"
         )
     lines += [
         "",
         "## Next experiments",
         "",
-        "These models predate the current recipe, so the recipe is the first suspect; then each method's own part:",
+        "Each method's own part, on the dev split:",
         "",
-        "- LM-SARL: retrain with today's recipe; then with the local map zeroed (SARL's input in LM-SARL's "
-        "network), which says whether the map of the crowd around each human buys the wider berth.",
+        "- LM-SARL: with the local map zeroed (SARL's input in LM-SARL's network), which says what the "
+        "map of the crowd around each human changes in its path.",
         "- CADRL: its value of a crowd is the minimum of the pairwise values over the humans (the paper's "
-        "maximin), trained among one human; training it among five humans (the value still pairwise) "
-        "separates the pairwise value from the one-human training crowd.",
+        "maximin), trained among one human. Trained among five (the value still pairwise), it was faster "
+        "on the dev split (`recipe_candidates_cadrl_visible.md`); its own path against SARL's among five "
+        "is the next look.",
         "",
     ]
     os.makedirs(args.results, exist_ok=True)

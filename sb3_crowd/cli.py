@@ -559,8 +559,8 @@ def _add_reproduce(sub) -> None:
     p.add_argument(
         "--ship",
         action="store_true",
-        help="with --train: copy each method's model of the seed that scored best on the val split "
-        "into the package's shipped models",
+        help="with --train: after each seed, copy each method's model of the seed that scored best "
+        "on the val split so far (of those in --out's seed_rows.json) into the package's shipped models",
     )
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_reproduce)
@@ -583,17 +583,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         dict(_parse_kv(kv) for kv in args.hyperparams) or None,
         train_kwargs=dict(val_cases=args.val_cases),
         progress=not args.no_progress,
+        ship=args.ship,
     )
     print(f"wrote {args.out}/table_*.md, results.json, results.csv, figures/reproduce_*.png")
-    if args.ship:
-        from sb3_crowd.reproduce import learned_methods, run_dir, settings_of, ship, val_choice
-
-        for setting in settings_of(args.setting):
-            for method in [m for m in (args.methods or learned_methods()) if m in learned_methods()]:
-                run, points = val_choice([run_dir(args.runs, setting, method, seed) for seed in args.seeds])
-                print(
-                    "shipped", ship(run, method, setting, candidates=points), "(best on val of seeds", args.seeds, ")"
-                )
     return 0
 
 

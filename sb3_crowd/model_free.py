@@ -439,7 +439,6 @@ def train(
     ``summary.json`` has DVL's keys (``selected``, ``history``, ``wall_clock_s``, ...) plus
     ``algo`` and ``behaviour_cloning`` (the cloning's record, ``None`` without it).
     """
-    import torch as th
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
     from stable_baselines3.common.vec_env import VecMonitor
@@ -449,7 +448,6 @@ def train(
     from sb3_crowd.callbacks import (
         AtomicCheckpointCallback,
         ValidationCallback,
-        recover_checkpoint,
         save_checkpoint,
         stop_index,
         write_json_atomic,
@@ -465,10 +463,9 @@ def train(
         _load_checkpoint,
         _load_replay_buffer,
         _read_summary,
-        check_resume,
         check_stopping,
-        clear_run,
         confirm_selection,
+        open_run_dir,
         selected_point,
         stopped_early,
         stopping_settings,
@@ -539,23 +536,9 @@ def train(
         )
     )
     budget_clock = None  # a clock already started charges the cloning to the budget
-    if os.path.isdir(out):
-        recover_checkpoint(out)  # finish or discard a checkpoint save that a kill interrupted
-    if overwrite:
-        clear_run(out)
-    else:
-        old = check_resume(out, settings, _checkpoint_view(cls, settings, params))
-        if old and "extended_from" in old:
-            settings["extended_from"] = old["extended_from"]
-        if old and old.get("n_timesteps", n_timesteps) < n_timesteps:
-            settings["extended_from"] = [*old.get("extended_from", []), old["n_timesteps"]]
-            if verbose:
-                print(f"extending {out} from {old['n_timesteps']} to {n_timesteps} env steps")
-    if threads:
-        th.set_num_threads(int(threads))
-    os.makedirs(out, exist_ok=True)
-    write_json_atomic(os.path.join(out, "hyperparameters.json"), settings, indent=2)
-
+    open_run_dir(
+        out, settings, _checkpoint_view(cls, settings, params), overwrite=overwrite, threads=threads, verbose=verbose
+    )
     env = VecMonitor(make_crowd_vec_env(env_id, n_envs=n_envs, seed=seed, **env_kwargs))
     checkpoint = os.path.join(out, CHECKPOINT)
     buffer_path = os.path.join(out, REPLAY_BUFFER)

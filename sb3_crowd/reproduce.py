@@ -136,6 +136,47 @@ def run_dir(runs_dir: str, setting: str, method: str, seed: int) -> str:
     return os.path.join(runs_dir, f"{setting}_{method}_s{seed}")
 
 
+#: The file in ``out`` that keeps each trained seed's row (its test metrics, val point, recipe,
+#: wall-clock and env steps), so a study over many seeds outlives its run directories and can be
+#: spread over sessions: ``{setting: {method: {seed: row}}}``.
+SEED_ROWS = "seed_rows.json"
+
+
+def recipe_entry(setting: str, method: str, overrides: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
+    """The recipe a seed of ``method`` trains with in ``setting``: its YAML entry with ``overrides``
+    and the stopping rule of ``sb3-crowd train`` (``patience``). A recorded row is kept in place of
+    a gone run only when this is unchanged."""
+    from sb3_crowd.hyperparams import load_entry
+    from sb3_crowd.training import recipe_patience
+
+    entry = load_entry("dvl", SETTINGS[setting], None, overrides, method=method)
+    entry["patience"] = recipe_patience("dvl", method, SETTINGS[setting], overrides=overrides)
+    return json.loads(json.dumps(entry, sort_keys=True, default=str))
+
+
+def recorded_rows(out: str) -> Dict[str, Any]:
+    """``out``'s :data:`SEED_ROWS` (empty when there is none)."""
+    path = os.path.join(out, SEED_ROWS)
+    return json.load(open(path)) if os.path.exists(path) else {}
+
+
+def _record(out: str, setting: str, method: str, seed: int, row: Dict[str, Any]) -> None:
+    """Add one seed's row to ``out``'s :data:`SEED_ROWS`, under a lock: two studies of different
+    methods may share ``out``."""
+    import fcntl
+
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, SEED_ROWS + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        rows = recorded_rows(out)
+        rows.setdefault(setting, {}).setdefault(method, {})[str(seed)] = row
+        tmp = os.path.join(out, SEED_ROWS + ".tmp")
+        with open(tmp, "w") as f:
+            json.dump(rows, f, indent=1, sort_keys=True)
+            f.write("\n")
+        os.replace(tmp, os.path.join(out, SEED_ROWS))
+
+
 def learned_models(
     setting: str,
     method: str,
@@ -145,8 +186,14 @@ def learned_models(
     overrides: Optional[Dict[str, Any]],
     progress: bool,
     train_kwargs: Optional[Dict[str, Any]] = None,
+    recorded: Optional[Dict[str, Any]] = None,
 ) -> List[Dict[str, Any]]:
-    """One entry per seed: ``{"seed", "path", "train_seconds"}`` (trained now if ``source="train"``)."""
+    """One entry per seed: ``{"seed", "path", "train_seconds"}`` (trained now if ``source="train"``;
+    with ``train_kwargs``' ``patience`` unset, the stopping rule of ``sb3-crowd train``).
+
+    ``recorded``: ``{seed: row}`` of seeds trained before (:data:`SEED_ROWS`); a seed whose run
+    directory holds no run but whose row has this recipe (:func:`recipe_entry`) is not trained
+    again: its entry is the row itself (``"kept": True``, ``path`` ``None``)."""
     from sb3_crowd.models import PRETRAINED_DIR
 
     if source == "shipped":
@@ -156,12 +203,22 @@ def learned_models(
         meta = path.with_suffix(".json")
         info = json.load(open(meta)) if meta.is_file() else {}
         return [dict(seed=info.get("seed"), path=str(path), train_seconds=info.get("wall_clock_s"))]
-    from sb3_crowd.training import train
+    from sb3_crowd.training import recipe_patience, train
 
+    kwargs = dict(train_kwargs or {})
+    # the stopping rule of `sb3-crowd train`, so each row is what a default run of today's recipe gives
+    kwargs.setdefault("patience", recipe_patience("dvl", method, SETTINGS[setting], overrides=overrides))
+    recipe = recipe_entry(setting, method, overrides) if recorded else None
     out = []
     for seed in seeds:
         d = run_dir(runs_dir, setting, method, seed)
         summary_path = os.path.join(d, "summary.json")
+        row = (recorded or {}).get(str(seed))
+        if not os.path.exists(d) and row is not None and row.get("recipe") == recipe:
+            if progress:
+                print(f"{setting} {label(method)} seed {seed}: kept from {SEED_ROWS} (its run directory is gone)")
+            out.append(dict(row, kept=True, path=None))
+            continue
         if not os.path.exists(summary_path):  # resumable: a killed run continues from its checkpoint
             train(
                 "dvl",
@@ -173,10 +230,18 @@ def learned_models(
                 progress_bar=progress,
                 overrides=overrides,
                 verbose=int(progress),
-                **(train_kwargs or {}),
+                **kwargs,
             )
         summary = json.load(open(summary_path))
-        out.append(dict(seed=seed, path=os.path.join(d, "model.zip"), train_seconds=summary["wall_clock_s"]))
+        out.append(
+            dict(
+                seed=seed,
+                path=os.path.join(d, "model.zip"),
+                train_seconds=summary["wall_clock_s"],
+                timesteps=summary.get("timesteps"),
+                val={k: summary["selected"][k] for k in METRICS if k in summary["selected"]},
+            )
+        )
     return out
 
 
@@ -200,8 +265,14 @@ def val_choice(runs: Sequence[str]) -> Tuple[str, List[Dict[str, Any]]]:
         summary = json.load(open(path))
         val = {k: summary["selected"][k] for k in METRICS if k in summary["selected"]}
         points.append(dict(run=os.path.normpath(run), seed=summary.get("seed"), score=selection_score(val)[0], **val))
-    best = max(range(len(points)), key=lambda i: (selection_score(points[i]), -i))
-    return points[best]["run"], points
+    return _best(points)["run"], points
+
+
+def _best(points: List[Dict[str, Any]]) -> Dict[str, Any]:
+    """The val point with the best :func:`sb3_crowd.callbacks.selection_score`; a tie goes to the first."""
+    from sb3_crowd.callbacks import selection_score
+
+    return points[max(range(len(points)), key=lambda i: (selection_score(points[i]), -i))]
 
 
 def ship(
@@ -300,6 +371,49 @@ def spread(rows: List[Dict[str, Any]], key: str) -> Optional[float]:
     return float(np.std(values)) if len(values) > 1 else None
 
 
+def ship_best(out: str, setting: str, method: str, seeds: Sequence[int], runs_dir: str) -> Optional[str]:
+    """Ship the model of the seed whose recorded row (:data:`SEED_ROWS` in ``out``) scored best on
+    the val split among ``seeds`` (:func:`sb3_crowd.callbacks.selection_score`; a tie goes to the
+    first seed given), with every recorded seed's val point as its candidates. Returns the shipped
+    path, or ``None`` when that seed's model is shipped already (its run directory may be gone: it
+    was shipped when its row was recorded); then only the metadata's candidates are brought up to
+    date. A ``FileNotFoundError`` when the best seed's run is gone and its model is not the shipped
+    one. The test cases play no part."""
+    from sb3_crowd.callbacks import selection_score
+    from sb3_crowd.models import PRETRAINED_DIR
+
+    rows = recorded_rows(out).get(setting, {}).get(method, {})
+    points = []
+    for seed in seeds:
+        if str(seed) in rows:
+            val = rows[str(seed)]["val"]
+            run = os.path.normpath(run_dir(runs_dir, setting, method, seed))
+            points.append(dict(run=run, seed=seed, score=selection_score(val)[0], **val))
+    if not points:
+        raise ValueError(f"no recorded {setting} {method} seeds among {list(seeds)} in {out}")
+    best = _best(points)
+    if os.path.exists(os.path.join(best["run"], "summary.json")):
+        return ship(best["run"], method, setting, candidates=points)
+    meta_path = PRETRAINED_DIR / f"{method}-{setting}.json"
+    meta = json.load(open(meta_path)) if meta_path.is_file() else {}
+    if meta.get("seed") != best["seed"] or os.path.normpath(meta.get("run", "")) != best["run"]:
+        raise FileNotFoundError(
+            f"seed {best['seed']} is the best {setting} {method} on val, but its run {best['run']} is gone "
+            f"and the shipped model is not it (shipped: seed {meta.get('seed')}, {meta.get('run')})"
+        )
+    meta["candidates"] = points
+    with open(meta_path, "w") as f:
+        json.dump(meta, f, indent=2)
+        f.write("\n")
+    return None
+
+
+def _same_run(row: Optional[Dict[str, Any]], model: Dict[str, Any], episodes: int) -> bool:
+    """Whether a recorded row is this finished run's evaluation on ``episodes`` test cases."""
+    keys = ("train_seconds", "timesteps", "val")
+    return row is not None and row.get("episodes") == episodes and all(row.get(k) == model.get(k) for k in keys)
+
+
 def reproduce(
     setting: str = "both",
     episodes: int = TEST_EPISODES,
@@ -312,14 +426,22 @@ def reproduce(
     overrides: Optional[Dict[str, Any]] = None,
     train_kwargs: Optional[Dict[str, Any]] = None,
     progress: bool = True,
+    ship: bool = False,
 ) -> Dict[str, Any]:
     """Evaluate (and with ``source="train"`` first train) every method; write the tables.
 
     ``overrides``: hyperparameters replacing the YAML recipe's; ``train_kwargs``: passed to
     :func:`sb3_crowd.training.train` (``val_cases``, ``val_freq``, ...). Returns
-    ``{setting: {method: {"mean": row, "seeds": [row, ...]}}}`` (``row``: metrics, seed, paths, times)."""
+    ``{setting: {method: {"mean": row, "seeds": [row, ...]}}}`` (``row``: metrics, seed, paths, times).
+
+    With ``source="train"`` each seed's row is recorded in ``out/``:data:`SEED_ROWS` as soon as it
+    is evaluated, and a later call keeps it when the run directory is gone (a study spread over
+    sessions) or reuses it when the run is unchanged. ``ship``: after each seed, ship the method's
+    model of the seed best on val so far (:func:`ship_best`)."""
     if source not in ("shipped", "train"):
         raise ValueError(f"source must be 'shipped' or 'train', got {source!r}")
+    if ship and source != "train":
+        raise ValueError("ship needs source='train'")
     every = table_methods()
     methods = every if methods is None else methods
     unknown = sorted(set(methods) - set(every))
@@ -338,22 +460,44 @@ def reproduce(
     for s in settings_of(setting):
         results[s] = {}
         for method in methods:
-            models = (
-                [dict(seed=None, path=None, train_seconds=None)]
-                if method == "orca"
-                else learned_models(s, method, source, runs_dir, seeds, overrides, progress, train_kwargs)
-            )
+            recorded = recorded_rows(out).get(s, {}).get(method, {}) if source == "train" else None
+            if method == "orca":
+                models = iter([dict(seed=None, path=None, train_seconds=None)])
+            elif source == "shipped":
+                models = iter(learned_models(s, method, source, runs_dir, seeds, overrides, progress))
+            else:  # a seed at a time: each is evaluated and recorded before the next trains
+                models = (
+                    learned_models(s, method, source, runs_dir, [x], overrides, progress, train_kwargs, recorded)[0]
+                    for x in seeds
+                )
             rows = []
             for model in models:
-                row = evaluate_method(s, method, model["path"], episodes, progress)
-                rows.append(row | model)
-                for v in variants:
-                    metrics = evaluate_method(s, method, model["path"], episodes, progress, **VARIANTS[v])
-                    extra.setdefault(s, {}).setdefault(v, {}).setdefault(method, []).append(metrics | model)
+                if model.get("kept"):
+                    rows.append(model)
+                    if variants and progress:
+                        print(f"  (no variants for seed {model['seed']}: its run directory is gone)")
+                else:
+                    prior = (recorded or {}).get(str(model["seed"]))
+                    if method != "orca" and source == "train" and _same_run(prior, model, episodes):
+                        row = prior | model
+                    else:
+                        row = evaluate_method(s, method, model["path"], episodes, progress) | model
+                    if method != "orca" and source == "train":
+                        row["recipe"] = recipe_entry(s, method, overrides)
+                        _record(out, s, method, model["seed"], row)
+                    rows.append(row)
+                    for v in variants:
+                        metrics = evaluate_method(s, method, model["path"], episodes, progress, **VARIANTS[v])
+                        extra.setdefault(s, {}).setdefault(v, {}).setdefault(method, []).append(metrics | model)
+                if ship and method != "orca":
+                    done = [r["seed"] for r in rows]
+                    shipped = ship_best(out, s, method, done, runs_dir)
+                    if shipped and progress:
+                        print(f"shipped {shipped} (the best on val of seeds {done})")
             results[s][method] = dict(mean=mean_row(rows), seeds=rows)
             if progress:
                 print(f"{s} {label(method)}: {_brief(_shown(results[s][method]))}", flush=True)
-    command = _command(setting, episodes, source, seeds, methods, variants)
+    command = _command(setting, episodes, source, seeds, methods, variants, out, runs_dir)
     write_outputs(results, out, command, episodes, time.perf_counter() - started)
     if extra:
         write_variants(results, extra, out, command)
@@ -398,9 +542,13 @@ def _metrics(keys) -> List[tuple]:
     return [(k, evaluation.METRICS[k]) for k in keys]
 
 
-def _command(setting, episodes, source, seeds, methods, variants) -> str:
+def _command(setting, episodes, source, seeds, methods, variants, out="results", runs_dir="runs/reproduce") -> str:
     cmd = f"sb3-crowd reproduce --setting {setting} --episodes {episodes} "
     cmd += "--use-shipped" if source == "shipped" else "--train --seeds " + " ".join(map(str, seeds))
+    if source == "train" and os.path.normpath(runs_dir) != os.path.normpath("runs/reproduce"):
+        cmd += f" --runs {runs_dir}"
+    if os.path.normpath(out) != "results":
+        cmd += f" --out {out}"
     if list(methods) != list(table_methods()):
         cmd += " --methods " + " ".join(methods)
     if variants:
@@ -504,7 +652,14 @@ def write_outputs(results: Dict[str, Any], out: str, command: str, episodes: int
         lines = [
             f"# {'Table I' if s == 'invisible' else 'Table II'}: {s} robot ({SETTINGS[s]}), {episodes} reference test cases",
             "",
-            f"Command: `{command}` ({seconds:.0f} s for this call, 2 shared CPU cores).",
+            f"Command: `{command}` ({seconds:.0f} s for this call, 2 shared CPU cores)."
+            + (
+                f" Each seed's row is recorded in `{SEED_ROWS}` when it is evaluated, and a later call reuses it: "
+                "the seconds of this call leave out the trainings and evaluations of earlier ones, and a "
+                "seed's training wall-clock is in the last column (each run on 1 thread)."
+                if any("recipe" in r for e in by_method.values() for r in e["seeds"])
+                else ""
+            ),
             "",
             "Each cell: ours (paper, ours − paper)"
             + (f"; ours is the mean ± std over {n_seeds} training seeds" if n_seeds > 1 else "")

@@ -162,14 +162,12 @@ def train(
     resumed after a kill counts the seconds up to the checkpoint it resumed from (kept in the
     checkpoint) plus its own; the work lost after that checkpoint is not counted.
     """
-    import torch as th
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecMonitor
 
     from sb3_crowd.callbacks import (
         AtomicCheckpointCallback,
         ValidationCallback,
-        recover_checkpoint,
         stop_index,
         write_json_atomic,
     )
@@ -256,23 +254,14 @@ def train(
     )
     from crowd_sim.env import env_config
 
-    if os.path.isdir(out):
-        recover_checkpoint(out)  # finish or discard a checkpoint save that a kill interrupted
-    if overwrite:
-        clear_run(out)
-    else:
-        old = check_resume(out, settings, _checkpoint_view(settings, params, env_config(env_id, **env_kwargs)))
-        if old and "extended_from" in old:
-            settings["extended_from"] = old["extended_from"]
-        if old and old.get("n_timesteps", n_timesteps) < n_timesteps:
-            settings["extended_from"] = [*old.get("extended_from", []), old["n_timesteps"]]
-            if verbose:
-                print(f"extending {out} from {old['n_timesteps']} to {n_timesteps} env steps")
-    if threads:
-        th.set_num_threads(int(threads))
-    os.makedirs(out, exist_ok=True)
-    write_json_atomic(os.path.join(out, "hyperparameters.json"), settings, indent=2)
-
+    open_run_dir(
+        out,
+        settings,
+        _checkpoint_view(settings, params, env_config(env_id, **env_kwargs)),
+        overwrite=overwrite,
+        threads=threads,
+        verbose=verbose,
+    )
     env = VecMonitor(make_crowd_vec_env(env_id, n_envs=n_envs, seed=seed, **env_kwargs))
     checkpoint = os.path.join(out, CHECKPOINT)
     buffer_path = os.path.join(out, REPLAY_BUFFER)
@@ -774,6 +763,46 @@ def check_resume(
             "with --overwrite (overwrite=True; deletes the run's files), or choose another --out"
         )
     return old
+
+
+def open_run_dir(
+    out: str,
+    settings: Dict[str, Any],
+    checkpoint_view: Optional[Dict[str, Any]],
+    *,
+    overwrite: bool,
+    threads: Optional[int],
+    verbose: int,
+) -> None:
+    """Ready ``out`` for a run of ``settings`` (what ``hyperparameters.json`` records), in place.
+
+    Finishes or discards a checkpoint save a kill interrupted; then clears the run (``overwrite``)
+    or checks that a run already there has the same settings (:func:`check_resume`), recording in
+    ``settings["extended_from"]`` the earlier totals of a run extended to more env steps. Sets the
+    torch threads and writes ``hyperparameters.json``. Shared by DVL's :func:`train` and the
+    model-free algorithms' (:func:`sb3_crowd.model_free.train`).
+    """
+    import torch as th
+
+    from sb3_crowd.callbacks import recover_checkpoint, write_json_atomic
+
+    n_timesteps = settings["n_timesteps"]
+    if os.path.isdir(out):
+        recover_checkpoint(out)  # finish or discard a checkpoint save that a kill interrupted
+    if overwrite:
+        clear_run(out)
+    else:
+        old = check_resume(out, settings, checkpoint_view)
+        if old and "extended_from" in old:
+            settings["extended_from"] = old["extended_from"]
+        if old and old.get("n_timesteps", n_timesteps) < n_timesteps:
+            settings["extended_from"] = [*old.get("extended_from", []), old["n_timesteps"]]
+            if verbose:
+                print(f"extending {out} from {old['n_timesteps']} to {n_timesteps} env steps")
+    if threads:
+        th.set_num_threads(int(threads))
+    os.makedirs(out, exist_ok=True)
+    write_json_atomic(os.path.join(out, "hyperparameters.json"), settings, indent=2)
 
 
 def clear_run(out: str) -> list:

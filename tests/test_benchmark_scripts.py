@@ -3,7 +3,8 @@
 - benchmarks/bench_sb3_algorithms.py (the equal-budget table), in its --quick mode: every kind of
   row trains under the budget (DVL; an SB3 algorithm with ORCA cloning and another extractor,
   PPO+LSTM-RL; SAC on velocity actions; A2C), is evaluated on the test cases, and the report gives
-  each row its seeds' spread; a rerun trains nothing again.
+  each row its seeds' spread; a rerun trains nothing again, and a run whose directory is gone keeps
+  its row.
 - benchmarks/ppo_seeds.py (PPO's default run on fresh seeds): a tiny run, its test evaluations and
   the report's counts.
 - benchmarks/sb3_recipes.py (the recipes of PPO, A2C, DQN, SAC): the choice among candidates' val
@@ -66,6 +67,15 @@ def test_quick_run_trains_every_kind_of_row_and_reports_it(bench, tmp_path, caps
     assert "trained already" in capsys.readouterr().out
     assert len(json.loads((tmp_path / "sb3_algorithms.json").read_text())["runs"]) == 4
     assert os.path.isdir(tmp_path / "runs" / "quick_b2_wall_time" / "dvl_s0")
+    # a study spread over sessions: a run whose directory is gone keeps its row, untrained
+    import shutil
+
+    before = json.loads((tmp_path / "sb3_algorithms.json").read_text())["runs"]
+    shutil.rmtree(tmp_path / "runs")
+    capsys.readouterr()
+    assert bench.main([*args[:2], "a2c", "dvl", *args[6:]]) == 0
+    assert capsys.readouterr().out.count("kept from the report's JSON") == 2
+    assert json.loads((tmp_path / "sb3_algorithms.json").read_text())["runs"] == before  # and the unasked rows
 
 
 def test_bad_budgets_are_refused(bench, tmp_path):

@@ -357,16 +357,16 @@ def test_success_against_the_paper_as_measured(path):
         method = METHOD_BY_LABEL[who]
         assert paper_row(setting, method)["success_rate"] == 1.0
         assert data[setting][method]["success_rate"] >= 1.0 - 0.03
-    above = re.search(r"Success at or above the paper's: CADRL and LSTM-RL in both settings, SARL visible\.", text)
-    assert above, f"{path.name}: the 'at or above' sentence changed: update this test with it"
-    assert {(LABELS[m], s) for s in ("invisible", "visible") for m in data[s] if m != "orca"} - {
+    above = re.search(r"Success at or above the paper's: (.*?)\. Below it", text)
+    assert above, f"{path.name}: no 'Success at or above the paper's: ...' sentence"
+    claimed = set()
+    for chunk in above.group(1).split(", "):  # "CADRL and LSTM-RL in both settings", "SARL visible"
+        m = re.fullmatch(r"(.+?) (in both settings|invisible|visible)", chunk)
+        assert m, f"{path.name}: cannot read {chunk!r}"
+        where = ("invisible", "visible") if m.group(2) == "in both settings" else (m.group(2),)
+        claimed |= {(who, setting) for who in m.group(1).split(" and ") for setting in where}
+    assert claimed == {(LABELS[m], s) for s in ("invisible", "visible") for m in data[s] if m != "orca"} - {
         (w, s) for w, s, _ in named
-    } == {
-        ("CADRL", "invisible"),
-        ("CADRL", "visible"),
-        ("LSTM-RL", "invisible"),
-        ("LSTM-RL", "visible"),
-        ("SARL", "visible"),
     }
 
 
@@ -377,9 +377,14 @@ def test_reward_ordering_claim():
         r = {m: data[s][m]["reward"] for m in data[s]}
         return min(r["sarl"], r["lm_sarl"]) > r["lstm_rl"] > r["cadrl"]
 
-    assert (holds("invisible"), holds("visible")) == (False, True)
+    phrase = {
+        (True, True): "holds in both settings",
+        (False, True): "holds in the visible setting, not in the invisible one",
+        (True, False): "holds in the invisible setting, not in the visible one",
+        (False, False): "holds in neither setting",
+    }[holds("invisible"), holds("visible")]
     text = " ".join(read(README).split())
-    assert "holds in the visible setting, not in the invisible one" in text
+    assert phrase in text, f"the README should say the paper's reward ordering {phrase}"
 
 
 def test_readme_prose_numbers_are_in_the_tables_it_cites():
@@ -560,28 +565,24 @@ def test_results_readme_tables_match_their_json():
             got = variants[c[0]][names[c[1]]][method]
             s, r = re.fullmatch(r"(\d\.\d{3}) \(([−-]?\d\.\d{3})\)", cell).groups()
             assert float(s) == round(got["success_rate"], 3) and float(r.replace("−", "-")) == round(got["reward"], 3)
-    # two seeds: mean ± std from results/seeds/*/results.csv
+    # three seeds: mean ± std from results/table_rows/results.csv
     import csv
     import statistics
 
-    (st,) = [t for t in tables(section(text, "The paper's two tables")) if cells(t[0])[0] == "setting"]
+    (st,) = [t for t in tables(section(text, "Every row with today's recipe")) if cells(t[0])[0] == "setting"]
     methods = [METHOD_BY_LABEL[h] for h in cells(st[0])[1:]]
+    with open(RESULTS / "table_rows" / "results.csv") as f:
+        recs = [r for r in csv.DictReader(f)]
     for row in st[2:]:
         c = cells(row)
         setting, metric = c[0].split(", ")
-        key = {"success": "success_rate", "reward": "reward"}[metric]
-        with open(RESULTS / "seeds" / setting / "results.csv") as f:
-            recs = [r for r in csv.DictReader(f)]
+        key, digits = {"success": ("success_rate", 3), "time (s)": ("nav_time", 2), "reward": ("reward", 3)}[metric]
         for method, cell in zip(methods, c[1:]):
-            vals = [float(r[key]) for r in recs if r["method"] == method]
-            if cell.startswith("(one seed"):
-                assert not vals
-                one = load_json("results.json")[setting][method][key]
-                assert float(re.search(r"\d\.\d{3}", cell).group()) == round(one, 3)
-                continue
+            vals = [float(r[key]) for r in recs if r["method"] == method and r["setting"] == setting]
+            assert len(vals) == 3, (setting, method)
             mean, sd = (float(x) for x in cell.split(" ± "))
-            assert mean == round(statistics.fmean(vals), 3), (setting, method, key)
-            assert sd == round(statistics.pstdev(vals), 3) or sd == round(statistics.stdev(vals), 3), (setting, method)
+            assert mean == round(statistics.fmean(vals), digits), (setting, method, key)
+            assert sd == round(statistics.pstdev(vals), digits), (setting, method, key)
     # the SARL study: per seed, the imitation-only, final and linear models
     study = {s["seed"]: s for s in load_json("sarl_invisible.json")["seeds"]}
     (tt,) = [t for t in tables(section(text, "SARL with the current recipe")) if cells(t[0])[0] == "seed"]

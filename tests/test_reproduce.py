@@ -247,3 +247,78 @@ def test_cli_ship_chooses_among_the_seeds_on_val(trained, tmp_path, monkeypatch)
     assert main(argv) == 0
     meta = json.loads((tmp_path / "sarl-invisible.json").read_text())
     assert [p["seed"] for p in meta["candidates"]] == [0] and (tmp_path / "sarl-invisible.zip").is_file()
+
+
+def _study(tmp_path, seeds, **kwargs):
+    return rp.reproduce(
+        "invisible",
+        episodes=2,
+        source="train",
+        out=str(tmp_path / "out"),
+        runs_dir=str(tmp_path / "runs"),
+        seeds=seeds,
+        methods=["sarl"],
+        overrides=kwargs.pop("overrides", TINY),
+        train_kwargs=dict(val_cases=2, val_freq=32),
+        progress=False,
+        **kwargs,
+    )
+
+
+def test_a_study_outlives_its_run_directories(tmp_path, monkeypatch):
+    """Each seed's row is recorded as soon as it is evaluated; a later call keeps the rows of gone
+    runs (same recipe) instead of training them again, and retrains when the recipe changed."""
+    from sb3_crowd import training
+
+    calls = []
+    original = training.train
+
+    def second_seed_killed(*args, **kwargs):
+        calls.append(kwargs["seed"])
+        if kwargs["seed"] == 1:
+            raise KeyboardInterrupt  # the session ends while seed 1 trains
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(training, "train", second_seed_killed)
+    with pytest.raises(KeyboardInterrupt):
+        _study(tmp_path, [0, 1])
+    rows = rp.recorded_rows(str(tmp_path / "out"))["invisible"]["sarl"]
+    assert list(rows) == ["0"] and rows["0"]["recipe"]["patience"] == 4  # the default run's stopping
+    assert rows["0"]["val"]["success_rate"] is not None and rows["0"]["timesteps"] == 64
+    monkeypatch.setattr(training, "train", original)
+    first = _study(tmp_path, [0, 1])
+    shutil.rmtree(tmp_path / "runs")  # the next session has no run directories
+
+    def fail(*args, **kwargs):
+        raise AssertionError("retrained a recorded seed")
+
+    monkeypatch.setattr(training, "train", fail)
+    again = _study(tmp_path, [0, 1])
+    assert again["invisible"]["sarl"]["mean"] == first["invisible"]["sarl"]["mean"]
+    assert [r["kept"] for r in again["invisible"]["sarl"]["seeds"]] == [True, True]
+    assert "| SARL |" in (tmp_path / "out" / "table_invisible.md").read_text()
+    with pytest.raises(AssertionError, match="retrained"):  # another recipe: the rows do not count
+        _study(tmp_path, [0], overrides=dict(TINY, il_epochs=2))
+
+
+def test_ship_follows_the_best_recorded_seed_on_val(tmp_path, monkeypatch):
+    shipped = tmp_path / "pretrained"
+    shipped.mkdir()
+    monkeypatch.setattr("sb3_crowd.models.PRETRAINED_DIR", shipped)
+    _study(tmp_path, [0, 1], ship=True)
+    rows = rp.recorded_rows(str(tmp_path / "out"))["invisible"]["sarl"]
+    meta = json.loads((shipped / "sarl-invisible.json").read_text())
+    from sb3_crowd.callbacks import selection_score
+
+    best = max([0, 1], key=lambda seed: (selection_score(rows[str(seed)]["val"]), -seed))
+    assert meta["seed"] == best and [p["seed"] for p in meta["candidates"]] == [0, 1]
+    shutil.rmtree(tmp_path / "runs")  # gone, but the best is the shipped model: only candidates change
+    assert rp.ship_best(str(tmp_path / "out"), "invisible", "sarl", [0, 1], str(tmp_path / "runs")) is None
+    meta["seed"] = 1 - best  # the shipped model is not the best seed's, whose run is gone
+    (shipped / "sarl-invisible.json").write_text(json.dumps(meta))
+    with pytest.raises(FileNotFoundError, match="is gone"):
+        rp.ship_best(str(tmp_path / "out"), "invisible", "sarl", [0, 1], str(tmp_path / "runs"))
+    with pytest.raises(ValueError, match="no recorded"):
+        rp.ship_best(str(tmp_path / "out"), "invisible", "lstm_rl", [0], str(tmp_path / "runs"))
+    with pytest.raises(ValueError, match="ship needs"):
+        rp.reproduce("invisible", source="shipped", ship=True, out=str(tmp_path / "o"))

@@ -240,7 +240,9 @@ def _run_state(out: Path) -> dict:
 def test_sigkill_mid_run_then_resume_matches_an_uninterrupted_run(tmp_path):
     from sb3_crowd.training import train
 
-    # the killed run: SIGKILL at a random moment after its first checkpoint
+    # the killed run: SIGKILL at a random moment between its second and fourth checkpoint (of five).
+    # The moment is a random fraction of the measured checkpoint interval, so a fast machine cannot
+    # finish the run before the kill and a slow one is not killed before its first checkpoint.
     killed = tmp_path / "killed"
     env = dict(os.environ, OMP_NUM_THREADS="1")
     proc = subprocess.Popen(
@@ -248,11 +250,21 @@ def test_sigkill_mid_run_then_resume_matches_an_uninterrupted_run(tmp_path):
     )
     try:
         deadline = time.monotonic() + 240
-        while not (killed / "checkpoint.zip").exists():
+        written, last = [], None  # the moments the checkpoint was (re)written
+        while len(written) < 2:
             assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
-            assert time.monotonic() < deadline, "no checkpoint within 240 s"
-            time.sleep(0.02)
-        time.sleep(float(np.random.default_rng().uniform(0.0, 1.5)))
+            assert time.monotonic() < deadline, "no second checkpoint within 240 s"
+            try:
+                st = (killed / "checkpoint.zip").stat()
+                now = (st.st_ino, st.st_mtime_ns)
+            except FileNotFoundError:
+                now = None
+            if now is not None and now != last:
+                written.append(time.monotonic())
+                last = now
+            time.sleep(0.005)
+        interval = written[1] - written[0]
+        time.sleep(float(np.random.default_rng().uniform(0.0, interval)))
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.kill()
