@@ -16,6 +16,12 @@ change a run before it stops (the schedules are set by the full budget), so one 
 shows every stopping rule: a rule that stops after validation *i* ends with the wall-clock of
 that point. ``rules`` replays every rule on each seed's validation curve, evaluates the model it
 picks on the development split (cached), and writes ``results/selection_study.{md,json}``.
+
+``cost`` asks what cheaper validation buys (:data:`COST_RULES`: every second validation, the
+first 250 val cases): skipping a validation does not change training either, so the same full
+runs show each schedule's time to quality and final model, judged on the development split::
+
+    python benchmarks/selection_study.py cost --setting visible --seeds 120 121 122 123 --root runs/vis_cost --factor 8
 """
 
 from __future__ import annotations
@@ -100,6 +106,18 @@ class Cache:
         return self.data[key]
 
 
+def trained_runs(root: str, setting: str, seeds: list):
+    """``(seed, run directory, its summary.json, its evaluation cache)`` of each seed's finished
+    run under ``root``; a seed not trained yet is skipped with a message."""
+    for seed in seeds:
+        out = run_dir(root, setting, seed)
+        path = os.path.join(out, "summary.json")
+        if not os.path.exists(path):
+            print(f"{out}: not trained yet, skipped", flush=True)
+            continue
+        yield seed, out, json.load(open(path)), Cache(os.path.join(out, "evals.json"))
+
+
 def replay(history: list, rule: dict, confirm) -> tuple:
     """The point a rule selects on ``history``, the index of the validation it stops after and the
     number of models its confirmation pass re-validated, with the code a run uses
@@ -157,15 +175,8 @@ def study(setting: str, seeds: list, root: str, results: str, note: str = "") ->
     env_id = SETTINGS[setting]
     line = SARL_LINE[setting]
     per_seed = {}
-    for seed in seeds:
-        out = run_dir(root, setting, seed)
-        summary_path = os.path.join(out, "summary.json")
-        if not os.path.exists(summary_path):
-            print(f"{out}: not trained yet, skipped", flush=True)
-            continue
-        summary = json.load(open(summary_path))
+    for seed, out, summary, cache in trained_runs(root, setting, seeds):
         history = summary["history"]
-        cache = Cache(os.path.join(out, "evals.json"))
 
         def confirm(point, cache=cache):
             return cache.evaluate(point["snapshot"], env_id, "val", CONFIRM_FIRST_CASE, CONFIRM_CASES)
@@ -292,14 +303,7 @@ def compare(
     for name, root, factor, select_factor in zip(names, roots, planning, select_planning):
         by_line = name in line_first_names
         run_rule = dict(rule, patience=None) if name in full_run_names else rule
-        for seed in seeds:
-            out = run_dir(root, setting, seed)
-            path = os.path.join(out, "summary.json")
-            if not os.path.exists(path):
-                print(f"{out}: not trained yet, skipped", flush=True)
-                continue
-            summary = json.load(open(path))
-            cache = Cache(os.path.join(out, "evals.json"))
+        for seed, out, summary, cache in trained_runs(root, setting, seeds):
             hyperparams = json.load(open(os.path.join(out, "hyperparameters.json")))
             history = summary["history"]
             if select_factor is not None:
@@ -420,6 +424,197 @@ def compare(
     return report
 
 
+#: Cheaper validation schedules judged by ``cost``: validate every ``every``-th time of the run's
+#: schedule (the first and the last validation always), on the first ``cases`` val cases.
+COST_RULES = {
+    "every validation, 500 val cases (today)": dict(every=1, cases=500),
+    "every second validation, 500 val cases": dict(every=2, cases=500),
+    "every validation, 250 val cases": dict(every=1, cases=250),
+    "every second validation, 250 val cases": dict(every=2, cases=250),
+}
+
+
+def cheaper_history(history: list, every: int, cases: int, run_cases: int, revalidate, cpu_share: float) -> list:
+    """``history`` as a run validating every ``every``-th time on ``cases`` of the val cases would
+    have seen it: the points it validates (the first, every ``every``-th, the last), with their val
+    metrics on the first ``cases`` cases (``revalidate(point, cases)``, unless ``cases`` is the run's
+    own ``run_cases``), and each point's ``cpu_time`` counting only that schedule's validations.
+
+    A validation's CPU seconds are taken as its wall-clock ``validation_s`` times ``cpu_share`` (the
+    run's CPU time over its wall-clock), and as proportional to its number of cases (the worlds run
+    as one batch, so the cost per world-step hardly depends on the batch size). Skipping a
+    validation does not change training (the schedules are set by ``n_timesteps``), so the run's
+    snapshots are the models the cheaper run would have validated."""
+    from sb3_crowd.evaluation import VALIDATION_KEYS
+
+    if every < 1 or not 0 < cases <= run_cases:
+        raise ValueError(f"every must be >= 1 and cases in 1..{run_cases}, got every={every}, cases={cases}")
+    last = len(history) - 1
+    seen, run_spent, rule_spent = [], 0.0, 0.0
+    for i, point in enumerate(history):
+        cost = point["validation_s"] * cpu_share
+        run_spent += cost
+        if i % every and i != last:
+            continue
+        rule_spent += cost * cases / run_cases
+        p = dict(point, cpu_time=point["cpu_time"] - run_spent + rule_spent)
+        if cases != run_cases:
+            m = revalidate(point, cases)
+            p.update({k: m[k] for k in VALIDATION_KEYS})
+        seen.append(p)
+    return seen
+
+
+def first_quality(seen: list, judge, line: dict):
+    """The first point of ``seen`` at which the best model so far (by the selection score) meets
+    ``line`` by ``judge(point)`` (its metrics on the development split), or ``None``."""
+    from sb3_crowd.callbacks import selection_score
+
+    best = None
+    for point in seen:
+        if best is None or selection_score(point) > selection_score(best):
+            best = point
+        if not line_misses(judge(best), line):
+            return point
+    return None
+
+
+def validation_cost(setting: str, seeds: list, root: str, results: str, factor: float, note: str = "") -> dict:
+    """Each of :data:`COST_RULES` replayed on full runs with snapshots (``train``; the recipe runs to
+    the end): the model it ends with and its time to quality, judged on the development split, the
+    model planning with discomfort factor ``factor`` (the recipe's final factor; ``None``: as
+    trained). Writes ``results/validation_cost_<setting>.{md,json}``."""
+    from sb3_crowd.callbacks import selection_score
+
+    env_id = SETTINGS[setting]
+    line = SARL_LINE[setting]
+    per_seed = {}
+    for seed, out, summary, cache in trained_runs(root, setting, seeds):
+        history = summary["history"]
+        run_cases = json.load(open(os.path.join(out, "hyperparameters.json")))["val_cases"]
+        cpu_share = history[-1]["cpu_time"] / history[-1]["wall_clock"]
+
+        def revalidate(point, cases, cache=cache):
+            return cache.evaluate(point["snapshot"], env_id, "val", 0, cases)
+
+        def judge(point, cache=cache):
+            return cache.evaluate(point["snapshot"], env_id, "train", DEV_FIRST_CASE, DEV_CASES, planning=factor)
+
+        rows = {}
+        for name, rule in COST_RULES.items():
+            seen = cheaper_history(history, rule["every"], rule["cases"], run_cases, revalidate, cpu_share)
+            chosen = max(seen, key=selection_score)
+            dev = judge(chosen)
+            quality = first_quality(seen, judge, line)
+            rows[name] = dict(
+                validations=len(seen),
+                validation_cpu_s=sum(p["validation_s"] for p in history) * cpu_share
+                - (history[-1]["cpu_time"] - seen[-1]["cpu_time"]),
+                cpu_time=seen[-1]["cpu_time"],
+                model_step=chosen["timesteps"],
+                dev=dev,
+                misses=line_misses(dev, line),
+                time_to_quality=None
+                if quality is None
+                else dict(cpu_time=quality["cpu_time"], step=quality["timesteps"]),
+            )
+            reached = "never" if quality is None else f"at {quality['cpu_time']:.0f} CPU s"
+            print(
+                f"seed {seed} {name:40s} step {chosen['timesteps']:>6d} dev {line_misses(dev, line) or 'meets'}; "
+                f"quality {reached}",
+                flush=True,
+            )
+        per_seed[seed] = dict(
+            cpu_time=history[-1]["cpu_time"], il_seconds=summary["pretrain_s"], cpu_share=cpu_share, rows=rows
+        )
+    report = dict(
+        setting=setting,
+        env=env_id,
+        line=line,
+        planning_discomfort_factor=factor,
+        dev_split=dict(split="train", first_case=DEV_FIRST_CASE, cases=DEV_CASES),
+        rules=COST_RULES,
+        command=f"python benchmarks/selection_study.py cost --setting {setting} --seeds {' '.join(map(str, seeds))} "
+        f"--root {root}" + ("" if factor is None else f" --factor {factor:g}"),
+        train_command=f"python benchmarks/selection_study.py train --setting {setting} "
+        f"--seeds {' '.join(map(str, seeds))} --root {root}",
+        note=note,
+        seeds=per_seed,
+    )
+    os.makedirs(results, exist_ok=True)
+    with open(os.path.join(results, f"validation_cost_{setting}.json"), "w") as f:
+        json.dump(report, f, indent=1)
+    text = cost_markdown(report)
+    with open(os.path.join(results, f"validation_cost_{setting}.md"), "w") as f:
+        f.write(text)
+    print(text)
+    return report
+
+
+def cost_markdown(report: dict) -> str:
+    seeds = report["seeds"]
+    line = ", ".join(f"{k} {op} {v}" for k, (op, v) in report["line"].items())
+    factor = report["planning_discomfort_factor"]
+    planning = "" if factor is None else f", planning with discomfort factor {factor:g} (the recipe's final factor)"
+    lines = [
+        f"# Cheaper validation for SARL ({report['setting']}): what it buys, judged on a development split",
+        "",
+        f"Commands: `{report['train_command']}` (the default recipe, one seed at a time, a snapshot of every "
+        f"validated model), then `{report['command']}`.",
+        "",
+        "No test case is used. Each rule validates fewer times (every second validation of the run's "
+        "schedule, the first and the last always) or on fewer val cases (the first 250 of the 500), and "
+        "selects the best of what it validated by the run's score (success rate + reward on val). Skipping "
+        "a validation does not change training, so one full run per seed shows every rule: its models are "
+        "the run's snapshots, its CPU time the run's with only its own validations counted (a "
+        "validation's CPU seconds are its wall-clock times the run's CPU share, and proportional to its "
+        "cases). The models are judged on the development split"
+        f"{planning}: {report['dev_split']['cases']} train-split scenes from case "
+        f"{report['dev_split']['first_case']} on, which no run draws. The line: {line}. Time to quality: "
+        "the CPU time of the first validation at which the rule's best model so far meets the line there.",
+        "",
+        "| rule | validations | final model meets the line on dev | time to quality: median CPU s | worst CPU s "
+        "| never | mean validation CPU s per run | mean dev success | mean dev time (s) | mean dev reward |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name in report["rules"]:
+        rows = [s["rows"][name] for s in seeds.values() if name in s["rows"]]
+        if not rows:
+            continue
+        reached = [r["time_to_quality"]["cpu_time"] for r in rows if r["time_to_quality"]]
+        never = len(rows) - len(reached)
+        # a seed that never reaches the line counts as its whole run, so the median does not flatter
+        ttq = sorted(reached + [r["cpu_time"] for r in rows if not r["time_to_quality"]])
+        lines.append(
+            f"| {name} | {rows[0]['validations']} | {sum(not r['misses'] for r in rows)} / {len(rows)} | "
+            f"{statistics.median(ttq):.0f} | {max(ttq):.0f} | {never} | "
+            f"{statistics.mean(r['validation_cpu_s'] for r in rows):.0f} | "
+            f"{statistics.mean(r['dev']['success_rate'] for r in rows):.3f} | "
+            f"{statistics.mean(r['dev']['nav_time'] for r in rows):.2f} | "
+            f"{statistics.mean(r['dev']['reward'] for r in rows):.3f} |"
+        )
+    lines += [
+        "",
+        "Per seed (the final model's step; its dev success / collision / time / discomfort / reward; the "
+        "time to quality, CPU s / env steps):",
+        "",
+        "| seed | rule | model step | dev metrics | misses | time to quality |",
+        "|---|---|---|---|---|---|",
+    ]
+    for seed, s in seeds.items():
+        for name, r in s["rows"].items():
+            d, q = r["dev"], r["time_to_quality"]
+            reached = "never" if q is None else f"{q['cpu_time']:.0f} / {q['step']}"
+            lines.append(
+                f"| {seed} | {name} | {r['model_step']} | {d['success_rate']:.3f} / {d['collision_rate']:.3f} / "
+                f"{d['nav_time']:.2f} / {d['discomfort_freq']:.3f} / {d['reward']:.3f} | "
+                f"{'; '.join(r['misses']) or '-'} | {reached} |"
+            )
+    if report.get("note"):
+        lines += ["", f"Machine: {report['note']}"]
+    return "\n".join(lines) + "\n"
+
+
 def markdown(report: dict) -> str:
     seeds = report["seeds"]
     line = ", ".join(f"{k} {op} {v}" for k, (op, v) in report["line"].items())
@@ -492,7 +687,7 @@ def markdown(report: dict) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("phase", choices=["train", "rules", "compare"])
+    parser.add_argument("phase", choices=["train", "rules", "compare", "cost"])
     parser.add_argument("--setting", choices=sorted(SETTINGS), default="invisible")
     parser.add_argument("--seeds", type=int, nargs="+", default=[100, 101, 102])
     parser.add_argument("--root", default="runs/selection")
@@ -528,6 +723,12 @@ def main(argv=None) -> int:
         "--name", default=None, help="compare: the report's file name (default: recipe_candidates_<setting>)"
     )
     parser.add_argument("--policy", choices=learned_methods(), default="sarl", help="the method (train, compare)")
+    parser.add_argument(
+        "--factor",
+        type=float,
+        default=None,
+        help="cost: the discomfort factor the judged models plan with (the recipe's final factor)",
+    )
     parser.add_argument("--results", default="results")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--note", default="", help="what ran beside the training runs, for the report")
@@ -570,6 +771,8 @@ def main(argv=None) -> int:
             report_name=args.name,
             policy=args.policy,
         )
+    elif args.phase == "cost":
+        validation_cost(args.setting, args.seeds, args.root, args.results, args.factor, args.note)
     else:
         study(args.setting, args.seeds, args.root, args.results, args.note)
     return 0

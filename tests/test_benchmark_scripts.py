@@ -161,3 +161,119 @@ def test_recipe_script_names_the_candidates_it_knows(tmp_path, capsys, monkeypat
     assert recipes.main(["--algo", "dqn", "--results", str(tmp_path)]) == 1
     assert "no dqn candidate has a validation point yet" in capsys.readouterr().err
     assert not (tmp_path / "dqn_recipe.md").exists()
+
+
+def _point(i, success, reward):
+    # a validation every 1000 env steps, each 10 s of wall-clock; 100 CPU s of training between them
+    return dict(
+        timesteps=1000 * i,
+        success_rate=success,
+        collision_rate=1.0 - success,
+        timeout_rate=0.0,
+        nav_time=10.0,
+        discomfort_freq=0.0,
+        reward=reward,
+        validation_s=10.0,
+        cpu_time=110.0 * (i + 1),
+        wall_clock=110.0 * (i + 1),
+        snapshot=f"step_{1000 * i}.zip",
+    )
+
+
+def test_cheaper_validation_replays_the_run_with_only_its_own_validations_counted():
+    study = _script("selection_study")
+    history = [_point(i, s, 0.3) for i, s in enumerate([0.5, 0.9, 0.95, 0.97, 0.99])]
+    asked = []
+
+    def revalidate(point, cases):
+        asked.append((point["snapshot"], cases))
+        return dict(point, success_rate=1.0 - point["timesteps"] / 1e4)  # the subset ranks them the other way
+
+    # every second validation: 0, 2000, 4000 (the last always); two validations' seconds saved by the end
+    seen = study.cheaper_history(history, 2, 500, 500, revalidate, cpu_share=1.0)
+    assert [p["timesteps"] for p in seen] == [0, 2000, 4000]
+    assert [p["cpu_time"] for p in seen] == [110.0, 320.0, 530.0]
+    assert not asked  # the run's own cases: its own val metrics
+    # half the cases: every point re-measured on them, each validation at half its cost
+    seen = study.cheaper_history(history, 1, 250, 500, revalidate, cpu_share=0.5)
+    assert asked == [(p["snapshot"], 250) for p in history]
+    assert [p["cpu_time"] for p in seen] == [107.5 * (i + 1) for i in range(5)]  # 5 CPU s each, half counted
+    assert [p["success_rate"] for p in seen] == [1.0, 0.9, 0.8, 0.7, 0.6]
+    with pytest.raises(ValueError, match="cases in 1..500"):
+        study.cheaper_history(history, 1, 600, 500, revalidate, 1.0)
+
+    # time to quality: the first point whose best model so far meets the line on the judge's split
+    line = {"success_rate": (">=", 0.99)}
+    dev = {"step_2000.zip": 0.992, "step_3000.zip": 0.98, "step_4000.zip": 0.995}
+    judge = lambda p: dict(success_rate=dev.get(p["snapshot"], 0.5))  # noqa: E731
+    assert study.first_quality(history, judge, line)["timesteps"] == 2000
+    assert study.first_quality(history[:2], judge, line) is None
+
+
+def test_cheaper_validation_report_counts_a_seed_that_never_reaches_the_line_as_its_whole_run():
+    study = _script("selection_study")
+    dev = dict(success_rate=0.99, collision_rate=0.01, nav_time=10.2, discomfort_freq=0.02, reward=0.34)
+    row = lambda q, misses: dict(  # noqa: E731
+        validations=9,
+        validation_cpu_s=60.0,
+        cpu_time=900.0,
+        model_step=120000,
+        dev=dev,
+        misses=misses,
+        time_to_quality=q,
+    )
+    name = next(iter(study.COST_RULES))
+    report = dict(
+        setting="visible",
+        line={"success_rate": (">=", 0.98)},
+        planning_discomfort_factor=8.0,
+        dev_split=dict(split="train", first_case=study.DEV_FIRST_CASE, cases=study.DEV_CASES),
+        rules={name: study.COST_RULES[name]},
+        command="cmd",
+        train_command="train",
+        note="alone",
+        seeds={
+            "120": dict(rows={name: row(dict(cpu_time=200.0, step=30000), [])}),
+            "121": dict(rows={name: row(None, ["success_rate 0.97 < 0.98"])}),
+        },
+    )
+    text = study.cost_markdown(report)
+    # median of 200 and the never-reaching seed's whole run (900), worst 900, one seed never
+    assert f"| {name} | 9 | 1 / 2 | 550 | 900 | 1 | 60 | 0.990 | 10.20 | 0.340 |" in text
+    assert "| 121 | " + name + " | 120000 |" in text and "| never |" in text
+    assert "planning with discomfort factor 8" in text and "Machine: alone" in text
+
+
+def test_cheaper_validation_study_reads_finished_runs_and_their_cached_evaluations(tmp_path, capsys):
+    study = _script("selection_study")
+    out = tmp_path / "visible_s120"
+    out.mkdir()
+    history = [_point(i, s, 0.3) for i, s in enumerate([0.5, 0.9, 0.95, 0.97, 0.99])]
+    (out / "summary.json").write_text(json.dumps(dict(history=history, pretrain_s=50.0)))
+    (out / "hyperparameters.json").write_text(json.dumps(dict(val_cases=500)))
+    metrics = lambda success: dict(  # noqa: E731
+        success_rate=success,
+        collision_rate=1 - success,
+        nav_time=10.0,
+        discomfort_freq=0.02,
+        reward=0.34,
+        timeout_rate=0.0,
+        eval_seconds=1.0,
+    )
+    evals = {}
+    for p in history:
+        name = p["snapshot"]
+        # on dev, planning with factor 8: only the last two models meet the visible line
+        dev = 0.99 if p["timesteps"] >= 3000 else 0.9
+        evals[json.dumps([name, "train", study.DEV_FIRST_CASE, study.DEV_CASES, "planning=8.0"])] = metrics(dev)
+        evals[json.dumps([name, "val", 0, 250])] = metrics(p["success_rate"])
+    (out / "evals.json").write_text(json.dumps(evals))
+    report = study.validation_cost("visible", [120, 121], str(tmp_path), str(tmp_path / "results"), 8.0, "alone")
+    assert "not trained yet" in capsys.readouterr().out  # seed 121
+    rows = report["seeds"][120]["rows"]
+    today, sparse = rows["every validation, 500 val cases (today)"], rows["every second validation, 500 val cases"]
+    assert today["time_to_quality"] == dict(cpu_time=440.0, step=3000)  # at 3000 steps, 4 validations counted
+    assert sparse["time_to_quality"] == dict(cpu_time=530.0, step=4000)  # 3000 is not validated; 2 skipped
+    assert today["model_step"] == sparse["model_step"] == 4000 and not today["misses"]
+    assert today["validation_cpu_s"] == 50.0 and sparse["validation_cpu_s"] == 30.0
+    assert (tmp_path / "results" / "validation_cost_visible.md").read_text().startswith("# Cheaper validation")
