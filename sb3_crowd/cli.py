@@ -313,6 +313,13 @@ def _add_train(sub) -> None:
         help="when the run ends, re-validate its best K models on --val-cases more val cases and keep the "
         "best on all of them (default: sb3_crowd.training.DEFAULT_CONFIRM); 0: off",
     )
+    p.add_argument(
+        "--init-from",
+        default=None,
+        metavar="MODEL",
+        help="dvl: start from MODEL's value network (a shipped model's name or a model.zip) instead of ORCA "
+        "imitation, e.g. to fine-tune a shipped model on another crowd; the method must be MODEL's",
+    )
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.add_argument(
         "--overwrite",
@@ -355,6 +362,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
             else (args.patience or None)
         ),
         confirm=DEFAULT_CONFIRM if args.confirm is None else args.confirm,
+        init_from=args.init_from,
     )
     print(json.dumps({k: v for k, v in summary.items() if k != "history"}, indent=2))
     from sb3_crowd.training import selection_report

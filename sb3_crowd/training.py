@@ -131,6 +131,7 @@ def train(
     overwrite: bool = False,
     patience: Optional[int] = None,
     confirm: int = 0,
+    init_from: Optional[str] = None,
 ) -> Dict[str, Any]:
     """Train (or resume) a run in ``out``; returns the summary written to ``summary.json``.
 
@@ -152,6 +153,10 @@ def train(
     ``val_freq`` steps, and ``budget.json`` records how the budget was spent. The recipe's
     ``n_timesteps`` still caps the run.
 
+    ``init_from`` (DVL): a shipped model's name or a ``model.zip`` whose value network the run
+    starts from instead of ORCA imitation (``il_episodes`` is then 0): fine-tuning a trained
+    model on another crowd, human model or reward. The method must be the model's (same network);
+    ``hyperparameters.json`` records the model and its SHA-256, so a resume starts from the same.
     ``patience``: stop after that many validations in a row without a better model
     (:func:`sb3_crowd.callbacks.stop_index`; ``None``: run all ``n_timesteps``); rerunning a run
     that stopped does not train on. ``confirm``: when the run ends, re-validate its best
@@ -183,6 +188,8 @@ def train(
     from sb3_crowd.methods import get_method, methods
     from sb3_crowd.vec_env import make_crowd_vec_env
 
+    if init_from is not None and algo != "dvl":
+        raise ValueError(f"init_from: only DVL runs start from a trained model, not algo={algo!r}")
     if algo != "dvl":  # SB3's own algorithms: PPO, A2C, DQN, SAC
         from sb3_crowd.model_free import train as train_model_free
 
@@ -221,6 +228,13 @@ def train(
     params = validate_entry(params, config_path(algo, config, policy), env_id, overrides, algo=algo)
     n_timesteps = int(float(params.pop("n_timesteps")))
     n_envs = int(params.pop("n_envs", 1))
+    init = None
+    if init_from is not None:
+        from sb3_crowd.models import resolve_model_path
+
+        init_path = resolve_model_path(init_from)  # a missing model is refused before anything is written
+        init = dict(model=str(init_from), sha256=_sha256(init_path))
+        params["il_episodes"] = 0  # the model's network replaces the imitation
     final_factor = params.pop("final_planning_discomfort_factor", None)
     params.pop("patience", None)  # the CLI's default (recipe_patience); train() takes it as an argument
     policy_name = params.pop("policy")
@@ -250,6 +264,7 @@ def train(
             val_freq=eval_freq,
             val_cases=int(val_cases),
             **stopping_settings(patience, confirm),
+            **({} if init is None else {"init_from": init}),
         )
     )
     from crowd_sim.env import env_config
@@ -283,6 +298,8 @@ def train(
             print(f"resuming {out} at {model.num_timesteps} steps")
     else:
         model = DVL(policy_name, env, policy_kwargs=policy_kwargs, seed=seed, verbose=0, device="cpu", **params)
+        if init is not None:
+            start_from(model, init_path, init_from)
     model.set_logger(configure(os.path.join(out, "logs"), ["csv", "tensorboard"] + (["stdout"] if verbose > 1 else [])))
     from sb3_crowd.budget import BudgetCallback
 
@@ -803,6 +820,37 @@ def open_run_dir(
         th.set_num_threads(int(threads))
     os.makedirs(out, exist_ok=True)
     write_json_atomic(os.path.join(out, "hyperparameters.json"), settings, indent=2)
+
+
+def start_from(model, path, name: str) -> None:
+    """Load the value network V of the model file ``path`` (``name``, for errors) into the new DVL
+    ``model``; its target and its average (``averaging_tau``) start from V too. The optimizer
+    starts afresh. Only V's weights are read (SB3's ``load_from_zip_file``, no pickled data): the
+    planning settings are the run's own."""
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    _, params, _ = load_from_zip_file(str(path), device="cpu", load_data=False)
+    prefix = "value_net."
+    state = {k[len(prefix) :]: v for k, v in (params or {}).get("policy", {}).items() if k.startswith(prefix)}
+    if not state:
+        raise ValueError(f"init_from {name!r}: not a DVL model (no value network in {path})")
+    policy = model.policy
+    try:
+        policy.value_net.load_state_dict(state)
+    except RuntimeError as exc:
+        raise ValueError(
+            f"init_from {name!r}: its value network does not fit this run's method and settings: {exc}"
+        ) from None
+    policy.value_net_target.load_state_dict(policy.value_net.state_dict())
+    if getattr(policy, "value_net_average", None) is not None:
+        policy.value_net_average.load_state_dict(policy.value_net.state_dict())
+
+
+def _sha256(path) -> str:
+    import hashlib
+
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
 
 
 def clear_run(out: str) -> list:

@@ -7,6 +7,8 @@ ORCA paths with the heading of motion, and evaluated on a unicycle without being
 
 from __future__ import annotations
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -104,6 +106,94 @@ def test_a_varied_run_is_selected_on_the_five_human_val_cases(tmp_path):
     assert model.observation_space["humans"].shape == (12, 5)
     for humans in (5, 12):  # the model takes any crowd up to its slots, and a smaller obs too
         assert evaluate(model, ENV, 2, human_num=humans, progress=False)["episodes"] == 2
+
+
+def _value_net_of(name):
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    from sb3_crowd.models import resolve_model_path
+
+    _, params, _ = load_from_zip_file(str(resolve_model_path(name)), device="cpu", load_data=False)
+    return {k: v for k, v in params["policy"].items() if k.startswith("value_net.")}
+
+
+def test_a_run_fine_tunes_a_shipped_model_on_a_varied_crowd(tmp_path, capsys):
+    """--init-from: the run starts from the model's V (no imitation), its target and average too."""
+    import torch as th
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from sb3_crowd.training import train
+
+    class AtStart(BaseCallback):
+        def _on_training_start(self):
+            policy = self.model.policy
+            self.nets = {
+                n: {k: v.clone() for k, v in getattr(policy, n).state_dict().items()}
+                for n in ("value_net", "value_net_target", "value_net_average")
+            }
+
+        def _on_step(self):
+            return True
+
+    seen = AtStart()
+    out = tmp_path / "fine_tuned"
+    overrides = dict(
+        n_timesteps=64, n_envs=2, batch_size=16, buffer_size=1000, env_kwargs={"human_num": 12, "min_humans": 1}
+    )
+    summary = train(
+        "dvl",
+        "sarl",
+        ENV,
+        str(out),
+        overrides=overrides,
+        val_freq=0,
+        val_cases=3,
+        progress_bar=False,
+        verbose=0,
+        init_from="sarl-invisible",
+        callbacks=[seen],
+    )
+    source = _value_net_of("sarl-invisible")
+    for net in seen.nets.values():
+        assert all(th.equal(net[k[len("value_net.") :]], v) for k, v in source.items())
+    settings = json.loads((out / "hyperparameters.json").read_text())
+    assert settings["il_episodes"] == 0 and settings["init_from"]["model"] == "sarl-invisible"
+    assert len(settings["init_from"]["sha256"]) == 64
+    assert not summary["pretrain_s"]  # no ORCA imitation ran
+    # the CLI passes it, and a resume must start from the same model
+    from sb3_crowd.cli import main
+
+    capsys.readouterr()
+    assert main(["train", "--env", ENV, "--out", str(out), *TINY, "--init-from", "lstm_rl-invisible"]) == 2
+    assert "init_from" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "algo, policy, model, error, message",
+    [
+        ("dvl", "sarl", "lstm_rl-invisible", ValueError, "does not fit this run's method"),
+        ("dvl", "sarl", "no-such-model", FileNotFoundError, "no model file"),
+        ("ppo", "sarl", "sarl-invisible", ValueError, "only DVL runs start from a trained model"),
+    ],
+)
+def test_init_from_a_model_that_cannot_start_the_run_is_refused(tmp_path, algo, policy, model, error, message):
+    from sb3_crowd.training import train
+
+    out = tmp_path / "run"
+    with pytest.raises(error, match=message):
+        train(
+            algo,
+            policy,
+            ENV,
+            str(out),
+            overrides=dict(n_timesteps=64, n_envs=2),
+            val_freq=0,
+            val_cases=3,
+            progress_bar=False,
+            verbose=0,
+            init_from=model,
+        )
+    assert not (out / "model.zip").exists()
 
 
 # -- a unicycle robot -------------------------------------------------------------------------------
