@@ -402,12 +402,18 @@ def unicycle_section(runs: str, lines: list, doc: dict, commands: list) -> None:
     doc["unicycle"] = dict(goal=UNICYCLE_GOAL, goal_met=ok, training=uni, row=uni_row, holonomic=holo)
 
 
-def study_crowds(runs: str, results: str, settings=tuple(SETTING_ENV), unicycle: bool = True) -> None:
+def study_crowds(
+    runs: str, results: str, settings=tuple(SETTING_ENV), unicycle: bool = True, from_shipped: bool = False
+) -> None:
     """Writes ``crowd_variants`` (the unicycle row and the varied crowds of ``settings``), or with
-    ``unicycle=False`` (``--no-unicycle``) ``crowd_variants_<settings>``: the varied crowds only."""
+    ``unicycle=False`` (``--no-unicycle``) ``crowd_variants_<settings>``: the varied crowds only.
+    ``from_shipped`` (``--from-shipped``): each varied run starts from the shipped five-human model
+    of its setting (``--init-from sarl-<setting>``: a curriculum, five humans then 1-20) instead of
+    ORCA imitation; the report is then ``..._from_shipped``."""
     from sb3_crowd.paper import SARL_LINE, line_misses
 
     name = "crowd_variants" if unicycle else "crowd_variants_" + "_".join(settings)
+    name += "_from_shipped" if from_shipped else ""
     lines = [
         "# SARL beyond the paper's training crowd: "
         + ("a unicycle robot, crowds of 1-20 humans" if unicycle else "crowds of 1-20 humans"),
@@ -415,13 +421,20 @@ def study_crowds(runs: str, results: str, settings=tuple(SETTING_ENV), unicycle:
         "Command: `python benchmarks/beyond_paper.py crowds"
         + (f" --settings {' '.join(settings)}".rstrip() if tuple(settings) != tuple(SETTING_ENV) else "")
         + ("" if unicycle else " --no-unicycle")
+        + (" --from-shipped" if from_shipped else "")
         + (f" --threads {TRAIN_THREADS[0]}" if TRAIN_THREADS[0] != 1 else "")
         + "` (each row's own command is listed below).",
         "",
         machine().replace("The obstacle and cross-human-model studies ran", "The training runs ran"),
         "",
         "Each model: the default recipe (`zoo_configs/dvl.yml`), seed 0, one run, selected on the val split's "
-        "five-human cases (as every run); the test cases are evaluated once per row, for reporting.",
+        "five-human cases (as every run); the test cases are evaluated once per row, for reporting."
+        + (
+            " Each varied run starts from the shipped five-human model of its setting (`--init-from`), not "
+            "from ORCA imitation: a curriculum, five humans first, then 1-20."
+            if from_shipped
+            else ""
+        ),
         "",
     ]
     doc, commands = {}, []
@@ -429,7 +442,9 @@ def study_crowds(runs: str, results: str, settings=tuple(SETTING_ENV), unicycle:
         unicycle_section(runs, lines, doc, commands)
     for setting in settings:
         env_id = SETTING_ENV[setting]
-        varied = train(runs, f"sarl_varied_{setting}", env_id, "sarl", "--hyperparams", VARIED_KWARGS)
+        init = ("--init-from", f"sarl-{setting}") if from_shipped else ()
+        run_name = f"sarl_varied_{setting}" + ("_from_shipped" if from_shipped else "")
+        varied = train(runs, run_name, env_id, "sarl", *init, "--hyperparams", VARIED_KWARGS)
         commands.append(f"- varied crowd training ({setting}): `{varied['command']}`")
         rows, per_size = [], {}
         for size in CROWD_SIZES:
@@ -438,7 +453,8 @@ def study_crowds(runs: str, results: str, settings=tuple(SETTING_ENV), unicycle:
                 ("5 humans (shipped)", f"sarl-{setting}"),
             ):
                 tag = "varied" if model == varied["model"] else "shipped"
-                m = evaluate(runs, f"crowd_{setting}_{tag}_{size}", model, env_id, "--human-num", str(size))
+                cached = f"crowd_{setting}_{tag}" + ("_from_shipped" if from_shipped and tag == "varied" else "")
+                m = evaluate(runs, f"{cached}_{size}", model, env_id, "--human-num", str(size))
                 rows.append((f"{size} humans, trained on {label}", m))
                 per_size[f"{tag}_{size}"] = m
                 commands.append(f"- {setting}, {size} humans, trained on {label}: `{m['command']}`")
@@ -507,6 +523,11 @@ def main(argv=None) -> int:
         help="cross, crowds: the settings run (crowds: none, the unicycle row only)",
     )
     parser.add_argument("--no-unicycle", action="store_true", help="crowds: the varied crowds only")
+    parser.add_argument(
+        "--from-shipped",
+        action="store_true",
+        help="crowds: start each varied run from the shipped five-human model (--init-from) instead of imitation",
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the training runs (default 1)")
     parser.add_argument("--note", default=DEFAULT_NOTE, help="a sentence on what shared the machine, for the report")
     args = parser.parse_args(argv)
@@ -518,7 +539,9 @@ def main(argv=None) -> int:
         elif part == "cross":
             study_cross(args.runs, args.results, args.settings)
         elif part == "crowds":
-            study_crowds(args.runs, args.results, args.settings, unicycle=not args.no_unicycle)
+            study_crowds(
+                args.runs, args.results, args.settings, unicycle=not args.no_unicycle, from_shipped=args.from_shipped
+            )
         else:
             figures(args.runs, args.results)
     return 0

@@ -551,6 +551,27 @@ def validation_cost(setting: str, seeds: list, root: str, results: str, factor: 
     return report
 
 
+def cost_choice(report: dict) -> str:
+    """The rule the recipe takes, by a rule fixed before the runs: of the rules whose final models
+    meet the line on dev in at least as many seeds as today's, the one with the lowest median time
+    to quality (a seed that never reaches the line counts as its whole run); today's on a tie."""
+    seeds = report["seeds"].values()
+    names = list(report["rules"])
+
+    def meeting(name):
+        return sum(not s["rows"][name]["misses"] for s in seeds)
+
+    def median_ttq(name):
+        rows = [s["rows"][name] for s in seeds]
+        return statistics.median(
+            r["time_to_quality"]["cpu_time"] if r["time_to_quality"] else r["cpu_time"] for r in rows
+        )
+
+    today = names[0]
+    eligible = [n for n in names if meeting(n) >= meeting(today)]
+    return min(eligible, key=lambda n: (median_ttq(n), n != today))
+
+
 def cost_markdown(report: dict) -> str:
     seeds = report["seeds"]
     line = ", ".join(f"{k} {op} {v}" for k, (op, v) in report["line"].items())
@@ -593,6 +614,13 @@ def cost_markdown(report: dict) -> str:
             f"{statistics.mean(r['dev']['nav_time'] for r in rows):.2f} | "
             f"{statistics.mean(r['dev']['reward'] for r in rows):.3f} |"
         )
+    if seeds:
+        lines += [
+            "",
+            "The choice, by a rule fixed before the runs: of the rules whose final models meet the line on dev "
+            "in at least as many seeds as today's, the lowest median time to quality (today's on a tie): "
+            f"**{cost_choice(report)}**.",
+        ]
     lines += [
         "",
         "Per seed (the final model's step; its dev success / collision / time / discomfort / reward; the "

@@ -276,4 +276,9 @@ def test_cheaper_validation_study_reads_finished_runs_and_their_cached_evaluatio
     assert sparse["time_to_quality"] == dict(cpu_time=530.0, step=4000)  # 3000 is not validated; 2 skipped
     assert today["model_step"] == sparse["model_step"] == 4000 and not today["misses"]
     assert today["validation_cpu_s"] == 50.0 and sparse["validation_cpu_s"] == 30.0
-    assert (tmp_path / "results" / "validation_cost_visible.md").read_text().startswith("# Cheaper validation")
+    half = rows["every validation, 250 val cases"]
+    assert half["time_to_quality"] == dict(cpu_time=420.0, step=3000)  # 4 validations at half their cost
+    # the rule fixed before the runs: as many seeds at the line as today's, then the lowest median
+    assert study.cost_choice(report) == "every validation, 250 val cases"
+    text = (tmp_path / "results" / "validation_cost_visible.md").read_text()
+    assert text.startswith("# Cheaper validation") and "**every validation, 250 val cases**" in text
