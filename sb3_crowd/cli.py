@@ -295,10 +295,16 @@ def _add_train(sub) -> None:
         "--val-freq",
         type=float,
         default=None,
-        help="validate every N env steps (default: n_timesteps / 16); 0 or negative: no periodic "
+        help="validate every N env steps (default: n_timesteps / the recipe entry's validations, else 16); "
+        "0 or negative: no periodic "
         "validation, one at the end of training (model.zip is then the final model)",
     )
-    p.add_argument("--val-cases", type=int, default=500, help="validation cases for model selection")
+    p.add_argument(
+        "--val-cases",
+        type=int,
+        default=None,
+        help="validation cases for model selection (default: the recipe entry's val_cases, else 500)",
+    )
     p.add_argument(
         "--patience",
         type=int,
@@ -563,7 +569,12 @@ def _add_reproduce(sub) -> None:
         metavar="KEY=VALUE",
         help="override training hyperparameters (with --train)",
     )
-    p.add_argument("--val-cases", type=int, default=500, help="validation cases for model selection (with --train)")
+    p.add_argument(
+        "--val-cases",
+        type=int,
+        default=None,
+        help="validation cases for model selection (with --train; default: the recipe entry's, else 500)",
+    )
     p.add_argument(
         "--ship",
         action="store_true",

@@ -46,8 +46,12 @@ _BC_FLOATS = ("bc_learning_rate", "bc_safety_space", "bc_q_temperature")
 #: discomfort penalty factor (:meth:`sb3_crowd.dvl.policies.ValuePolicy.set_planning_discomfort_factor`);
 #: training and selection plan with the recipe's own ``policy_kwargs``. ``patience``: the
 #: entry's early stopping, what ``sb3-crowd train`` uses without ``--patience`` (0: train all
-#: ``n_timesteps``; absent: :data:`sb3_crowd.training.DEFAULT_PATIENCE`).
-DVL_TRAIN_KEYS = ("final_planning_discomfort_factor", "patience")
+#: ``n_timesteps``; absent: :data:`sb3_crowd.training.DEFAULT_PATIENCE`). ``val_cases`` and
+#: ``validations``: the entry's validation, on that many val cases (absent: 500, or ``--val-cases``)
+#: that many times over the run (absent: :data:`sb3_crowd.training.VALIDATIONS_PER_RUN`, or
+#: ``--val-freq``).
+DVL_TRAIN_KEYS = ("final_planning_discomfort_factor", "patience", "val_cases", "validations")
+_DVL_TRAIN_INTS = ("patience", "val_cases", "validations")
 #: Keys of SB3 algorithms' entries that are DVL constructor arguments but not SB3's:
 #: ``averaging_tau``, a Polyak average of the policy's parameters validated and saved in place of
 #: the policy (:class:`sb3_crowd.model_free.PolicyAveraging`; DVL averages its V). ``sb3-crowd
@@ -101,6 +105,8 @@ RANGES = {
     "bc_q_temperature": (0.0, _INF, False, False),
     "final_planning_discomfort_factor": (0.0, _INF, True, False),
     "patience": (0, _INF, True, False),
+    "val_cases": (1, 1000, True, True),
+    "validations": (1, _INF, True, False),
     "n_steps": (1, _INF, True, False),
     "n_epochs": (1, _INF, True, False),
     "gae_lambda": (0.0, 1.0, True, True),
@@ -394,7 +400,7 @@ def validate_entry(
             out[key] = as_float(key, value)
         elif key in dvl_keys:
             if value is not None:
-                out[key] = as_int(key, value) if key == "patience" else as_float(key, value)
+                out[key] = as_int(key, value) if key in _DVL_TRAIN_INTS else as_float(key, value)
         elif key == "train_freq" and isinstance(value, (list, tuple)):
             if len(value) != 2 or value[1] not in ("step", "episode"):
                 raise ValueError(f"{where(key)} must be an int or [int, 'step' or 'episode'], got {value!r}")

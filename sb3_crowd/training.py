@@ -33,6 +33,9 @@ if TYPE_CHECKING:
 #: Default number of validations over a run (val_freq = n_timesteps // this). Quality swings between
 #: checkpoints, so frequent validation on all 500 val cases is what makes selection reliable.
 VALIDATIONS_PER_RUN = 16
+#: Default number of val cases each validation runs (a recipe entry's ``val_cases`` or
+#: ``--val-cases`` changes it).
+DEFAULT_VAL_CASES = 500
 
 #: ``sb3-crowd train``'s early stopping (``--patience``): stop after this many validations in a row
 #: without a better model (:func:`sb3_crowd.callbacks.stop_index`). Chosen on a development split
@@ -121,7 +124,7 @@ def train(
     seed: int = 0,
     overrides: Optional[Dict[str, Any]] = None,
     val_freq: Optional[float] = None,
-    val_cases: int = 500,
+    val_cases: Optional[int] = None,
     threads: Optional[int] = None,
     progress_bar: bool = True,
     snapshots: bool = False,
@@ -137,9 +140,10 @@ def train(
 
     ``policy``: the method (:mod:`sb3_crowd.methods`); ``None``: the one whose policy the config's
     entry names (``policy: 'SARLPolicy'``), SARL if it names none. ``val_freq``: validate every
-    that many env steps (default ``n_timesteps / 16``); 0 or negative: no periodic validation,
-    one when training ends (``model.zip`` is then the final model). ``val_cases``: validation
-    cases (1 to 1,000).
+    that many env steps (default ``n_timesteps / validations``, the recipe entry's ``validations``
+    or :data:`VALIDATIONS_PER_RUN`); 0 or negative: no periodic validation, one when training ends
+    (``model.zip`` is then the final model). ``val_cases``: validation cases (1 to 1,000; default
+    the recipe entry's ``val_cases`` or :data:`DEFAULT_VAL_CASES`).
 
     An ``out`` that holds a run resumes it only with the same settings (algo, method, env and its
     kwargs, seed, every hyperparameter, ``val_cases``): otherwise a ``ValueError`` names the
@@ -193,6 +197,8 @@ def train(
     if algo != "dvl":  # SB3's own algorithms: PPO, A2C, DQN, SAC
         from sb3_crowd.model_free import train as train_model_free
 
+        val_cases = DEFAULT_VAL_CASES if val_cases is None else val_cases
+
         return train_model_free(
             algo,
             policy,
@@ -218,14 +224,17 @@ def train(
     if policy not in methods():
         raise ValueError(f"unknown policy {policy!r} for dvl (available: {', '.join(methods())})")
     get_method(policy)
-    _check_run_arguments(out, seed, val_freq, val_cases, threads, overrides)
+    _check_run_arguments(out, seed, val_freq, DEFAULT_VAL_CASES if val_cases is None else val_cases, threads, overrides)
+    params = load_entry(algo, env_id, config, overrides, method=policy)
+    params = validate_entry(params, config_path(algo, config, policy), env_id, overrides, algo=algo)
+    recipe_val_cases = params.pop("val_cases", None)  # validate_entry checked its range
+    validations = params.pop("validations", None) or VALIDATIONS_PER_RUN
+    val_cases = (recipe_val_cases or DEFAULT_VAL_CASES) if val_cases is None else val_cases
     check_stopping(patience, confirm, val_cases, budget)
     if budget is not None:
         from sb3_crowd.budget import Budget
 
         budget = Budget.of(budget)  # checks it
-    params = load_entry(algo, env_id, config, overrides, method=policy)
-    params = validate_entry(params, config_path(algo, config, policy), env_id, overrides, algo=algo)
     n_timesteps = int(float(params.pop("n_timesteps")))
     n_envs = int(params.pop("n_envs", 1))
     init = None
@@ -245,7 +254,7 @@ def train(
     for key in ("learning_rate",):
         if isinstance(params.get(key), str):
             params[key] = parse_schedule(key, params[key])
-    default_freq = max(n_timesteps // VALIDATIONS_PER_RUN, n_envs)
+    default_freq = max(n_timesteps // validations, n_envs)
     eval_freq = default_freq if val_freq is None else max(int(val_freq), 0)  # 0: no periodic validation
     checkpoint_freq = eval_freq or default_freq  # a checkpoint after each validation
     settings = _json(

@@ -230,3 +230,34 @@ def test_the_recipe_patience_is_not_a_dvl_argument(tmp_path):
         patience=2,
     )
     assert json.load(open(run / "hyperparameters.json"))["patience"] == 2
+
+
+def test_a_recipe_entry_sets_the_runs_validation_and_the_arguments_override_it(tmp_path):
+    """``val_cases`` and ``validations`` of an entry: the run validates on that many val cases,
+    that many times (n_timesteps / validations apart); ``val_cases=``/``val_freq=`` win over them."""
+    entry = dict(TRAIN, n_timesteps=160, val_cases=7, validations=2)
+    run = tmp_path / "recipe"
+    summary = train("dvl", "sarl", ENV, str(run), overrides=entry, progress_bar=False, verbose=0)
+    settings = json.load(open(run / "hyperparameters.json"))
+    assert settings["val_cases"] == 7 and settings["val_freq"] == 80
+    assert "validations" not in settings  # read by train(), not a DVL argument
+    assert [p["timesteps"] for p in summary["history"]] == [0, 80, 160]
+    given = tmp_path / "given"
+    train("dvl", "sarl", ENV, str(given), overrides=entry, val_cases=5, val_freq=160, progress_bar=False, verbose=0)
+    settings = json.load(open(given / "hyperparameters.json"))
+    assert settings["val_cases"] == 5 and settings["val_freq"] == 160
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (dict(val_cases=0), "'val_cases'.*must be in \\[1, 1000\\]"),
+        (dict(val_cases=1001), "'val_cases'.*must be in \\[1, 1000\\]"),
+        (dict(validations=0), "'validations'.*must be >= 1"),
+        (dict(validations=2.5), "'validations'.*must be an integer"),
+    ],
+)
+def test_a_bad_recipe_validation_gets_a_clear_error(tmp_path, bad, message):
+    with pytest.raises(ValueError, match=message):
+        train("dvl", "sarl", ENV, str(tmp_path / "run"), overrides=dict(TRAIN, **bad), progress_bar=False, verbose=0)
+    assert not (tmp_path / "run").exists()
