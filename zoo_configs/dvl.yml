@@ -39,10 +39,15 @@ CrowdNav/CircleCrossing-v0:
 # discomfort penalty"): late in RL its models are fast and rarely collide but pass close to people,
 # and the factor brings their discomfort under the line. On 11 dev seeds this met the visible line
 # on 10, patience 4 with factor 2 on 7 (results/recipe_candidates_visible_stopping.md, never the test cases).
+# It validates 8 times (not 16) on 250 val cases (not 500): on 5 dev seeds this met the line on dev
+# on 4 (the 16 x 500 schedule on 3) and cut the median time to quality by a third, validation by
+# three quarters (results/validation_cost_visible.md, the development split only).
 CrowdNav/CircleCrossingVisible-v0:
   <<: *fast
   patience: 0
   final_planning_discomfort_factor: 8.0
+  val_cases: 250
+  validations: 8
 
 CrowdNav/SquareCrossingVisible-v0:
   <<: *fast

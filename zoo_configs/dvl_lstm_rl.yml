@@ -71,6 +71,8 @@ CrowdNav/CircleCrossingVisible-v0:
   il_batch_size: 100
   patience: 0
   final_planning_discomfort_factor: 8.0
+  val_cases: 250
+  validations: 8
 
 CrowdNav/SquareCrossingVisible-v0:
   <<: *dvl_lstm_rl
