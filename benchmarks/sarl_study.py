@@ -93,7 +93,8 @@ def study_seed(
     cache_path = os.path.join(out, "test_evals.json")
     cache = json.load(open(cache_path)) if os.path.exists(cache_path) else {}
     # every model is judged as the run would ship it: with the recipe's final planning factor
-    planning = json.load(open(os.path.join(out, "hyperparameters.json"))).get("final_planning_discomfort_factor")
+    settings = json.load(open(os.path.join(out, "hyperparameters.json")))
+    planning = settings.get("final_planning_discomfort_factor")
     il_only = cached_eval(cache, cache_path, history[0]["snapshot"], env_id, planning)
     # Selection is recomputed from the curve with the current rule (every validated model is a
     # snapshot), so a run made before a change of the rule is judged by the rule of this code.
@@ -120,6 +121,7 @@ def study_seed(
     final_linear = cached_eval(cache, cache_path, best, env_id, planning, lookahead="linear")
     return dict(
         seed=seed,
+        val_cases=settings["val_cases"],
         threads=json.load(open(threads_path)) if os.path.exists(threads_path) else None,
         il_only=il_only,
         il_seconds=summary["pretrain_s"],
@@ -177,10 +179,17 @@ def time_split(row: dict) -> dict:
     return out
 
 
+def val_cases_text(rows: list) -> str:
+    """ "the 500 val cases" (or each count the rows' runs validated on; rows of runs made before the
+    count was recorded validated on 500)."""
+    counts = sorted({r.get("val_cases", 500) for r in rows})
+    return f"the {' or '.join(map(str, counts))} val cases"
+
+
 def time_split_lines(rows: list) -> list:
     lines = [
         "Wall-clock (s) up to the time to quality, and over the whole run (to its last validation), split into "
-        "imitation (ORCA demonstrations and the value regression), validations on the 500 val cases, and RL "
+        f"imitation (ORCA demonstrations and the value regression), validations on {val_cases_text(rows)}, and RL "
         "(env steps, gradient updates, checkpoints).",
         "",
         "| seed | to quality: total | imitation | validation | RL | whole run: total | imitation | validation (count) | RL |",
@@ -319,7 +328,8 @@ def write_report(
     lines += ["", "## Where the time goes", "", *time_split_lines(rows)]
     lines += [
         "",
-        f"Learning curves (validation success and reward on the 500 val cases used for selection): `{name}_curve.png`.",
+        f"Learning curves (validation success and reward on {val_cases_text(rows)} used for selection): "
+        f"`{name}_curve.png`.",
         "",
     ]
     with open(path + ".md", "w") as f:
