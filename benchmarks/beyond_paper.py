@@ -164,21 +164,35 @@ def shipped_as(model: str, name: str) -> str:
 
 def val_curve(model: str) -> list:
     """The run's validation curve (its ``validation.jsonl``: the val split's five-human cases, on
-    which every run is selected) as report lines: where the selected model came from and what RL
-    did after it."""
+    which every run is selected, or each of its ``val_crowds``) as report lines: where the selected
+    model came from and what RL did after it."""
     path = os.path.join(os.path.dirname(model), "validation.jsonl")
     if not os.path.exists(path):
         return []
     points = [json.loads(line) for line in open(path) if line.strip()]
-    cells = [
-        f"{p['timesteps']}: {p['success_rate']:.3f} / {p['collision_rate']:.3f} / {p['timeout_rate']:.3f}"
-        for p in points
-    ]
+
+    def rates(p: dict) -> str:
+        return f"{p['success_rate']:.3f} / {p['collision_rate']:.3f} / {p['timeout_rate']:.3f}"
+
+    sizes = list(points[0].get("crowds") or {}) if points else []
+    if sizes:
+        cells = [f"{p['timesteps']}: " + ", ".join(rates(p["crowds"][n]) for n in sizes) for p in points]
+        where = "the val cases at " + ", ".join(f"{n}" for n in sizes) + " humans, in that order"
+    else:
+        cells = [f"{p['timesteps']}: {rates(p)}" for p in points]
+        where = "the five-human val cases"
+    start = "the trained model it starts from" if _started_from(path) else "the imitation-only model"
     return [
-        "Its validation curve (env steps: success / collision / timeout on the five-human val cases; "
-        "step 0 is the imitation-only model): " + "; ".join(cells) + ".",
+        f"Its validation curve (env steps: success / collision / timeout on {where}; step 0 is {start}): "
+        + "; ".join(cells)
+        + ".",
         "",
     ]
+
+
+def _started_from(validation_path: str) -> bool:
+    settings = os.path.join(os.path.dirname(validation_path), "hyperparameters.json")
+    return os.path.exists(settings) and "init_from" in json.load(open(settings))
 
 
 def cell(value, digits=3) -> str:
@@ -403,17 +417,26 @@ def unicycle_section(runs: str, lines: list, doc: dict, commands: list) -> None:
 
 
 def study_crowds(
-    runs: str, results: str, settings=tuple(SETTING_ENV), unicycle: bool = True, from_shipped: bool = False
+    runs: str,
+    results: str,
+    settings=tuple(SETTING_ENV),
+    unicycle: bool = True,
+    from_shipped: bool = False,
+    val_crowds: tuple = (),
 ) -> None:
     """Writes ``crowd_variants`` (the unicycle row and the varied crowds of ``settings``), or with
     ``unicycle=False`` (``--no-unicycle``) ``crowd_variants_<settings>``: the varied crowds only.
     ``from_shipped`` (``--from-shipped``): each varied run starts from the shipped five-human model
     of its setting (``--init-from sarl-<setting>``: a curriculum, five humans then 1-20) instead of
-    ORCA imitation; the report is then ``..._from_shipped``."""
+    ORCA imitation; the report is then ``..._from_shipped``. ``val_crowds`` (``--val-crowds 5 20``):
+    each varied run validates on those crowd sizes (the recipe key ``val_crowds``) instead of the
+    five-human val cases; the report is then ``..._val<sizes>``."""
     from sb3_crowd.paper import SARL_LINE, line_misses
 
     name = "crowd_variants" if unicycle else "crowd_variants_" + "_".join(settings)
     name += "_from_shipped" if from_shipped else ""
+    crowds_tag = ("_val" + "_".join(str(c) for c in val_crowds)) if val_crowds else ""
+    name += crowds_tag
     lines = [
         "# SARL beyond the paper's training crowd: "
         + ("a unicycle robot, crowds of 1-20 humans" if unicycle else "crowds of 1-20 humans"),
@@ -422,13 +445,19 @@ def study_crowds(
         + (f" --settings {' '.join(settings)}".rstrip() if tuple(settings) != tuple(SETTING_ENV) else "")
         + ("" if unicycle else " --no-unicycle")
         + (" --from-shipped" if from_shipped else "")
+        + (f" --val-crowds {' '.join(str(c) for c in val_crowds)}" if val_crowds else "")
         + (f" --threads {TRAIN_THREADS[0]}" if TRAIN_THREADS[0] != 1 else "")
         + "` (each row's own command is listed below).",
         "",
         machine().replace("The obstacle and cross-human-model studies ran", "The training runs ran"),
         "",
         "Each model: the default recipe (`zoo_configs/dvl.yml`), seed 0, one run, selected on the val split's "
-        "five-human cases (as every run); the test cases are evaluated once per row, for reporting."
+        + (
+            f"cases at {', '.join(str(c) for c in val_crowds)} humans pooled (`val_crowds`)"
+            if val_crowds
+            else "five-human cases (as every run)"
+        )
+        + "; the test cases are evaluated once per row, for reporting."
         + (
             " Each varied run starts from the shipped five-human model of its setting (`--init-from`), not "
             "from ORCA imitation: a curriculum, five humans first, then 1-20."
@@ -443,8 +472,9 @@ def study_crowds(
     for setting in settings:
         env_id = SETTING_ENV[setting]
         init = ("--init-from", f"sarl-{setting}") if from_shipped else ()
-        run_name = f"sarl_varied_{setting}" + ("_from_shipped" if from_shipped else "")
-        varied = train(runs, run_name, env_id, "sarl", *init, "--hyperparams", VARIED_KWARGS)
+        run_name = f"sarl_varied_{setting}" + ("_from_shipped" if from_shipped else "") + crowds_tag
+        crowds = (f"val_crowds=[{', '.join(str(c) for c in val_crowds)}]",) if val_crowds else ()
+        varied = train(runs, run_name, env_id, "sarl", *init, "--hyperparams", VARIED_KWARGS, *crowds)
         commands.append(f"- varied crowd training ({setting}): `{varied['command']}`")
         rows, per_size = [], {}
         for size in CROWD_SIZES:
@@ -453,7 +483,9 @@ def study_crowds(
                 ("5 humans (shipped)", f"sarl-{setting}"),
             ):
                 tag = "varied" if model == varied["model"] else "shipped"
-                cached = f"crowd_{setting}_{tag}" + ("_from_shipped" if from_shipped and tag == "varied" else "")
+                cached = f"crowd_{setting}_{tag}" + (
+                    ("_from_shipped" if from_shipped else "") + crowds_tag if tag == "varied" else ""
+                )
                 m = evaluate(runs, f"{cached}_{size}", model, env_id, "--human-num", str(size))
                 rows.append((f"{size} humans, trained on {label}", m))
                 per_size[f"{tag}_{size}"] = m
@@ -528,6 +560,14 @@ def main(argv=None) -> int:
         action="store_true",
         help="crowds: start each varied run from the shipped five-human model (--init-from) instead of imitation",
     )
+    parser.add_argument(
+        "--val-crowds",
+        nargs="+",
+        type=int,
+        default=(),
+        metavar="N",
+        help="crowds: each varied run validates on these crowd sizes, pooled (the recipe key val_crowds)",
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the training runs (default 1)")
     parser.add_argument("--note", default=DEFAULT_NOTE, help="a sentence on what shared the machine, for the report")
     args = parser.parse_args(argv)
@@ -540,7 +580,12 @@ def main(argv=None) -> int:
             study_cross(args.runs, args.results, args.settings)
         elif part == "crowds":
             study_crowds(
-                args.runs, args.results, args.settings, unicycle=not args.no_unicycle, from_shipped=args.from_shipped
+                args.runs,
+                args.results,
+                args.settings,
+                unicycle=not args.no_unicycle,
+                from_shipped=args.from_shipped,
+                val_crowds=tuple(args.val_crowds),
             )
         else:
             figures(args.runs, args.results)

@@ -28,7 +28,7 @@ import os
 import re
 import time
 from dataclasses import dataclass
-from typing import Any, Callable, ContextManager, Dict, List, Optional, Tuple, Union
+from typing import Any, Callable, ContextManager, Dict, List, Optional, Sequence, Tuple, Union
 
 from sb3_crowd.callbacks import ValidationCallback, write_json_atomic
 from sb3_crowd.training import VALIDATIONS_PER_RUN
@@ -165,6 +165,7 @@ class BudgetCallback(ValidationCallback):
         *,
         clock: Optional[TrainingClock] = None,
         averaging: Optional[Callable[[], ContextManager[Any]]] = None,
+        crowds: Optional[Sequence[int]] = None,
         **env_overrides: Any,
     ):
         # eval_freq stays ValidationCallback's default: _on_step below replaces its step-based use
@@ -175,6 +176,7 @@ class BudgetCallback(ValidationCallback):
             snapshots=snapshots,
             verbose=verbose,
             averaging=averaging,
+            crowds=crowds,
             **env_overrides,
         )
         spec = Budget.of(budget)

@@ -6,11 +6,11 @@ import contextlib
 import json
 import os
 import time
-from typing import Any, Callable, ContextManager, Dict, List, Optional
+from typing import Any, Callable, ContextManager, Dict, List, Optional, Sequence
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_crowd.evaluation import HEADLINE_KEYS, METRICS, VALIDATION_KEYS, evaluate
+from sb3_crowd.evaluation import HEADLINE_KEYS, METRICS, VALIDATION_KEYS, evaluate, summarize
 
 
 def write_json_atomic(path: str, obj: Any, **dump_kwargs: Any) -> None:
@@ -28,6 +28,43 @@ def atomic_save(model, path: str) -> None:
     tmp = path[:-4] + ".tmp.zip"
     model.save(tmp)
     os.replace(tmp, path)
+
+
+def validation_metrics(
+    model: Any,
+    env_id: Any,
+    n_cases: int,
+    *,
+    crowds: Optional[Sequence[int]] = None,
+    first_case: int = 0,
+    **env_overrides: Any,
+) -> Dict[str, Any]:
+    """``model``'s metrics on val cases ``first_case .. first_case + n_cases - 1`` (``evaluate``'s
+    dict, ``records`` included).
+
+    ``crowds`` (human counts, e.g. ``(5, 20)``): those cases at each crowd size in turn, pooled
+    into one set of metrics (each size weighs the same: ``n_cases`` episodes each), with each
+    size's own :data:`~sb3_crowd.evaluation.VALIDATION_KEYS` metrics under ``"crowds"``
+    (``{"5": {...}, "20": {...}}``). A model trained on varied crowds is then selected on the
+    crowds it is meant for, not on the five-human test setting alone. ``None``: the env's own crowd.
+    """
+    if not crowds:
+        return evaluate(model, env_id, n_cases, split="val", first_case=first_case, progress=False, **env_overrides)
+    records: List[Dict[str, Any]] = []
+    per_crowd: Dict[str, Dict[str, Any]] = {}
+    for humans in crowds:
+        metrics = evaluate(
+            model,
+            env_id,
+            n_cases,
+            split="val",
+            first_case=first_case,
+            progress=False,
+            **{**env_overrides, "human_num": int(humans)},
+        )
+        records.extend(metrics["records"])
+        per_crowd[str(int(humans))] = {k: metrics[k] for k in VALIDATION_KEYS}
+    return {**summarize(records), "crowds": per_crowd}
 
 
 #: Model selection's exchange rate between val success rate and discounted reward: one val case in
@@ -123,7 +160,9 @@ class ValidationCallback(BaseCallback):
     :func:`sb3_crowd.training.train`; 0: none kept). ``averaging``: a context manager factory in
     whose block the model holds its averaged weights, for validating and saving the average
     (:meth:`sb3_crowd.model_free.PolicyAveraging.averaged`; default: a DVL model's own
-    ``averaged_value_net``, if any).
+    ``averaged_value_net``, if any). ``crowds``: validate on each of these crowd sizes and select
+    on the pooled metrics (:func:`validation_metrics`; each point then holds ``crowds``, the metrics
+    per size).
     """
 
     def __init__(
@@ -137,10 +176,12 @@ class ValidationCallback(BaseCallback):
         patience: Optional[int] = None,
         keep_top: int = 0,
         averaging: Optional[Callable[[], ContextManager[Any]]] = None,
+        crowds: Optional[Sequence[int]] = None,
         **env_overrides: Any,
     ):
         super().__init__(verbose)
         self.averaging = averaging
+        self.crowds = tuple(int(c) for c in crowds) if crowds else None
         if patience is not None and int(patience) < 1:
             raise ValueError(f"patience must be >= 1 (or None: no early stopping), got {patience}")
         if int(keep_top) < 0:
@@ -213,8 +254,10 @@ class ValidationCallback(BaseCallback):
         return self.history[-1]
 
     def _validate(self, began: float) -> None:
-        metrics = evaluate(self.model, self.env_id, self.n_cases, split="val", progress=False, **self.env_overrides)
+        metrics = validation_metrics(self.model, self.env_id, self.n_cases, crowds=self.crowds, **self.env_overrides)
         point = {k: metrics[k] for k in VALIDATION_KEYS}
+        if "crowds" in metrics:
+            point["crowds"] = metrics["crowds"]
         point.update(
             timesteps=int(self.num_timesteps),
             wall_clock=time.perf_counter() - self._start,
@@ -245,6 +288,12 @@ class ValidationCallback(BaseCallback):
                 f.write(json.dumps(point) + "\n")
         if self.verbose:
             brief = " ".join(f"{METRICS[k].label} {METRICS[k].format(point[k])}" for k in HEADLINE_KEYS)
+            if self.crowds:
+                brief += (
+                    " ("
+                    + "; ".join(f"{n} humans: success {m['success_rate']:.3f}" for n, m in point["crowds"].items())
+                    + ")"
+                )
             print(
                 f"[val {self.num_timesteps:>8d} steps, {point['wall_clock']:6.0f} s] {brief}"
                 f"{'  *best*' if improved else ''}",

@@ -18,7 +18,7 @@ import inspect
 import math
 import numbers
 import os
-from typing import Any, Callable, Dict, Mapping, Optional, Union
+from typing import Any, Callable, Dict, List, Mapping, Optional, Union
 
 import yaml
 
@@ -49,8 +49,10 @@ _BC_FLOATS = ("bc_learning_rate", "bc_safety_space", "bc_q_temperature")
 #: ``n_timesteps``; absent: :data:`sb3_crowd.training.DEFAULT_PATIENCE`). ``val_cases`` and
 #: ``validations``: the entry's validation, on that many val cases (absent: 500, or ``--val-cases``)
 #: that many times over the run (absent: :data:`sb3_crowd.training.VALIDATIONS_PER_RUN`, or
-#: ``--val-freq``).
-DVL_TRAIN_KEYS = ("final_planning_discomfort_factor", "patience", "val_cases", "validations")
+#: ``--val-freq``). ``val_crowds``: crowd sizes (human counts) to validate on, each on the
+#: ``val_cases``, selecting on the pooled metrics (absent: the env's own crowd, the test setting;
+#: for a model trained on varied crowds, :func:`sb3_crowd.callbacks.validation_metrics`).
+DVL_TRAIN_KEYS = ("final_planning_discomfort_factor", "patience", "val_cases", "validations", "val_crowds")
 _DVL_TRAIN_INTS = ("patience", "val_cases", "validations")
 #: Keys of SB3 algorithms' entries that are DVL constructor arguments but not SB3's:
 #: ``averaging_tau``, a Polyak average of the policy's parameters validated and saved in place of
@@ -152,6 +154,22 @@ def check_ranges(params: Mapping[str, Any], where: Union[str, Callable[[str], st
         if value < low or value > high or (value == low and not low_in) or (value == high and not high_in):
             extra = " (or -1: one per env step)" if key == "gradient_steps" else ""
             raise ValueError(f"{label} must be {_range_text(*RANGES[key])}{extra}, got {value!r}")
+
+
+def check_val_crowds(value: Any, label: str) -> List[int]:
+    """``val_crowds`` as a list of distinct human counts (>= 1): a ``ValueError`` starting with
+    ``label`` otherwise. Whether the env takes each count is checked with the run's env kwargs
+    (:func:`sb3_crowd.training.train`)."""
+    if isinstance(value, (bool, str)) or not isinstance(value, (list, tuple)) or not value:
+        raise ValueError(f"{label} must be a non-empty list of human counts (e.g. [5, 20]), got {value!r}")
+    crowds: List[int] = []
+    for humans in value:
+        if isinstance(humans, bool) or not isinstance(humans, numbers.Integral) or humans < 1:
+            raise ValueError(f"{label} must hold human counts >= 1, got {humans!r} in {value!r}")
+        if int(humans) in crowds:
+            raise ValueError(f"{label} lists {humans} twice: {value!r}")
+        crowds.append(int(humans))
+    return crowds
 
 
 def algorithm_class(algo: str) -> type:
@@ -398,6 +416,9 @@ def validate_entry(
             out[key] = as_float(key, value) if key in _BC_FLOATS else as_int(key, value)
         elif key in sb3_keys:
             out[key] = as_float(key, value)
+        elif key == "val_crowds" and key in dvl_keys:
+            if value is not None:
+                out[key] = check_val_crowds(value, where(key))
         elif key in dvl_keys:
             if value is not None:
                 out[key] = as_int(key, value) if key in _DVL_TRAIN_INTS else as_float(key, value)

@@ -21,7 +21,7 @@ import numbers
 import os
 import time
 import warnings
-from typing import TYPE_CHECKING, Any, Dict, Optional
+from typing import TYPE_CHECKING, Any, Dict, Optional, Sequence
 
 from stable_baselines3.common.callbacks import BaseCallback
 
@@ -143,7 +143,10 @@ def train(
     that many env steps (default ``n_timesteps / validations``, the recipe entry's ``validations``
     or :data:`VALIDATIONS_PER_RUN`); 0 or negative: no periodic validation, one when training ends
     (``model.zip`` is then the final model). ``val_cases``: validation cases (1 to 1,000; default
-    the recipe entry's ``val_cases`` or :data:`DEFAULT_VAL_CASES`).
+    the recipe entry's ``val_cases`` or :data:`DEFAULT_VAL_CASES`). The recipe entry's
+    ``val_crowds`` (human counts; ``--hyperparams "val_crowds=[5, 20]"``) validates on those
+    cases at each of these crowd sizes and selects on the pooled metrics
+    (:func:`sb3_crowd.callbacks.validation_metrics`); without it, on the env's own crowd.
 
     An ``out`` that holds a run resumes it only with the same settings (algo, method, env and its
     kwargs, seed, every hyperparameter, ``val_cases``): otherwise a ``ValueError`` names the
@@ -229,6 +232,7 @@ def train(
     params = validate_entry(params, config_path(algo, config, policy), env_id, overrides, algo=algo)
     recipe_val_cases = params.pop("val_cases", None)  # validate_entry checked its range
     validations = params.pop("validations", None) or VALIDATIONS_PER_RUN
+    val_crowds = params.pop("val_crowds", None)  # validate_entry checked it
     val_cases = (recipe_val_cases or DEFAULT_VAL_CASES) if val_cases is None else val_cases
     check_stopping(patience, confirm, val_cases, budget)
     if budget is not None:
@@ -251,6 +255,7 @@ def train(
     if isinstance(policy_kwargs, str):  # rl-zoo3 writes policy_kwargs as a string
         policy_kwargs = parse_policy_kwargs(policy_kwargs, config_path(algo, config, policy))
     env_kwargs = params.pop("env_kwargs", None) or {}
+    _check_val_crowds(env_id, env_kwargs, val_crowds, config_path(algo, config, policy))
     for key in ("learning_rate",):
         if isinstance(params.get(key), str):
             params[key] = parse_schedule(key, params[key])
@@ -272,6 +277,7 @@ def train(
             **({} if final_factor is None else {"final_planning_discomfort_factor": final_factor}),
             val_freq=eval_freq,
             val_cases=int(val_cases),
+            **({} if not val_crowds else {"val_crowds": list(val_crowds)}),
             **stopping_settings(patience, confirm),
             **({} if init is None else {"init_from": init}),
         )
@@ -322,6 +328,7 @@ def train(
             verbose=verbose,
             patience=patience,
             keep_top=confirm,
+            crowds=val_crowds,
             **validation_env_kwargs(env_kwargs),
         )
         if budget is None
@@ -332,6 +339,7 @@ def train(
             save_dir=out,
             snapshots=snapshots,
             verbose=verbose,
+            crowds=val_crowds,
             **validation_env_kwargs(env_kwargs),
         )
     )
@@ -353,12 +361,12 @@ def train(
     else:  # killed after its last checkpoint: nothing to train, read the curve back for the summary
         validation.init_callback(model)
     history = validation.history
-    confirmation = confirm_selection(out, history, confirm, env_id, val_cases, env_kwargs, verbose)
+    confirmation = confirm_selection(out, history, confirm, env_id, val_cases, env_kwargs, verbose, val_crowds)
     selected = selected_point(history, confirmation)
     planning_s = None
     if final_factor is not None and selected is not None:
         began = time.perf_counter()
-        selected = plan_final_model(out, selected, final_factor, env_id, val_cases, env_kwargs, verbose)
+        selected = plan_final_model(out, selected, final_factor, env_id, val_cases, env_kwargs, verbose, val_crowds)
         planning_s = time.perf_counter() - began  # after the run: not in wall_clock_s
     summary = {
         "env": env_id,
@@ -460,7 +468,11 @@ def selection_report(summary: Dict[str, Any]) -> list:
     lines = [
         f"selected model {summary['model']} (validated at {point['timesteps']} env steps, "
         f"{point['wall_clock']:.0f} s into the run{planning}), on the val split: {metrics}"
+        + (" (pooled over the crowd sizes it was validated on)" if point.get("crowds") else "")
     ]
+    for humans, crowd in (point.get("crowds") or {}).items():
+        each = ", ".join(f"{METRICS[k].label} {METRICS[k].format(crowd[k])}" for k in shown if k in crowd)
+        lines.append(f"  {humans} humans: {each}")
     setting = next((name for name, env_id in SETTINGS.items() if env_id == summary.get("env")), None)
     method = methods().get(summary.get("method") or "")
     from crowd_sim.config import TRAINING_REWARD_FIELDS
@@ -542,13 +554,14 @@ def plan_final_model(
     val_cases: int,
     env_kwargs: Dict[str, Any],
     verbose: int = 1,
+    crowds: Optional[Sequence[int]] = None,
 ) -> Dict[str, Any]:
     """The recipe's ``final_planning_discomfort_factor``: ``out/model.zip`` (the selected model)
     then plans with discomfort penalty ``factor`` (its network unchanged), and is validated again
-    on the same val cases. Returns the selected point with those val metrics, the factor, and the
+    on the same val cases (and ``crowds``, as the run validated). Returns the selected point with those val metrics, the factor, and the
     metrics it was selected on (``selected_on``). Idempotent: a finished run rerun gives the same."""
-    from sb3_crowd.callbacks import atomic_save
-    from sb3_crowd.evaluation import VALIDATION_KEYS, evaluate
+    from sb3_crowd.callbacks import atomic_save, validation_metrics
+    from sb3_crowd.evaluation import VALIDATION_KEYS
     from sb3_crowd.models import load_model
 
     path = os.path.join(out, "model.zip")
@@ -557,9 +570,9 @@ def plan_final_model(
     # the saved file rebuilds its policy from policy_kwargs: the factor goes there too
     model.policy_kwargs = {**(model.policy_kwargs or {}), "planning_discomfort_factor": float(factor)}
     atomic_save(model, path)
-    metrics = evaluate(model, env_id, val_cases, split="val", progress=False, **validation_env_kwargs(env_kwargs))
+    metrics = validation_metrics(model, env_id, val_cases, crowds=crowds, **validation_env_kwargs(env_kwargs))
     base = selected.get("selected_on", selected)
-    point = {**base, **{k: metrics[k] for k in VALIDATION_KEYS}}
+    point = {**base, **{k: metrics[k] for k in VALIDATION_KEYS}, **({"crowds": metrics["crowds"]} if crowds else {})}
     point.update(planning_discomfort_factor=float(factor), selected_on={k: base[k] for k in VALIDATION_KEYS})
     if verbose:
         print(
@@ -577,17 +590,18 @@ def confirm_selection(
     val_cases: int,
     env_kwargs: Dict[str, Any],
     verbose: int = 1,
+    crowds: Optional[Sequence[int]] = None,
 ) -> Optional[Dict[str, Any]]:
     """The confirmation pass at the end of a run in ``out``: re-validate the ``top`` best points of
     ``history`` on val cases ``val_cases .. 2 val_cases - 1`` (their models are in
     ``out/candidates/``), copy the best on all ``2 val_cases`` cases to ``model.zip``, and return
     the record (``chosen``: its pooled point; ``candidates``: every pooled point); ``None`` with
     ``top`` 0 or no history. The pass's evaluations are kept in ``confirmation.json``, so a run
-    killed during it does not redo them."""
+    killed during it does not redo them. ``crowds``: the crowd sizes the run validated on."""
     import shutil
 
-    from sb3_crowd.callbacks import candidate_path, confirmed_choice, write_json_atomic
-    from sb3_crowd.evaluation import VALIDATION_KEYS, evaluate
+    from sb3_crowd.callbacks import candidate_path, confirmed_choice, validation_metrics, write_json_atomic
+    from sb3_crowd.evaluation import VALIDATION_KEYS
     from sb3_crowd.models import load_model
 
     if not top or not history:
@@ -602,13 +616,12 @@ def confirm_selection(
             path = candidate_path(out, point)
             if not os.path.exists(path):
                 raise FileNotFoundError(f"{path}: the candidate model of the confirmation pass is missing")
-            metrics = evaluate(
+            metrics = validation_metrics(
                 load_model(path),
                 env_id,
                 val_cases,
-                split="val",
+                crowds=crowds,
                 first_case=val_cases,
-                progress=False,
                 **validation_env_kwargs(env_kwargs),
             )
             cache["points"][key] = {k: metrics[k] for k in VALIDATION_KEYS}
@@ -633,6 +646,18 @@ def confirm_selection(
             flush=True,
         )
     return record
+
+
+def _check_val_crowds(env_id: str, env_kwargs: Dict[str, Any], crowds: Optional[Sequence[int]], where: str) -> None:
+    """Each of the recipe's ``val_crowds`` is a crowd the validation env takes (with the run's
+    env kwargs, ``max_humans`` included): a ``ValueError`` naming the recipe otherwise."""
+    from crowd_sim.env import env_config
+
+    for humans in crowds or ():
+        try:
+            env_config(env_id, **{**validation_env_kwargs(env_kwargs), "human_num": int(humans)})
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: hyperparameter 'val_crowds': {humans} humans: {exc}") from None
 
 
 def _check_run_arguments(out, seed, val_freq, val_cases, threads, overrides) -> None:

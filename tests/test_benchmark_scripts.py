@@ -282,3 +282,22 @@ def test_cheaper_validation_study_reads_finished_runs_and_their_cached_evaluatio
     assert study.cost_choice(report) == "every validation, 250 val cases"
     text = (tmp_path / "results" / "validation_cost_visible.md").read_text()
     assert text.startswith("# Cheaper validation") and "**every validation, 250 val cases**" in text
+
+
+def test_the_crowd_study_reports_each_validation_crowd_of_a_run(tmp_path):
+    """benchmarks/beyond_paper.py: a varied run validated on 5 and 20 humans shows both curves,
+    and says what step 0 was (a run from a trained model has no imitation)."""
+    study = _script("beyond_paper")
+    run = tmp_path / "run"
+    run.mkdir()
+    rates = dict(success_rate=1.0, collision_rate=0.0, timeout_rate=0.0)
+    point = dict(timesteps=0, **rates, crowds={"5": rates, "20": dict(rates, success_rate=0.9, collision_rate=0.1)})
+    (run / "validation.jsonl").write_text(json.dumps(point) + "\n")
+    (run / "hyperparameters.json").write_text(json.dumps(dict(init_from=dict(model="sarl-visible"))))
+    lines = study.val_curve(str(run / "model.zip"))
+    assert "at 5, 20 humans" in lines[0] and "step 0 is the trained model it starts from" in lines[0]
+    assert "0: 1.000 / 0.000 / 0.000, 0.900 / 0.100 / 0.000." in lines[0]
+    (run / "hyperparameters.json").write_text("{}")
+    (run / "validation.jsonl").write_text(json.dumps(dict(timesteps=0, **rates)) + "\n")
+    lines = study.val_curve(str(run / "model.zip"))
+    assert "the five-human val cases; step 0 is the imitation-only model): 0: 1.000 / 0.000 / 0.000." in lines[0]
