@@ -282,6 +282,27 @@ def test_dense_but_feasible_crowds_are_placed():
     assert humans.position.shape == (20, 2) and np.isfinite(humans.position).all()
 
 
+def test_a_jammed_scene_is_drawn_again_and_a_placed_one_is_unchanged(monkeypatch):
+    """20 humans jam in val case 213 (no free start for the last one among the 19 before it): the
+    scene is drawn again from the continuing stream. A scene placed on its first draw is the same
+    with or without redraws allowed."""
+    from crowd_sim import scenarios
+    from crowd_sim.scenarios import reference_rng
+
+    monkeypatch.setattr(scenarios, "MAX_SAMPLING_ATTEMPTS", 200_000)  # case 213 jams within it too
+    config = CrowdNavConfig(human_num=20)
+    humans = sample_humans(reference_rng("val", 213), config)
+    assert humans.position.shape == (20, 2)
+    gaps = np.linalg.norm(humans.position[:, None] - humans.position[None], axis=-1) + np.eye(20) * 9
+    assert gaps.min() >= 2 * config.human_radius + config.discomfort_dist
+    placed = sample_humans(reference_rng("test", 0), config)
+    monkeypatch.setattr(scenarios, "SCENE_REDRAWS", 0)
+    with pytest.raises(ValueError, match="too crowded for human_num=20.*drawn 1 times"):
+        sample_humans(reference_rng("val", 213), config)
+    again = sample_humans(reference_rng("test", 0), config)
+    assert np.array_equal(placed.position, again.position) and np.array_equal(placed.goal, again.goal)
+
+
 def _one_checked_step(collision_check="reference"):
     """A world of two robots heading into a human, its state before one step, the step's velocities
     and result, all of which pass the checks."""

@@ -43,6 +43,11 @@ MIXED_DUMMY_POSITION = (0.0, -10.0)
 #: need at most 36 attempts for a whole 5-human scene; 20 humans on the 4 m circle (the 500 test
 #: cases: 18 s in all) need up to ~380,000 for a whole scene, which a limit of 100,000 broke.
 MAX_SAMPLING_ATTEMPTS = 2_000_000
+#: Scenes drawn again, from the same random stream, when a human cannot be placed among those
+#: placed before it (a jam, not a crowd too large for the scene): 20 humans on the 4 m circle jam
+#: in val cases 213 and 477, and a second draw places them. Only then does the sampler raise
+#: "too crowded"; every scene that places on its first draw is unchanged.
+SCENE_REDRAWS = 1
 #: The corridor scenario: humans walk in a lane of this width (m) centred on the robot's path
 #: (x = 0), from one half of the corridor to the other, starting and ending between 1 m and
 #: ``circle_radius + 1`` m from its middle. ``corridor_walls()`` bounds it by default.
@@ -98,11 +103,30 @@ def robot_start(config: CrowdNavConfig) -> Tuple[Tuple[float, float], Tuple[floa
     return (0.0, -config.circle_radius), (0.0, config.circle_radius)
 
 
+class _Jammed(ValueError):
+    """A human found no free place among those placed before it (:func:`_give_up`)."""
+
+
 def sample_humans(rng: RandomLike, config: CrowdNavConfig) -> HumanSpec:
-    """Draw the humans of one episode of ``config.scenario`` (the robot is placed first)."""
-    scene = _Scene(config)
+    """Draw the humans of one episode of ``config.scenario`` (the robot is placed first).
+
+    A scene whose humans jam (one finds no free place in :data:`MAX_SAMPLING_ATTEMPTS` draws) is
+    drawn again, with the same number of humans, from where the stream is, up to
+    :data:`SCENE_REDRAWS` times; then a ``ValueError`` says the scene is too crowded.
+    """
     blocked = _obstacle_check(config)
     human_num = episode_human_num(rng, config)
+    for redraw in range(SCENE_REDRAWS + 1):
+        try:
+            return _draw_scene(rng, config, human_num, blocked)
+        except _Jammed as jam:
+            if redraw == SCENE_REDRAWS:
+                raise ValueError(f"{jam} (the scene was drawn {SCENE_REDRAWS + 1} times)") from None
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _draw_scene(rng: RandomLike, config: CrowdNavConfig, human_num: int, blocked) -> HumanSpec:
+    scene = _Scene(config)
     if config.scenario == "circle_crossing":
         for _ in range(human_num):
             _circle_crossing_human(rng, config, scene, blocked)
@@ -165,7 +189,7 @@ def _obstacle_check(config: CrowdNavConfig):
 
 def _give_up(config: CrowdNavConfig, scene: _Scene, what: str) -> ValueError:
     obstacles = f" and {len(config.obstacles)} obstacles" if config.obstacles else ""
-    return ValueError(
+    return _Jammed(
         f"scenario {config.scenario!r}: no free {what} for human {len(scene.humans)} (0-based) after "
         f"{MAX_SAMPLING_ATTEMPTS} attempts; the scene is too crowded for human_num={config.human_num}{obstacles} "
         f"(circle_radius={config.circle_radius}, square_width={config.square_width}, "
