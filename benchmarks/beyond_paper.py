@@ -509,7 +509,12 @@ def study_crowds(
             *val_curve(varied["model"]),
         ]
         doc[f"varied_{setting}"] = dict(
-            goal=VARIED_GOAL[setting], goal_met_20=at20, line_misses_5=at5, training=varied, rows=rows
+            goal=VARIED_GOAL[setting],
+            goal_met_20=at20,
+            line_misses_5=at5,
+            training=varied,
+            rows=rows,
+            shipped_as=f"sarl-{setting}-varied" if shipped_as(varied["model"], f"sarl-{setting}-varied") else None,
         )
     lines += ["## Commands", "", *commands, ""]
     write(results, name, doc, lines)

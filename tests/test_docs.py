@@ -520,17 +520,29 @@ def test_reliability_claim(setting, tag):
     assert f"time to quality: median {statistics.median(ttq):.0f} s, worst{worst}" in text
 
 
-def test_env_step_ratios_of_the_sb3_algorithms():
-    runs = {r["algo"]: r for r in load_json("sb3_algorithms.json")["runs"]}
-    dvl = runs["dvl"]["timesteps"]
-    dqn, ppo = runs["dqn"]["timesteps"], runs["ppo"]["timesteps"]
-    text = " ".join(read(RESULTS / "README.md").split())
-    claim = (
-        f"collect {dqn / dvl:.2f}× (DQN: {fmt_steps(dqn)} against {fmt_steps(dvl)}) and {ppo / dvl:.2f}× "
-        f"(PPO: {fmt_steps(ppo)}) more env steps"
-    )
-    assert claim in text
-    assert "2.6×" not in text
+def test_the_equal_budget_claims_are_the_sb3_algorithms_json():
+    """results/README.md's equal-budget bullets: each method's mean ± std success, time and reward
+    over its seeds, and PPO's and DVL's env steps per second, are those of sb3_algorithms.json."""
+    import statistics
+
+    def spread(values, digits):
+        mean = f"{statistics.mean(values):.{digits}f}"
+        return mean if len(values) == 1 else f"{mean} ± {statistics.stdev(values):.{digits}f}"
+
+    summary = {row["algo"]: row for row in load_json("sb3_algorithms.json")["summary"] if row["budget"] == 300}
+    body = " ".join(section(read(RESULTS / "README.md"), "Standard SB3 algorithms with the SARL extractor").split())
+    for algo, label in (("dvl", "DVL+SARL"), ("ppo", "PPO+SARL")):
+        row = summary[algo]
+        claim = (
+            f"{label} ({len(row['seeds'])} seeds): {spread(row['success_rate'], 3)} success, "
+            f"{spread(row['nav_time'], 2)} s, reward {spread(row['reward'], 4)}"
+        )
+        assert claim in body, claim
+    for algo, label in (("a2c", "A2C+SARL"), ("dqn", "DQN+SARL")):
+        row = summary[algo]
+        assert f"{label} (1 seed): {spread(row['success_rate'], 3)}, {spread(row['nav_time'], 2)}" in body, algo
+    ppo, dvl = (spread([round(v) for v in summary[a]["steps_per_s"]], 0) for a in ("ppo", "dvl"))
+    assert f"({ppo} against {dvl})" in body
 
 
 def test_results_readme_cross_human_model_table_matches_its_json():

@@ -76,16 +76,21 @@ def test_shipped_models_first_cases_unchanged():
 
 def _published_row(name: str) -> dict:
     """The committed row of a model's 500 test cases in its setting's env: ``results/results.json``
-    for the tables' models and ORCA, ``results/crowd_variants.json`` (its five-human row) for a
-    variant."""
+    for the tables' models and ORCA; for a variant, its five-human row in the crowd study that
+    ships it (the ``results/crowd_variants*.json`` entry whose ``shipped_as`` is ``name``; else
+    ``crowd_variants.json``'s)."""
     from sb3_crowd.models import parse_shipped_name
 
     results = DATA.parents[2] / "results"
     method, setting, variant = parse_shipped_name(name)
     if variant is None:
         return json.loads((results / "results.json").read_text())[setting][method]
-    rows = dict(json.loads((results / "crowd_variants.json").read_text())[f"{variant}_{setting}"]["rows"])
-    return next(row for label, row in rows.items() if label.startswith("5 humans, trained on 1-20"))
+    key = f"{variant}_{setting}"
+    studies = [json.loads(path.read_text()) for path in sorted(results.glob("crowd_variants*.json"))]
+    shipping = [doc[key] for doc in studies if doc.get(key, {}).get("shipped_as") == name]
+    assert len(shipping) <= 1, f"{name}: more than one crowd study ships it"
+    entry = shipping[0] if shipping else json.loads((results / "crowd_variants.json").read_text())[key]
+    return next(row for label, row in dict(entry["rows"]).items() if label.startswith("5 humans, trained on 1-20"))
 
 
 def test_committed_tables_are_the_committed_cases():
