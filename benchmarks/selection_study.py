@@ -313,9 +313,16 @@ def compare(
             chosen, stop, _ = replay(history, run_rule, None)
             if by_line:
                 chosen = line_first_choice(history[: stop + 1], line)
-            dev = cache.evaluate(chosen["snapshot"], env_id, "train", DEV_FIRST_CASE, DEV_CASES, planning=factor)
+
+            def judge(point, cache=cache, factor=factor):
+                return cache.evaluate(point["snapshot"], env_id, "train", DEV_FIRST_CASE, DEV_CASES, planning=factor)
+
+            dev = judge(chosen)
+            quality = first_quality(history[: stop + 1], judge, line)
             print(
-                f"{name} seed {seed}: step {chosen['timesteps']}, dev {line_misses(dev, line) or 'meets'}", flush=True
+                f"{name} seed {seed}: step {chosen['timesteps']}, dev {line_misses(dev, line) or 'meets'}; quality "
+                + ("never" if quality is None else f"at {quality['cpu_time']:.0f} CPU s"),
+                flush=True,
             )
             table.setdefault(name, {})[seed] = dict(
                 root=root,
@@ -330,6 +337,9 @@ def compare(
                 wall_clock=history[stop]["wall_clock"],
                 dev=dev,
                 misses=line_misses(dev, line),
+                time_to_quality=None
+                if quality is None
+                else dict(cpu_time=quality["cpu_time"], step=quality["timesteps"]),
             )
     report = dict(setting=setting, env=env_id, line=line, rule=rule, seeds=seeds, note=note, candidates=table)
     report["command"] = (
@@ -362,11 +372,12 @@ def compare(
         "",
         "| candidate | seeds meeting the line on dev | mean dev success | mean dev collision | mean dev time (s) "
         + ("| mean dev discomfort " if with_discomfort else "")
-        + "| mean dev reward | median CPU time to the stop (s) |",
-        "|---|---|---|---|---|---|---|" + ("---|" if with_discomfort else ""),
+        + "| mean dev reward | median CPU time to the stop (s) | time to quality: median CPU s | worst CPU s | never |",
+        "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if with_discomfort else ""),
     ]
     for name, rows in table.items():
         r = list(rows.values())
+        ttq = quality_times(r)
         lines.append(
             f"| {name} | {sum(not x['misses'] for x in r)} / {len(r)} | "
             f"{statistics.mean(x['dev']['success_rate'] for x in r):.3f} | "
@@ -374,13 +385,18 @@ def compare(
             f"{statistics.mean(x['dev']['nav_time'] for x in r):.2f} | "
             + (f"{statistics.mean(x['dev']['discomfort_freq'] for x in r):.3f} | " if with_discomfort else "")
             + f"{statistics.mean(x['dev']['reward'] for x in r):.3f} | "
-            f"{statistics.median(x['cpu_time'] for x in r):.0f} |"
+            f"{statistics.median(x['cpu_time'] for x in r):.0f} | {statistics.median(ttq):.0f} | {max(ttq):.0f} | "
+            f"{sum(x.get('time_to_quality', 0) is None for x in r)} |"
         )
     what = "success / collision / time" + (" / discomfort" if with_discomfort else "") + " / reward"
     lines += [
         "",
-        f"| candidate | seed | model step | stopped at step | dev {what} | misses |",
-        "|---|---|---|---|---|---|",
+        "Time to quality: the CPU time of the first validation at which the best model so far (by the "
+        "selection score, planning as the candidate's model is evaluated) meets the line on the development "
+        "split; a seed that never does counts as its whole run.",
+        "",
+        f"| candidate | seed | model step | stopped at step | dev {what} | misses | time to quality (CPU s / env steps) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, rows in table.items():
         for seed, x in rows.items():
@@ -389,7 +405,7 @@ def compare(
             lines.append(
                 f"| {name} | {seed} | {x['model_step']} | {x['stopped_at_step']} | {d['success_rate']:.3f} / "
                 f"{d['collision_rate']:.3f} / {d['nav_time']:.2f} / {discomfort}{d['reward']:.3f} | "
-                f"{'; '.join(x['misses']) or '-'} |"
+                f"{'; '.join(x['misses']) or '-'} | {quality_text(x)} |"
             )
     lines += ["", "Each candidate's changes (its runs' `hyperparameters.json` against the first candidate's):", ""]
     base = next(iter(table.values()), {})
@@ -422,6 +438,19 @@ def compare(
         f.write("\n".join(lines) + "\n")
     print("\n".join(lines))
     return report
+
+
+def quality_times(rows: list) -> list:
+    """Each row's CPU time to quality, a row that never reached the line counted as its whole run
+    (its CPU time to the stop)."""
+    return [(x.get("time_to_quality") or {}).get("cpu_time", x["cpu_time"]) for x in rows]
+
+
+def quality_text(row: dict) -> str:
+    if "time_to_quality" not in row:  # a report written before time to quality was measured
+        return "-"
+    q = row["time_to_quality"]
+    return "never" if q is None else f"{q['cpu_time']:.0f} / {q['step']}"
 
 
 #: Cheaper validation schedules judged by ``cost``: validate every ``every``-th time of the run's

@@ -284,6 +284,63 @@ def test_cheaper_validation_study_reads_finished_runs_and_their_cached_evaluatio
     assert text.startswith("# Cheaper validation") and "**every validation, 250 val cases**" in text
 
 
+def test_candidate_comparison_reports_each_candidates_time_to_quality(tmp_path):
+    """selection_study.py compare: paired candidates, each seed's time to quality on the dev split
+    (the first validation whose best model so far meets the line), a seed that never reaches it
+    counted as its whole run."""
+    study = _script("selection_study")
+    metrics = lambda success: dict(  # noqa: E731
+        success_rate=success,
+        collision_rate=1 - success,
+        nav_time=10.0,
+        discomfort_freq=0.02,
+        reward=0.34,
+        timeout_rate=0.0,
+        eval_seconds=1.0,
+    )
+    # candidate "fast" meets the line on dev from 2000 steps (seed 120) or never (seed 121)
+    steps = dict(base=120000, fast=90000)
+    for name, first_good in (("base", {120: 3000, 121: 4000}), ("fast", {120: 2000, 121: None})):
+        for seed in (120, 121):
+            out = tmp_path / name / f"visible_s{seed}"
+            out.mkdir(parents=True)
+            history = [_point(i, s, 0.3) for i, s in enumerate([0.5, 0.9, 0.95, 0.97, 0.99])]
+            (out / "summary.json").write_text(json.dumps(dict(history=history, pretrain_s=50.0)))
+            (out / "hyperparameters.json").write_text(json.dumps(dict(val_cases=250, n_timesteps=steps[name])))
+            good = first_good[seed]
+            evals = {
+                json.dumps([p["snapshot"], "train", study.DEV_FIRST_CASE, study.DEV_CASES, "planning=8.0"]): metrics(
+                    0.99 if good is not None and p["timesteps"] >= good else 0.9
+                )
+                for p in history
+            }
+            (out / "evals.json").write_text(json.dumps(evals))
+    report = study.compare(
+        "visible",
+        [120, 121],
+        [str(tmp_path / "base"), str(tmp_path / "fast")],
+        ["base", "fast"],
+        str(tmp_path / "results"),
+        planning=[8.0, 8.0],
+        full_run=["base", "fast"],
+        report_name="candidates",
+    )
+    fast = report["candidates"]["fast"]
+    assert fast[120]["time_to_quality"] == dict(cpu_time=330.0, step=2000)
+    assert fast[121]["time_to_quality"] is None
+    assert report["candidates"]["base"][121]["time_to_quality"] == dict(cpu_time=550.0, step=4000)
+    text = (tmp_path / "results" / "candidates.md").read_text()
+    # base: median of 440 and 550; fast: 330 and its never-reaching seed's whole run (550), one never
+    rows = {
+        line.split(" | ")[0]: line
+        for line in text.splitlines()
+        if line.startswith(("| base | 2 / 2", "| fast | 1 / 2"))
+    }
+    assert rows["| base"].endswith("| 495 | 550 | 0 |") and rows["| fast"].endswith("| 440 | 550 | 1 |")
+    assert "| fast | 121 | 4000 | 4000 |" in text and text.count("< 0.98 | never |") == 1
+    assert '- fast: {"n_timesteps": 90000}' in text
+
+
 def test_the_crowd_study_reports_each_validation_crowd_of_a_run(tmp_path):
     """benchmarks/beyond_paper.py: a varied run validated on 5 and 20 humans shows both curves,
     and says what step 0 was (a run from a trained model has no imitation)."""
