@@ -129,6 +129,13 @@ PPO_CANDIDATES = {
         "'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0}'",
         "runs/ppo20/avg01",
     ),
+    "progress γ 1, DAgger × 3, critic warm-up, no entropy bonus, policy average, next states": (
+        "the chosen recipe with each human's next state in its entity (`SARLExtractor(with_next=True)`: "
+        "what DVL's lookahead sees), cloned and trained as the chosen one: its collisions are the misses",
+        "--timesteps 400000 --hyperparams 'policy_kwargs=dict(features_extractor_class=SARLExtractor, "
+        "features_extractor_kwargs=dict(with_next=True), net_arch=dict(pi=[150, 100], vf=[150, 100]))'",
+        "runs/ppo26/avg01_next",
+    ),
 }
 
 A2C_CANDIDATES = {
