@@ -293,6 +293,20 @@ def selected_point(history: List[Dict[str, Any]]) -> Optional[Dict[str, Any]]:
 
 
 # -- report ----------------------------------------------------------------------------------------------
+def clock_seconds(run: Dict[str, Any], point: Optional[Dict[str, Any]] = None) -> Optional[float]:
+    """Training seconds on the run's budget clock (wall-clock or the process's CPU seconds) when
+    ``learn()`` stopped, or at a validation ``point``: on a shared machine the two differ, and
+    the budget was counted on the clock's."""
+    key = "train_cpu_seconds" if run.get("clock") == "cpu" else "train_seconds"
+    return (point if point is not None else run).get(key)
+
+
+def pretrain_clock_seconds(run: Dict[str, Any]) -> float:
+    """The pretraining's seconds on the run's budget clock: the clock when the env steps started
+    (``env_steps_start_seconds``; the record's wall-clock ``pretrain_seconds`` in older rows)."""
+    return run.get("env_steps_start_seconds", run["pretrain_seconds"])
+
+
 def _f(value, fmt: str = "{:.3f}") -> str:
     return "n/a" if value is None else fmt.format(value)
 
@@ -326,8 +340,8 @@ def summary_rows(rows: List[Dict[str, Any]]) -> List[Dict[str, Any]]:
                 },
                 timesteps=[r["timesteps"] for r in runs],
                 steps_per_s=[
-                    r["timesteps"] / (r["train_seconds"] - r["pretrain_seconds"])
-                    if r.get("train_seconds") and r["train_seconds"] > r["pretrain_seconds"]
+                    r["timesteps"] / (clock_seconds(r) - pretrain_clock_seconds(r))
+                    if clock_seconds(r) and clock_seconds(r) > pretrain_clock_seconds(r)
                     else None
                     for r in runs
                 ],
@@ -349,11 +363,11 @@ def plot_curves(rows: List[Dict[str, Any]], path: str) -> None:
     for ax, budget in zip(axes[0], budgets):
         seen = set()
         for r in (r for r in rows if r["budget"] == budget):
-            points = [p for p in r["history"] if p.get("train_seconds") is not None]
+            points = [p for p in r["history"] if clock_seconds(r, p) is not None]
             label = None if r["algo"] in seen else LABELS[r["algo"]]
             seen.add(r["algo"])
             ax.plot(
-                [p["train_seconds"] for p in points],
+                [clock_seconds(r, p) for p in points],
                 [p["success_rate"] for p in points],
                 marker=".",
                 color=colours[r["algo"]],
@@ -361,7 +375,7 @@ def plot_curves(rows: List[Dict[str, Any]], path: str) -> None:
                 label=label,
             )
         ax.set_title(f"budget {budget:g} s")
-        ax.set_xlabel("training seconds (validation excluded)")
+        ax.set_xlabel("training seconds on the budget's clock (validation excluded)")
         ax.grid(alpha=0.3)
     axes[0, 0].set_ylabel("validation success rate")
     axes[0, -1].legend(fontsize=8)
@@ -467,20 +481,21 @@ def write_report(
                 label = "final"
             else:
                 steps = f"{sel['timesteps']}" if sel else "n/a"
-                when = f" at {sel['train_seconds']:.0f} s" if sel and sel.get("train_seconds") is not None else ""
+                when = f" at {clock_seconds(r, sel):.0f} s" if sel and clock_seconds(r, sel) is not None else ""
                 label = f"selected on val{when}"
             lines.append(
                 f"| {r['budget']:g} | {LABELS[r['algo']]} | {r['seed']} | {label} | {m['success_rate']:.3f} | "
                 f"{m['collision_rate']:.3f} | {m['timeout_rate']:.3f} | {_f(m['nav_time'], '{:.2f}')} | "
-                f"{m['discomfort_freq']:.3f} | {m['reward']:.4f} | {steps} | {_f(r['train_seconds'], '{:.1f}')} | "
-                f"{r['pretrain_seconds']:.1f} | {r['validation_seconds']:.0f} |"
+                f"{m['discomfort_freq']:.3f} | {m['reward']:.4f} | {steps} | {_f(clock_seconds(r), '{:.1f}')} | "
+                f"{pretrain_clock_seconds(r):.1f} | {r['validation_seconds']:.0f} |"
             )
     lines += [
         "",
         "Time (s): mean navigation time of the successful episodes. Env steps: transitions collected "
         "(one per world per step; demonstrations not counted); env steps/s: over the training seconds "
-        "after pretraining. Training (s): seconds on the budget's clock when `learn()` stopped, "
-        "pretraining included (the overshoot past the budget is PPO's last update or an env step).",
+        "after pretraining. Training (s) and pretraining (s): seconds on the budget's clock (training: when "
+        "`learn()` stopped, pretraining included; the overshoot past the budget is PPO's last update or "
+        "an env step); validation (s): wall-clock, outside the budget.",
         "",
         "![validation curves](sb3_algorithms_curves.png)",
         "",
@@ -581,7 +596,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         row = row_of(trained(algo, seed, root, every[budget]))
         f, s = row["test"]["final"], row["test"]["selected"]
         print(
-            f"{LABELS[algo]} seed {seed}: {row['timesteps']} steps in {row['train_seconds']:.0f} s; test "
+            f"{LABELS[algo]} seed {seed}: {row['timesteps']} steps in {clock_seconds(row):.0f} s; test "
             f"success final {f['success_rate']:.3f} / selected {s['success_rate']:.3f}, reward "
             f"{f['reward']:.4f} / {s['reward']:.4f}",
             flush=True,

@@ -136,6 +136,13 @@ PPO_CANDIDATES = {
         "features_extractor_kwargs=dict(with_next=True), net_arch=dict(pi=[150, 100], vf=[150, 100]))'",
         "runs/ppo26/avg01_next",
     ),
+    "progress γ 1, DAgger × 3, critic warm-up, no entropy bonus, policy average, terminal × 4": (
+        "the chosen recipe with the success and collision rewards × 4 (+4 and -1): the progress term pays up "
+        "to ~8 over an episode, so a collision cost the robot little against the progress it earns rushing",
+        "--timesteps 400000 --hyperparams "
+        "'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0, terminal_reward_scale: 4.0}'",
+        "runs/ppo26/avg01_terminal4",
+    ),
 }
 
 A2C_CANDIDATES = {

@@ -78,6 +78,30 @@ def test_quick_run_trains_every_kind_of_row_and_reports_it(bench, tmp_path, caps
     assert json.loads((tmp_path / "sb3_algorithms.json").read_text())["runs"] == before  # and the unasked rows
 
 
+def test_the_report_counts_seconds_on_the_budgets_clock(bench):
+    """A CPU-clock run on a shared machine: its training, pretraining, env steps/s and the time of
+    its selected point are the CPU seconds the budget counted, not the longer wall-clock."""
+    point = dict(timesteps=4000, train_seconds=150.0, train_cpu_seconds=100.0, success_rate=0.9, reward=0.3)
+    run = dict(
+        clock="cpu",
+        train_seconds=330.0,
+        train_cpu_seconds=300.0,
+        pretrain_seconds=60.0,
+        env_steps_start_seconds=50.0,
+        timesteps=10000,
+        history=[point],
+    )
+    assert bench.clock_seconds(run) == 300.0 and bench.clock_seconds(run, point) == 100.0
+    assert bench.pretrain_clock_seconds(run) == 50.0
+    wall = dict(run, clock="wall")
+    assert bench.clock_seconds(wall) == 330.0 and bench.clock_seconds(wall, point) == 150.0
+    rows = [dict(run, budget=300.0, algo="dvl", seed=0, test=dict(selected=dict(success_rate=0.9)))]
+    for r in rows:
+        r["test"]["selected"].update(collision_rate=0.1, timeout_rate=0.0, nav_time=10.0, reward=0.3)
+    (summary,) = bench.summary_rows(rows)
+    assert summary["steps_per_s"] == [10000 / 250.0]
+
+
 def test_bad_budgets_are_refused(bench, tmp_path):
     with pytest.raises(SystemExit):
         bench.main(["--quick", "--budgets", "0", "--root", str(tmp_path)])
