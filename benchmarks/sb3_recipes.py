@@ -143,6 +143,12 @@ PPO_CANDIDATES = {
         "'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0, terminal_reward_scale: 4.0}'",
         "runs/ppo26/avg01_terminal4",
     ),
+    "progress γ 1, DAgger × 3, critic warm-up, no entropy bonus, policy average, 1.2M steps": (
+        "the chosen recipe over 1.2M env steps (the learning rate decays over 1.2M): in the equal-budget "
+        "benchmark's 1200 s PPO run (1.37M steps) the val success kept rising past 400k",
+        "--timesteps 1200000",
+        "runs/ppo26/avg01_1200k",
+    ),
 }
 
 A2C_CANDIDATES = {

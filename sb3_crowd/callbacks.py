@@ -86,21 +86,24 @@ def selection_score(point: Dict[str, Any]) -> tuple:
     return (SELECTION_SUCCESS_WEIGHT * point["success_rate"] + point["reward"], point["reward"])
 
 
-def stop_index(history: List[Dict[str, Any]], patience: Optional[int]) -> Optional[int]:
+def stop_index(history: List[Dict[str, Any]], patience: Optional[int], pretrained_until: int = 0) -> Optional[int]:
     """The index of the validation after which a run with ``patience`` stops: the first one that
     ends ``patience`` validations in a row without a better :func:`selection_score` than the best
     RL model before them. The point before RL (index 0, the pretrained model) is neither one of
     them nor a model to beat: where RL starts below its imitation (the first ε-greedy updates of a
-    harder crowd), stopping would end the run before RL had a chance. ``None``: it does not stop
-    within ``history`` (or ``patience`` is ``None``, no early stopping). The model a run ends
-    with is chosen among all its points, index 0 included (:func:`selection_score`).
+    harder crowd), stopping would end the run before RL had a chance. Nor are the points at or
+    before env step ``pretrained_until``: in a critic warm-up (``bc_critic_steps``) the actor is
+    still the cloned one, so those validations see the pretrained policy again and would use up
+    the patience before the actor has learned at all. ``None``: it does not stop within
+    ``history`` (or ``patience`` is ``None``, no early stopping). The model a run ends with is
+    chosen among all its points, index 0 included (:func:`selection_score`).
 
     Computed from the curve alone, so a resumed run stops where an uninterrupted one would."""
     if patience is None:
         return None
     best, since = None, 0
     for i, point in enumerate(history):
-        if i == 0:
+        if i == 0 or point["timesteps"] <= pretrained_until:
             continue
         if best is None or selection_score(point) > selection_score(best):
             best, since = point, 0
@@ -155,7 +158,9 @@ class ValidationCallback(BaseCallback):
     saved, see :func:`sb3_crowd.training.train`) or else from the curve's last point.
 
     ``patience``: stop training after that many validations in a row without a better model
-    (:func:`stop_index`; ``None``: train to the end). ``keep_top``: keep the models of the
+    (:func:`stop_index`; ``None``: train to the end), not counting the validations at or before
+    env step ``pretrained_until`` (a critic warm-up's, whose actor is still the pretrained one).
+    ``keep_top``: keep the models of the
     ``keep_top`` best points in ``<save_dir>/candidates/`` (for the confirmation pass of
     :func:`sb3_crowd.training.train`; 0: none kept). ``averaging``: a context manager factory in
     whose block the model holds its averaged weights, for validating and saving the average
@@ -177,9 +182,11 @@ class ValidationCallback(BaseCallback):
         keep_top: int = 0,
         averaging: Optional[Callable[[], ContextManager[Any]]] = None,
         crowds: Optional[Sequence[int]] = None,
+        pretrained_until: int = 0,
         **env_overrides: Any,
     ):
         super().__init__(verbose)
+        self.pretrained_until = int(pretrained_until)
         self.averaging = averaging
         self.crowds = tuple(int(c) for c in crowds) if crowds else None
         if patience is not None and int(patience) < 1:
@@ -228,7 +235,7 @@ class ValidationCallback(BaseCallback):
     def _on_step(self) -> bool:
         if self.eval_freq and self.num_timesteps - self._last_eval >= self.eval_freq:
             self.validate()
-            if stop_index(self.history, self.patience) is not None:
+            if stop_index(self.history, self.patience, self.pretrained_until) is not None:
                 self.stopped_early = True
                 if self.verbose:
                     print(

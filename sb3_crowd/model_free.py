@@ -603,11 +603,14 @@ def train(
         verbose=verbose,
         averaging=None if averaging is None else averaging.averaged,
     )
+    # the critic warm-up's validations see the cloned actor again: not counted by the patience
+    warm_up = bc["bc_critic_steps"] if bc["bc_critic_steps"] and bc["bc_episodes"] else 0
     validation = (
         ValidationCallback(
             env_id,
             eval_freq=eval_freq,
             patience=patience,
+            pretrained_until=warm_up,
             keep_top=confirm,
             **validation_kwargs,
             **validation_env_kwargs(env_kwargs),
@@ -625,10 +628,10 @@ def train(
     counter = [] if off_policy else [EpisodeCounter()]
     if averaging is not None:  # first: each rollout's checkpoint and validation see the updated average
         counter.insert(0, averaging)
-    if bc["bc_critic_steps"] and bc["bc_episodes"]:  # a warm-up for the critic of a cloned actor
-        counter.append(CriticWarmUp(bc["bc_critic_steps"]))
+    if warm_up:  # a warm-up for the critic of a cloned actor
+        counter.append(CriticWarmUp(warm_up))
     remaining = max(n_timesteps - model.num_timesteps, 0)
-    if resumed and stopped_early(out, patience):
+    if resumed and stopped_early(out, patience, warm_up):
         remaining = 0  # it stopped: nothing left to gain
     if remaining > 0 or not resumed:
         # the clock is before the checkpoint callback: each checkpoint holds the run's seconds
@@ -657,7 +660,7 @@ def train(
         "pretrain_s": model.wall_clock.get("pretrain") or previous.get("pretrain_s", 0.0),
         "behaviour_cloning": getattr(model, "behaviour_cloning", None),
         "selected": selected_point(history, confirmation),
-        "stopped_early": stop_index(history, patience) is not None,
+        "stopped_early": stop_index(history, patience, warm_up) is not None,
         "confirmation": confirmation,
         "model": os.path.join(out, "model.zip"),
         "history": history,

@@ -528,12 +528,13 @@ def stopping_settings(patience: Optional[int], confirm: int) -> Dict[str, Any]:
     }
 
 
-def stopped_early(out: str, patience: Optional[int]) -> bool:
-    """Whether the curve in ``out/validation.jsonl`` already stops a run with ``patience``."""
+def stopped_early(out: str, patience: Optional[int], pretrained_until: int = 0) -> bool:
+    """Whether the curve in ``out/validation.jsonl`` already stops a run with ``patience``
+    (:func:`~sb3_crowd.callbacks.stop_index`, with its ``pretrained_until``)."""
     from sb3_crowd.callbacks import _read_jsonl, stop_index
 
     path = os.path.join(out, "validation.jsonl")
-    return os.path.exists(path) and stop_index(_read_jsonl(path), patience) is not None
+    return os.path.exists(path) and stop_index(_read_jsonl(path), patience, pretrained_until) is not None
 
 
 def selected_point(history: list, confirmation: Optional[Dict[str, Any]]) -> Optional[Dict[str, Any]]:

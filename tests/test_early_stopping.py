@@ -42,6 +42,20 @@ def test_the_point_before_rl_is_not_a_model_to_beat():
     assert stop_index(history + [_point(40, 0.6, 0.1), _point(50, 0.6, 0.1)], 2) == 5
 
 
+def test_a_critic_warm_ups_validations_are_not_counted():
+    """The SAC run that motivated it: a clone at 0.99 val success, two warm-up validations that
+    see the same frozen actor, then RL dips and climbs back. With the warm-up's points counted,
+    patience 4 stopped it at 125k steps while it was still climbing; without them it goes on."""
+    clone = (0.99, 0.288)
+    scores = [clone, clone, clone, (0.46, 0.092), (0.73, 0.237), (0.90, 0.339)]
+    history = [_point(i * 25_000, s, r) for i, (s, r) in enumerate(scores)]
+    assert stop_index(history, 4) == 5  # the 25k point (the clone again) became the model to beat
+    assert stop_index(history, 4, pretrained_until=50_000) is None
+    # past the warm-up the count is as before, against RL's own best
+    flat = history + [_point(150_000 + 25_000 * i, 0.85, 0.3) for i in range(4)]
+    assert stop_index(flat, 4, pretrained_until=50_000) == 9
+
+
 def test_confirmed_choice_keeps_the_best_on_all_cases():
     history = [_point(0, 0.5, 0.1), _point(10, 0.996, 0.34), _point(20, 0.994, 0.345), _point(30, 0.99, 0.33)]
     second_half = {10: _point(10, 0.980, 0.33), 20: _point(20, 0.994, 0.345), 30: _point(30, 1.0, 0.35)}

@@ -336,6 +336,30 @@ def test_dagger_labels_the_policys_own_states_with_the_orca_expert(demos):
         collect_dagger_states(model, config.replace(kinematics="unicycle"), 2)
 
 
+def test_patience_does_not_count_the_critic_warm_ups_validations(tmp_path):
+    """A cloned PPO with a critic warm-up and patience 1: the validations at 32 and 64 env steps see
+    the frozen clone again (no better than the point at 32), so counted they would stop the run at
+    64 steps, before its actor had taken one update."""
+    overrides = dict(TINY["ppo"], n_timesteps=160, bc_episodes=2, bc_epochs=1, bc_dagger_rounds=0, bc_critic_steps=64)
+    out = tmp_path / "run"
+    summary = train(
+        "ppo",
+        "sarl",
+        ENV_ID,
+        str(out),
+        overrides=overrides,
+        patience=1,
+        val_freq=32,
+        val_cases=2,
+        progress_bar=False,
+        verbose=0,
+    )
+    steps = [p["timesteps"] for p in summary["history"]]
+    assert steps[:3] == [0, 32, 64] and max(steps) > 64, steps
+    frozen = [{k: p[k] for k in ("success_rate", "reward")} for p in summary["history"][:3]]
+    assert frozen[0] == frozen[1] == frozen[2]  # the warm-up's validations: the clone itself
+
+
 def test_critic_warm_up_keeps_the_actor_as_cloned_then_lets_it_learn():
     """bc_critic_steps: updates on the first steps change the critic only; later ones the actor too."""
     from sb3_crowd.model_free import CriticWarmUp
