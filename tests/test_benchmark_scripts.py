@@ -268,14 +268,9 @@ def test_cheaper_validation_report_counts_a_seed_that_never_reaches_the_line_as_
     assert "planning with discomfort factor 8" in text and "Machine: alone" in text
 
 
-def test_cheaper_validation_study_reads_finished_runs_and_their_cached_evaluations(tmp_path, capsys):
-    study = _script("selection_study")
-    out = tmp_path / "visible_s120"
-    out.mkdir()
-    history = [_point(i, s, 0.3) for i, s in enumerate([0.5, 0.9, 0.95, 0.97, 0.99])]
-    (out / "summary.json").write_text(json.dumps(dict(history=history, pretrain_s=50.0)))
-    (out / "hyperparameters.json").write_text(json.dumps(dict(val_cases=500)))
-    metrics = lambda success: dict(  # noqa: E731
+def _metrics(success: float) -> dict:
+    """A cached evaluation's metrics with this success rate (the rest at the visible line)."""
+    return dict(
         success_rate=success,
         collision_rate=1 - success,
         nav_time=10.0,
@@ -284,13 +279,22 @@ def test_cheaper_validation_study_reads_finished_runs_and_their_cached_evaluatio
         timeout_rate=0.0,
         eval_seconds=1.0,
     )
+
+
+def test_cheaper_validation_study_reads_finished_runs_and_their_cached_evaluations(tmp_path, capsys):
+    study = _script("selection_study")
+    out = tmp_path / "visible_s120"
+    out.mkdir()
+    history = [_point(i, s, 0.3) for i, s in enumerate([0.5, 0.9, 0.95, 0.97, 0.99])]
+    (out / "summary.json").write_text(json.dumps(dict(history=history, pretrain_s=50.0)))
+    (out / "hyperparameters.json").write_text(json.dumps(dict(val_cases=500)))
     evals = {}
     for p in history:
         name = p["snapshot"]
         # on dev, planning with factor 8: only the last two models meet the visible line
         dev = 0.99 if p["timesteps"] >= 3000 else 0.9
-        evals[json.dumps([name, "train", study.DEV_FIRST_CASE, study.DEV_CASES, "planning=8.0"])] = metrics(dev)
-        evals[json.dumps([name, "val", 0, 250])] = metrics(p["success_rate"])
+        evals[json.dumps([name, "train", study.DEV_FIRST_CASE, study.DEV_CASES, "planning=8.0"])] = _metrics(dev)
+        evals[json.dumps([name, "val", 0, 250])] = _metrics(p["success_rate"])
     (out / "evals.json").write_text(json.dumps(evals))
     report = study.validation_cost("visible", [120, 121], str(tmp_path), str(tmp_path / "results"), 8.0, "alone")
     assert "not trained yet" in capsys.readouterr().out  # seed 121
@@ -313,15 +317,6 @@ def test_candidate_comparison_reports_each_candidates_time_to_quality(tmp_path):
     (the first validation whose best model so far meets the line), a seed that never reaches it
     counted as its whole run."""
     study = _script("selection_study")
-    metrics = lambda success: dict(  # noqa: E731
-        success_rate=success,
-        collision_rate=1 - success,
-        nav_time=10.0,
-        discomfort_freq=0.02,
-        reward=0.34,
-        timeout_rate=0.0,
-        eval_seconds=1.0,
-    )
     # candidate "fast" meets the line on dev from 2000 steps (seed 120) or never (seed 121)
     steps = dict(base=120000, fast=90000)
     for name, first_good in (("base", {120: 3000, 121: 4000}), ("fast", {120: 2000, 121: None})):
@@ -333,7 +328,7 @@ def test_candidate_comparison_reports_each_candidates_time_to_quality(tmp_path):
             (out / "hyperparameters.json").write_text(json.dumps(dict(val_cases=250, n_timesteps=steps[name])))
             good = first_good[seed]
             evals = {
-                json.dumps([p["snapshot"], "train", study.DEV_FIRST_CASE, study.DEV_CASES, "planning=8.0"]): metrics(
+                json.dumps([p["snapshot"], "train", study.DEV_FIRST_CASE, study.DEV_CASES, "planning=8.0"]): _metrics(
                     0.99 if good is not None and p["timesteps"] >= good else 0.9
                 )
                 for p in history
