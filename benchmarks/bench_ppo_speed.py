@@ -107,6 +107,13 @@ def measure(timesteps: int, val_cases: int, threads: int, seed: int) -> dict:
     )
 
 
+def recipe_steps() -> int:
+    """The ``n_timesteps`` of zoo_configs/ppo.yml's entry for :data:`ENV`: what a default run trains."""
+    from sb3_crowd.hyperparams import config_path, read_entry
+
+    return int(read_entry(config_path("ppo"), ENV)["n_timesteps"])
+
+
 def write(result: dict, args, load_before, load_after) -> None:
     hp = json.dumps(args.timesteps)
     lines = [
@@ -137,9 +144,9 @@ def write(result: dict, args, load_before, load_after) -> None:
         "|---|---|---|",
         *[f"| {name} | {rate} | {where} |" for name, rate, where in PEERS],
         "",
-        f"At {result['steps_per_s']:,.0f} env steps/s, the 400k steps of the recipe take "
-        f"{400_000 / result['steps_per_s'] / 60:.1f} minutes of learning on this machine (plus the cloning "
-        "and the validations).",
+        f"At {result['steps_per_s']:,.0f} env steps/s, the recipe's {recipe_steps():,} env steps take "
+        f"{recipe_steps() / result['steps_per_s'] / 60:.1f} minutes of learning on this machine (plus the "
+        "cloning and the validations; validation's patience may stop the run earlier).",
         "",
         "## The machine during the run",
         "",

@@ -149,6 +149,14 @@ PPO_CANDIDATES = {
         "--timesteps 1200000",
         "runs/ppo26/avg01_1200k",
     ),
+    "progress γ 1, DAgger × 3, critic warm-up, no entropy bonus, policy average, 1.2M steps, terminal × 4": (
+        "the 1.2M-step recipe with the success and collision rewards × 4: over 400k steps × 4 cut the val "
+        "collisions to 0.010 but left the robot slow (10.85 s); over 1.2M the robot kept getting faster "
+        "(10.3 s to 9.6 s on val) while its collisions stayed at about 0.025",
+        "--timesteps 1200000 --hyperparams "
+        "'env_kwargs={progress_reward_factor: 1.0, progress_discount: 1.0, terminal_reward_scale: 4.0}'",
+        "runs/ppo27/avg01_1200k_terminal4",
+    ),
 }
 
 A2C_CANDIDATES = {

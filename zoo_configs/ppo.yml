@@ -12,11 +12,12 @@
 # before learn(); the rl-zoo3 bridge turns them into callbacks). No entropy bonus (ent_coef 0):
 # the cloned policy is not pushed towards uniform moves. The run validates and ships a Polyak
 # average of the policy (averaging_tau 0.1 per update, about the last 10 updates; the bridge makes
-# it a callback too). Chosen on the val split: results/ppo_recipe.md. Validation and every
-# evaluation report the paper's reward.
+# it a callback too). 1.2M env steps with the learning rate decaying over them: validation's
+# patience usually stops the run earlier, once val stops improving. Chosen on the val split:
+# results/ppo_recipe.md. Validation and every evaluation report the paper's reward.
 CrowdNav/CircleCrossing-v0: &ppo
   policy: 'MultiInputPolicy'
-  n_timesteps: !!float 4e5
+  n_timesteps: !!float 1.2e6
   env_kwargs:
     progress_reward_factor: 1.0
     progress_discount: 1.0
