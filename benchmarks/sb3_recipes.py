@@ -16,6 +16,7 @@ stopped early (a killed run shows its curve up to where it was stopped). Writes
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import shlex
@@ -223,7 +224,7 @@ SAC_CANDIDATES = {
 
 #: the candidate each zoo_configs/<algo>.yml holds today (what the report compares its choice with)
 IN_ZOO_CONFIG = {
-    "ppo": "progress γ 1, DAgger × 3, critic warm-up, no entropy bonus, policy average",
+    "ppo": "progress γ 1, DAgger × 3, critic warm-up, no entropy bonus, policy average, 1.2M steps",
     "a2c": "PPO's cloning and reward",
     "dqn": "Q-value cloning, progress, ε 0.05",
     "sac": "sac.yml",
@@ -308,10 +309,12 @@ def main(argv=None) -> int:
         args.chosen = max(scored, key=scored.get)
     # the test results of recipes chosen before this one stay in the report, with their names
     earlier_tests = list(earlier.get("earlier_tests", []))
-    if earlier.get("test") and earlier.get("chosen") != args.chosen:
-        earlier_tests.append(dict(earlier["test"], chosen=earlier["chosen"]))
+    model_path = os.path.join(candidates[args.chosen][2], "model.zip")
+    rerun = earlier.get("chosen") == args.chosen and not _tested_model_is(earlier.get("test"), model_path)
+    if earlier.get("test") and (earlier.get("chosen") != args.chosen or rerun):
+        earlier_tests.append(dict(earlier["test"], chosen=earlier["chosen"], **({"rerun": True} if rerun else {})))
     report = dict(algo=args.algo, chosen=args.chosen, candidates=rows, test=None, earlier_tests=earlier_tests)
-    if not args.report and earlier.get("chosen") == args.chosen:
+    if not args.report and earlier.get("chosen") == args.chosen and not rerun:
         report["test"] = earlier.get("test")  # the same choice: its test result stands
     elif args.report and rows[args.chosen].get("kept_from_earlier_report"):
         # its model is gone with its run directory: only a test result of that same choice stands
@@ -325,6 +328,7 @@ def main(argv=None) -> int:
         metrics = evaluate(model, "CrowdNav/CircleCrossing-v0", 500, progress=False, **model_env_kwargs(model))
         report["test"] = dict(
             model=os.path.join(out, "model.zip"),
+            model_sha256=file_sha256(os.path.join(out, "model.zip")),
             command=f"sb3-crowd eval --model {out}/model.zip --env CrowdNav/CircleCrossing-v0",
             **{k: metrics[k] for k in RESULT_KEYS},
         )
@@ -335,6 +339,20 @@ def main(argv=None) -> int:
         f.write(markdown(report))
     print(markdown(report))
     return 0
+
+
+def file_sha256(path: str) -> str:
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def _tested_model_is(test: dict, model_path: str) -> bool:
+    """Whether the test result ``test`` is of the model file at ``model_path`` as it is now: a
+    candidate run again into its directory replaces the model an earlier report tested. A result
+    recorded without the file's hash is taken to be of it."""
+    if not test or "model_sha256" not in test:
+        return True
+    return os.path.exists(model_path) and file_sha256(model_path) == test["model_sha256"]
 
 
 def _stopped_behind(rows: dict, chosen: str) -> str:
@@ -429,10 +447,14 @@ def markdown(report: dict) -> str:
     if test:
         lines += ["", f"Its selected model on the 500 test cases (reporting only; {_test_result(test)}"]
     for old in report.get("earlier_tests", []):
+        when = (
+            "an earlier run of the same candidate, whose model file this run replaced"
+            if old.get("rerun")
+            else "an earlier round of candidates"
+        )
         lines += [
             "",
-            f"Chosen before (an earlier round of candidates): **{old['chosen']}**; its model on the 500 test "
-            f"cases ({_test_result(old)}",
+            f"Chosen before ({when}): **{old['chosen']}**; its model on the 500 test cases ({_test_result(old)}",
         ]
     return "\n".join(lines) + "\n"
 

@@ -175,6 +175,33 @@ def test_recipe_choice_reads_the_val_curves_only(tmp_path, monkeypatch):
     assert "zoo_configs/a2c.yml is this recipe." in (results / "a2c_recipe.md").read_text()
 
 
+def test_a_candidate_run_again_does_not_keep_the_test_result_of_its_replaced_model(tmp_path, monkeypatch):
+    recipes = _script("sb3_recipes")
+    out = str(tmp_path / "cloned")
+    monkeypatch.setitem(recipes.CANDIDATES, "sac", {"cloned": ("cloning", "--timesteps 400", out)})
+    _fake_run(out, [(0, 0.7, 0.15), (100, 0.99, 0.34)])
+    model = tmp_path / "cloned" / "model.zip"
+    model.write_bytes(b"the model the earlier report tested")
+    results = tmp_path / "results"
+    results.mkdir()
+    test = dict(command="sb3-crowd eval ...", success_rate=0.5, collision_rate=0.25, nav_time=12.0, reward=0.125)
+    test["model_sha256"] = recipes.file_sha256(str(model))
+    (results / "sac_recipe.json").write_text(json.dumps(dict(chosen="cloned", candidates={}, test=test)))
+    # the same model file: its test result stands
+    assert recipes.main(["--algo", "sac", "--results", str(results)]) == 0
+    report = json.loads((results / "sac_recipe.json").read_text())
+    assert report["test"] == test and report["earlier_tests"] == []
+    # the candidate ran again into the same directory: the result is the earlier run's
+    model.write_bytes(b"a model from a new run of the same candidate")
+    assert recipes.main(["--algo", "sac", "--results", str(results)]) == 0
+    report = json.loads((results / "sac_recipe.json").read_text())
+    assert report["chosen"] == "cloned" and report["test"] is None
+    assert report["earlier_tests"] == [dict(test, chosen="cloned", rerun=True)]
+    md = (results / "sac_recipe.md").read_text()
+    assert "Chosen before (an earlier run of the same candidate, whose model file this run replaced): **cloned**" in md
+    assert "Its selected model on the 500 test cases" not in md
+
+
 def test_recipe_script_names_the_candidates_it_knows(tmp_path, capsys, monkeypatch):
     recipes = _script("sb3_recipes")
     with pytest.raises(SystemExit):
