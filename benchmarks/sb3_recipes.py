@@ -227,7 +227,7 @@ IN_ZOO_CONFIG = {
     "ppo": "progress γ 1, DAgger × 3, critic warm-up, no entropy bonus, policy average, 1.2M steps",
     "a2c": "PPO's cloning and reward",
     "dqn": "Q-value cloning, progress, ε 0.05",
-    "sac": "sac.yml",
+    "sac": "cloning, critic warm-up, progress, entropy 0.01",
 }
 
 CANDIDATES = {"ppo": PPO_CANDIDATES, "a2c": A2C_CANDIDATES, "dqn": DQN_CANDIDATES, "sac": SAC_CANDIDATES}

@@ -39,10 +39,10 @@ TINY = {
     "ppo": dict(n_envs=2, n_steps=16, batch_size=16, n_epochs=1, bc_episodes=0),  # the recipe clones 1,000
     "a2c": dict(n_envs=2, n_steps=4, bc_episodes=0),  # the recipe clones 1,000, as PPO's
     "dqn": dict(n_envs=2, batch_size=16, learning_starts=16, buffer_size=400, target_update_interval=20, bc_episodes=0),
-    "sac": dict(n_envs=2, batch_size=16, learning_starts=16, buffer_size=400),
+    "sac": dict(n_envs=2, batch_size=16, learning_starts=16, buffer_size=400, bc_episodes=0),  # as PPO's
 }
 RUN = dict(val_cases=3, val_freq=32, progress_bar=False, verbose=0, threads=1)
-#: The training reward of the PPO, A2C and DQN recipes: the paper's plus the progress term.
+#: The training reward of the PPO, A2C, DQN and SAC recipes: the paper's plus the progress term.
 PROGRESS = {"progress_reward_factor": 1.0, "progress_discount": 1.0}
 
 
@@ -85,8 +85,7 @@ def test_train_learns_saves_loads_and_resumes(algo, tmp_path):
     assert (out / "replay_buffer.pkl").is_file() == (algo in ("dqn", "sac"))
     hyper = json.loads((out / "hyperparameters.json").read_text())
     assert hyper["algo"] == algo and hyper["n_timesteps"] == 64 and hyper["bc_episodes"] == 0
-    recipe_env_kwargs = PROGRESS if algo in ("ppo", "a2c", "dqn") else {}
-    assert hyper["env_kwargs"] == ({"action_type": "velocity"} if algo == "sac" else recipe_env_kwargs)
+    assert hyper["env_kwargs"] == ({"action_type": "velocity", **PROGRESS} if algo == "sac" else PROGRESS)
 
     # the safe loader reads every file of the run, as the algorithm that wrote it
     final = load_model(out / "checkpoint.zip", trusted=False)
@@ -200,7 +199,7 @@ def test_a2c_dqn_and_sac_recipes_cover_every_env_id():
         for env_id in table:
             params = sb3_recipe(algo, env_id)
             assert params["policy_kwargs"]["features_extractor_class"] is SARLExtractor
-            assert (params.get("env_kwargs") or {}) == ({"action_type": "velocity"} if algo == "sac" else PROGRESS)
+            assert params["env_kwargs"] == ({"action_type": "velocity", **PROGRESS} if algo == "sac" else PROGRESS)
             assert env_config(env_id, **(params.get("env_kwargs") or {})).action_type == (
                 "velocity" if algo == "sac" else "discrete"
             )
@@ -506,7 +505,7 @@ def test_eval_gives_a_sac_model_its_velocity_actions(tmp_path, capsys):
     # env_kwargs of the overrides (--human-model) add to the recipe's velocity actions
     overrides = dict(n_timesteps=8, env_kwargs={"human_model": "social_force"}, **TINY["sac"])
     summary = train("sac", "sarl", ENV_ID, str(out), overrides=overrides, **{**RUN, "val_freq": 0})
-    assert summary["env_kwargs"] == {"action_type": "velocity", "human_model": "social_force"}
+    assert summary["env_kwargs"] == {"action_type": "velocity", "human_model": "social_force", **PROGRESS}
     assert main(["eval", "--model", str(out / "model.zip"), "--episodes", "2", "--no-progress"]) == 0
     assert f"{ENV_ID}: 2 test cases" in capsys.readouterr().out
 
