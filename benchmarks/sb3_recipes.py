@@ -194,6 +194,14 @@ DQN_CANDIDATES = {
         f"exploration_final_eps=0.05 'env_kwargs={{{PROGRESS}}}'",
         "runs/dqn20/q_values",
     ),
+    "Q-value cloning, progress, ε 0.05, 1M steps, no early stop": (
+        "the same over 1M env steps without early stopping: the equal-budget benchmark's 20-minute DQN run "
+        "(936k env steps, no patience) climbed on val from 0.69 at 131k to 0.97-0.98, through swings "
+        "(0.87-0.98) at which patience 4 stops",
+        f"--patience 0 --timesteps 1000000 --hyperparams {CLONING} bc_q_temperature=0.05 "
+        f"exploration_initial_eps=0.05 exploration_final_eps=0.05 'env_kwargs={{{PROGRESS}}}'",
+        "runs/dqn27/q_values_1m",
+    ),
 }
 
 SAC_CANDIDATES = {

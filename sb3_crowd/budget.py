@@ -344,7 +344,7 @@ def train_sb3(
     from stable_baselines3.common.vec_env import VecMonitor
 
     from sb3_crowd.hyperparams import algorithm_class
-    from sb3_crowd.model_free import CriticWarmUp, clone_orca, split_averaging, split_bc
+    from sb3_crowd.model_free import CriticWarmUp, clone_orca, split_averaging, split_bc, split_patience
     from sb3_crowd.training import validation_env_kwargs
     from sb3_crowd.vec_env import make_crowd_vec_env
 
@@ -362,6 +362,7 @@ def train_sb3(
     env_kwargs = params.pop("env_kwargs", None) or {}
     bc = split_bc(params)
     averaging = split_averaging(params)
+    split_patience(params)  # a budget run has no patience
     os.makedirs(out, exist_ok=True)
     env = VecMonitor(make_crowd_vec_env(env_id, n_envs=n_envs, seed=seed, **env_kwargs))
     model = cls(policy, env, seed=seed, device="cpu", verbose=0, **params)

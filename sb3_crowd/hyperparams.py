@@ -54,11 +54,13 @@ _BC_FLOATS = ("bc_learning_rate", "bc_safety_space", "bc_q_temperature")
 #: for a model trained on varied crowds, :func:`sb3_crowd.callbacks.validation_metrics`).
 DVL_TRAIN_KEYS = ("final_planning_discomfort_factor", "patience", "val_cases", "validations", "val_crowds")
 _DVL_TRAIN_INTS = ("patience", "val_cases", "validations")
-#: Keys of SB3 algorithms' entries that are DVL constructor arguments but not SB3's:
+#: Keys of SB3 algorithms' entries that are not SB3 constructor arguments:
 #: ``averaging_tau``, a Polyak average of the policy's parameters validated and saved in place of
 #: the policy (:class:`sb3_crowd.model_free.PolicyAveraging`; DVL averages its V). ``sb3-crowd
 #: train`` makes it a callback, and so does the rl-zoo3 bridge (:func:`sb3_crowd.zoo.conf_for_rl_zoo3`).
-SB3_TRAIN_KEYS = ("averaging_tau",)
+#: ``patience``: as in DVL entries, the early stopping ``sb3-crowd train`` uses without
+#: ``--patience`` (0: train all ``n_timesteps``); rl-zoo3 does not get it.
+SB3_TRAIN_KEYS = ("averaging_tau", "patience")
 #: Every key ``sb3-crowd train`` reads and rl-zoo3 must not see.
 TRAIN_ONLY_KEYS = BC_KEYS + DVL_TRAIN_KEYS
 #: The algorithms whose entries can be checked, by rl-zoo3 name: ``module:class``.
@@ -415,7 +417,7 @@ def validate_entry(
                 continue
             out[key] = as_float(key, value) if key in _BC_FLOATS else as_int(key, value)
         elif key in sb3_keys:
-            out[key] = as_float(key, value)
+            out[key] = as_int(key, value) if key == "patience" else as_float(key, value)
         elif key == "val_crowds" and key in dvl_keys:
             if value is not None:
                 out[key] = check_val_crowds(value, where(key))

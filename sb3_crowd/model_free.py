@@ -309,6 +309,13 @@ def split_averaging(params: Dict[str, Any]) -> Optional[PolicyAveraging]:
     return None if tau is None else PolicyAveraging(float(tau))
 
 
+def split_patience(params: Dict[str, Any]) -> Optional[int]:
+    """Remove the recipe's ``patience`` from ``params`` (in place) and return it (``None`` without
+    the key): ``sb3-crowd train`` reads it (:func:`sb3_crowd.training.recipe_patience`) and passes
+    it to :func:`train` as an argument; SB3's constructors do not take it."""
+    return params.pop("patience", None)
+
+
 def clone_orca(
     model: Any, env_id: str, env_kwargs: Dict[str, Any], bc: Dict[str, Any], seed: int = 0
 ) -> Dict[str, Any]:
@@ -505,6 +512,7 @@ def train(
         raise ValueError(f"policy {method.name!r} reads static obstacles: {env_id} has none (use an obstacle env)")
     bc = split_bc(params)
     averaging = split_averaging(params)
+    split_patience(params)
     if bc["bc_episodes"] and env_cfg.kinematics != "holonomic":
         raise ValueError("bc_episodes: the ORCA demonstrations need a holonomic robot (kinematics='holonomic')")
     if bc["bc_critic_steps"]:

@@ -86,15 +86,16 @@ def recipe_patience(
     overrides: Optional[Dict[str, Any]] = None,
 ) -> Optional[int]:
     """The early stopping ``sb3-crowd train`` uses without ``--patience``: the recipe entry's
-    ``patience`` (0: none, train all ``n_timesteps``) or else :data:`DEFAULT_PATIENCE`. The
-    visible recipe trains to the end: its models late in RL, planning with its final factor, met
-    the line on more dev seeds than the earlier ones patience 4 stops at (docs/training.md)."""
+    ``patience`` (0: none, train all ``n_timesteps``) or else :data:`DEFAULT_PATIENCE`, for DVL
+    and SB3's algorithms alike. The visible recipe trains to the end: its models late in RL,
+    planning with its final factor, met the line on more dev seeds than the earlier ones patience 4
+    stops at (docs/training.md)."""
     from sb3_crowd.hyperparams import config_path, entry_method, load_entry, validate_entry
     from sb3_crowd.methods import methods
 
-    if algo != "dvl" or (policy is not None and policy not in methods()):
+    if policy is not None and policy not in methods():
         return DEFAULT_PATIENCE  # train() names what is wrong with the policy
-    method = policy or entry_method(algo, env_id, config)
+    method = (policy or entry_method(algo, env_id, config)) if algo == "dvl" else None
     params = load_entry(algo, env_id, config, overrides, method=method)
     if "patience" not in params:
         return DEFAULT_PATIENCE

@@ -216,15 +216,21 @@ def test_cli_uses_the_recipe_entrys_patience(monkeypatch):
     cli.main(["train", "--out", "x", "--env", ENV])
     assert seen["patience"] == training.DEFAULT_PATIENCE
     cli.main(["train", "--out", "x", "--algo", "ppo", "--env", "CrowdNav/CircleCrossingVisible-v0"])
-    assert seen["patience"] == training.DEFAULT_PATIENCE  # the key is DVL's
+    assert seen["patience"] == training.DEFAULT_PATIENCE  # ppo.yml has no patience key
+    # an SB3 algorithm's entry may hold the key too
+    cli.main(["train", "--out", "x", "--algo", "ppo", "--env", ENV, "--hyperparams", "patience=0"])
+    assert seen["patience"] is None
+    cli.main(["train", "--out", "x", "--algo", "ppo", "--env", ENV, "--hyperparams", "patience=2"])
+    assert seen["patience"] == 2
 
 
+@pytest.mark.parametrize("algo", ["dvl", "dqn"])
 @pytest.mark.parametrize("bad, message", [(-1, "must be >= 0"), (2.5, "must be an integer"), ("x", "must be a number")])
-def test_a_bad_recipe_patience_gets_a_clear_error(bad, message):
+def test_a_bad_recipe_patience_gets_a_clear_error(algo, bad, message):
     from sb3_crowd.training import recipe_patience
 
     with pytest.raises(ValueError, match=f"'patience'.*{message}"):
-        recipe_patience("dvl", "sarl", "CrowdNav/CircleCrossingVisible-v0", overrides={"patience": bad})
+        recipe_patience(algo, "sarl", "CrowdNav/CircleCrossingVisible-v0", overrides={"patience": bad})
 
 
 def test_the_recipe_patience_is_not_a_dvl_argument(tmp_path):

@@ -61,11 +61,12 @@ def extractors_of(model):
 def fresh_model(algo, **kwargs):
     """The model train() builds at step 0 (same seed, same recipe): what learning must change."""
     from sb3_crowd.budget import sb3_recipe
-    from sb3_crowd.model_free import split_averaging, split_bc
+    from sb3_crowd.model_free import split_averaging, split_bc, split_patience
 
     params = sb3_recipe(algo, ENV_ID, {**TINY[algo], **kwargs})
     split_bc(params)
     split_averaging(params)
+    split_patience(params)
     for key in ("n_timesteps",):
         params.pop(key)
     env = make_crowd_vec_env(ENV_ID, n_envs=params.pop("n_envs"), seed=0, **(params.pop("env_kwargs", None) or {}))
@@ -543,3 +544,12 @@ def test_sac_models_render_and_report_with_velocity_actions(tmp_path):
     assert picture.stat().st_size > 0
     report = make_report([model], ENV_ID, tmp_path / "report", episodes=2, worst=1, animation=False, progress=False)
     assert (tmp_path / "report" / "index.html").is_file() and report["runs"]
+
+
+def test_an_sb3_entrys_patience_is_read_by_the_cli_not_passed_to_the_algorithm(tmp_path):
+    """``patience`` in an SB3 entry (what ``sb3-crowd train`` stops with, through
+    ``recipe_patience``) never reaches the SB3 constructor, and the run records the patience it
+    was given."""
+    out = tmp_path / "a2c"
+    train("a2c", "sarl", ENV_ID, str(out), overrides=dict(n_timesteps=64, patience=0, **TINY["a2c"]), patience=2, **RUN)
+    assert json.loads((out / "hyperparameters.json").read_text())["patience"] == 2
