@@ -1,21 +1,23 @@
-"""PPO+SARL's default run on fresh seeds: the frozen recipe's final model and its time to 0.95 success.
+"""An SB3 algorithm's default run with SARL on fresh seeds: the frozen recipe's final model and its time to 0.95 success.
 
-Each seed runs what a user runs, ``sb3-crowd train --algo ppo --policy sarl --env
-CrowdNav/CircleCrossing-v0 --out DIR --seed S`` with its default settings (``zoo_configs/ppo.yml``,
-validation on 500 val cases, the default patience), through ``sb3_crowd.training.train`` with
-``snapshots=True`` so that every validated model is kept. Then, outside the timed run, on the
-paper's 500 test cases (reporting only: nothing here chooses anything):
+Each seed runs what a user runs, ``sb3-crowd train --algo ALGO --policy sarl --env
+CrowdNav/CircleCrossing-v0 --out DIR --seed S`` with its default settings (``zoo_configs/ALGO.yml``,
+validation on 500 val cases, the early stopping ``sb3-crowd train`` applies: the recipe's
+``patience``, else the default), through ``sb3_crowd.training.train`` with ``snapshots=True`` so
+that every validated model is kept. Then, outside the timed run, on the paper's 500 test cases
+(reporting only: nothing here chooses anything):
 
 - the final ``model.zip``, against the paper's SARL invisible line and the issue's 0.95 success;
 - the model validation had selected at each validation, in order, until one reaches 0.95 test
   success: its wall-clock since the run started (cloning and validation included) is the seed's
-  time to 0.95 (the issue's goal: within 20 minutes on the 2-core machine).
+  time to 0.95 (the issue's goal for PPO: within 20 minutes on the 2-core machine).
 
-Writes ``<results>/ppo_seeds<tag>.md`` and ``.json``. Resumable: a killed run resumes from its
+Writes ``<results>/<algo>_seeds<tag>.md`` and ``.json``. Resumable: a killed run resumes from its
 checkpoint, evaluations are cached in the run directory, and a seed whose run directory is gone
 keeps its row of the report's JSON, so the study can be spread over sessions.
 
     python benchmarks/ppo_seeds.py --seeds 500 501 502 --threads 2
+    python benchmarks/ppo_seeds.py --algo dqn --seeds 510 --root runs/dqn_seeds
 """
 
 from __future__ import annotations
@@ -48,15 +50,17 @@ def cached_eval(cache: dict, cache_path: str, model_path: str, episodes: int) ->
     return cache[key]
 
 
-def study_seed(seed: int, root: str, threads: int, overrides: dict, episodes: int, val_cases: int) -> dict:
+def study_seed(
+    seed: int, root: str, threads: int, overrides: dict, episodes: int, val_cases: int, algo: str = "ppo"
+) -> dict:
     from sb3_crowd.callbacks import selection_score
-    from sb3_crowd.training import train
+    from sb3_crowd.training import recipe_patience, train
 
     out = os.path.join(root, f"s{seed}")
     summary_path = os.path.join(out, "summary.json")
     if not os.path.exists(summary_path):  # written when a run ends; a killed run resumes
         train(
-            "ppo",
+            algo,
             "sarl",
             ENV_ID,
             out,
@@ -66,6 +70,7 @@ def study_seed(seed: int, root: str, threads: int, overrides: dict, episodes: in
             progress_bar=False,
             snapshots=True,
             overrides=overrides,
+            patience=recipe_patience(algo, "sarl", ENV_ID, overrides=overrides),  # as sb3-crowd train stops
             verbose=1,
         )
     summary = json.load(open(summary_path))
@@ -91,6 +96,8 @@ def study_seed(seed: int, root: str, threads: int, overrides: dict, episodes: in
     final = cached_eval(cache, cache_path, os.path.join(out, "model.zip"), episodes)
     return dict(
         seed=seed,
+        algo=algo,
+        patience=json.load(open(os.path.join(out, "hyperparameters.json"))).get("patience"),
         threads=threads,
         final=final,
         final_misses=line_misses(final, LINE),
@@ -108,14 +115,21 @@ def study_seed(seed: int, root: str, threads: int, overrides: dict, episodes: in
     )
 
 
+def _patience_text(rows: list) -> str:
+    given = sorted({r.get("patience", "unknown") for r in rows}, key=str)
+    return ", ".join("none (the recipe's patience 0)" if p is None else f"patience {p}" for p in given)
+
+
 def fmt(m: dict) -> str:
     t = "n/a" if m["nav_time"] is None else f"{m['nav_time']:.2f}"
     return f"{m['success_rate']:.3f} / {m['collision_rate']:.3f} / {t} / {m['reward']:.3f}"
 
 
-def write_report(rows: list, command: str, results: str, tag: str, note: str, episodes: int = 500) -> None:
+def write_report(
+    rows: list, command: str, results: str, tag: str, note: str, episodes: int = 500, algo: str = "ppo"
+) -> None:
     os.makedirs(results, exist_ok=True)
-    path = os.path.join(results, f"ppo_seeds{tag}")
+    path = os.path.join(results, f"{algo}_seeds{tag}")
     with open(path + ".json", "w") as f:
         json.dump(dict(command=command, note=note, line=LINE, success_goal=SUCCESS_GOAL, seeds=rows), f, indent=1)
     met = sum(not r["final_misses"] for r in rows)
@@ -123,13 +137,13 @@ def write_report(rows: list, command: str, results: str, tag: str, note: str, ep
     times = [r["time_to_goal"] for r in rows if r["time_to_goal"] is not None]
     bounds = ", ".join(f"{k} {op} {v:g}" for k, (op, v) in LINE.items())
     lines = [
-        "# PPO+SARL's default run on fresh seeds",
+        f"# {algo.upper()}+SARL's default run on fresh seeds",
         "",
         f"Command: `{command}`",
         "",
-        "Each seed: `sb3-crowd train --algo ppo --policy sarl --env CrowdNav/CircleCrossing-v0 --out DIR --seed S` "
-        "with its defaults (`zoo_configs/ppo.yml`, run once after the recipe was frozen on the val split, "
-        f"`ppo_recipe.md`). Test: the paper's first {episodes} reference test cases, reporting only. Success / collision / "
+        f"Each seed: `sb3-crowd train --algo {algo} --policy sarl --env CrowdNav/CircleCrossing-v0 --out DIR --seed S` "
+        f"with its defaults (`zoo_configs/{algo}.yml`, run once after the recipe was frozen on the val split, "
+        f"`{algo}_recipe.md`; early stopping as `sb3-crowd train`'s: {_patience_text(rows)}). Test: the paper's first {episodes} reference test cases, reporting only. Success / collision / "
         f"time (s) / paper reward; the paper's SARL invisible line: {bounds}." + (f" {note}" if note else ""),
         "",
         "| seed | final model | meets the line | success ≥ 0.95 | time to 0.95 (s) | run wall-clock (s) | cloning (s) | env steps | torch threads |",
@@ -160,8 +174,9 @@ def write_report(rows: list, command: str, results: str, tag: str, note: str, ep
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--algo", choices=("ppo", "a2c", "dqn", "sac"), default="ppo")
     parser.add_argument("--seeds", type=int, nargs="+", required=True)
-    parser.add_argument("--root", default="runs/ppo_seeds")
+    parser.add_argument("--root", default=None, help="run directories (runs/<algo>_seeds)")
     parser.add_argument("--results", default="results")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per run (2: the whole machine)")
     parser.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY=VALUE", help="smoke runs only")
@@ -177,17 +192,18 @@ def main(argv=None) -> int:
     if "--results" in given:  # where the report goes is not part of what it measures
         del given[given.index("--results") : given.index("--results") + 2]
     command = "python benchmarks/ppo_seeds.py " + " ".join(shlex.quote(a) for a in given)
-    report_path = os.path.join(args.results, f"ppo_seeds{args.tag}.json")
+    args.root = args.root or f"runs/{args.algo}_seeds"
+    report_path = os.path.join(args.results, f"{args.algo}_seeds{args.tag}.json")
     earlier = {r["seed"]: r for r in json.load(open(report_path))["seeds"]} if os.path.exists(report_path) else {}
     rows = []
     for seed in args.seeds:
         if seed in earlier and not os.path.isdir(os.path.join(args.root, f"s{seed}")):
             rows.append(earlier[seed])  # an earlier session's seed, its run directory gone
             continue
-        rows.append(study_seed(seed, args.root, args.threads, overrides, args.episodes, args.val_cases))
-        write_report(rows, command, args.results, args.tag, args.note, args.episodes)
+        rows.append(study_seed(seed, args.root, args.threads, overrides, args.episodes, args.val_cases, args.algo))
+        write_report(rows, command, args.results, args.tag, args.note, args.episodes, args.algo)
         print(f"seed {seed}: final {fmt(rows[-1]['final'])}, time to 0.95 {rows[-1]['time_to_goal']}", flush=True)
-    write_report(rows, command, args.results, args.tag, args.note, args.episodes)
+    write_report(rows, command, args.results, args.tag, args.note, args.episodes, args.algo)
     return 0
 
 

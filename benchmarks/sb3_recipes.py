@@ -234,7 +234,7 @@ SAC_CANDIDATES = {
 IN_ZOO_CONFIG = {
     "ppo": "progress γ 1, DAgger × 3, critic warm-up, no entropy bonus, policy average, 1.2M steps",
     "a2c": "PPO's cloning and reward",
-    "dqn": "Q-value cloning, progress, ε 0.05",
+    "dqn": "Q-value cloning, progress, ε 0.05, 1M steps, no early stop",
     "sac": "cloning, critic warm-up, progress, entropy 0.01",
 }
 

@@ -110,7 +110,7 @@ def test_bad_budgets_are_refused(bench, tmp_path):
 def test_ppo_seeds_runs_a_seed_evaluates_it_and_keeps_rows_of_gone_runs(tmp_path, capsys):
     study = _script("ppo_seeds")
     tiny = ["n_timesteps=64", "n_envs=2", "n_steps=16", "batch_size=32", "n_epochs=1"]
-    tiny += ["bc_episodes=4", "bc_epochs=1", "bc_dagger_rounds=0", "bc_critic_steps=0"]
+    tiny += ["bc_episodes=4", "bc_epochs=1", "bc_dagger_rounds=0", "bc_critic_steps=0", "patience=0"]
     args = ["--root", str(tmp_path / "runs"), "--results", str(tmp_path), "--val-cases", "2", "--episodes", "4"]
     assert study.main(["--seeds", "3", *args, "--hyperparams", *tiny]) == 0
     doc = json.loads((tmp_path / "ppo_seeds.json").read_text())
@@ -128,6 +128,22 @@ def test_ppo_seeds_runs_a_seed_evaluates_it_and_keeps_rows_of_gone_runs(tmp_path
     shutil.rmtree(tmp_path / "runs" / "s3")
     assert study.main(["--seeds", "3", *args]) == 0
     assert json.loads((tmp_path / "ppo_seeds.json").read_text())["seeds"] == doc["seeds"]
+    # it stops as sb3-crowd train does: here the overrides' patience 0, no early stop
+    assert row["patience"] is None and "none (the recipe's patience 0)" in text
+
+
+def test_the_fresh_seed_study_runs_another_algorithm_with_its_recipes_patience(tmp_path):
+    study = _script("ppo_seeds")
+    tiny = ["n_timesteps=64", "n_envs=2", "batch_size=16", "learning_starts=16", "buffer_size=400"]
+    tiny += ["bc_episodes=4", "bc_epochs=1", "bc_dagger_rounds=0"]
+    args = ["--root", str(tmp_path / "runs"), "--results", str(tmp_path), "--val-cases", "2", "--episodes", "4"]
+    assert study.main(["--algo", "dqn", "--seeds", "3", *args, "--hyperparams", *tiny]) == 0
+    (row,) = json.loads((tmp_path / "dqn_seeds.json").read_text())["seeds"]
+    assert row["algo"] == "dqn" and row["timesteps"] == 64
+    assert row["patience"] is None  # dqn.yml's patience 0: no early stop
+    text = (tmp_path / "dqn_seeds.md").read_text()
+    assert text.startswith("# DQN+SARL's default run on fresh seeds") and "zoo_configs/dqn.yml" in text
+    assert "none (the recipe's patience 0)" in text
 
 
 def _fake_run(out, points, finished=True):

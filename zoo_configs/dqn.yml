@@ -7,10 +7,13 @@
 # PPO's cloning and reward (1,000 ORCA episodes, three DAgger rounds, the progress term), cloned
 # as Q-values rather than logits (bc_q_temperature, docs/training.md "SB3's own algorithms"):
 # the logits' Q lost its cloned policy within 50k env steps. A cloned policy needs no random
-# start: epsilon stays at 0.05. Chosen on the val split: results/dqn_recipe.md.
+# start: epsilon stays at 0.05. 1M env steps without early stopping (patience 0): the val
+# success swings by 0.1 between validations while it climbs, and patience 4 stopped the 400k run
+# at 125k. Chosen on the val split: results/dqn_recipe.md.
 CrowdNav/CircleCrossing-v0: &dqn
   policy: 'MultiInputPolicy'
-  n_timesteps: !!float 4e5
+  n_timesteps: !!float 1e6
+  patience: 0
   env_kwargs:
     progress_reward_factor: 1.0
     progress_discount: 1.0
