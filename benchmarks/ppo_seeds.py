@@ -35,16 +35,21 @@ ENV_ID = "CrowdNav/CircleCrossing-v0"
 LINE = SARL_LINE["invisible"]
 #: The issue's success goal for a 20-minute default run.
 SUCCESS_GOAL = 0.95
+#: Algorithms with discrete actions, whose final model is also evaluated under the collision shield.
+SHIELDED_ALGOS = ("ppo", "a2c", "dqn")
 
 
-def cached_eval(cache: dict, cache_path: str, model_path: str, episodes: int) -> dict:
+def cached_eval(cache: dict, cache_path: str, model_path: str, episodes: int, shield: bool = False) -> dict:
+    """The model's test metrics (with ``shield``: under :class:`sb3_crowd.shield.Shielded`)."""
     from sb3_crowd.callbacks import write_json_atomic
     from sb3_crowd.evaluation import RESULT_KEYS, evaluate
     from sb3_crowd.models import load_model
+    from sb3_crowd.shield import Shielded
 
-    key = f"{os.path.basename(model_path)}:{episodes}"
+    key = f"{os.path.basename(model_path)}:{episodes}" + (":shield" if shield else "")
     if key not in cache:
-        metrics = evaluate(load_model(model_path), ENV_ID, episodes, progress=False)
+        model = load_model(model_path)
+        metrics = evaluate(Shielded(model, ENV_ID) if shield else model, ENV_ID, episodes, progress=False)
         cache[key] = {k: metrics[k] for k in RESULT_KEYS}
         write_json_atomic(cache_path, cache, indent=1)
     return cache[key]
@@ -94,9 +99,14 @@ def study_seed(
             time_to_goal = point["wall_clock"]
             break
     final = cached_eval(cache, cache_path, os.path.join(out, "model.zip"), episodes)
+    shielded = None
+    if algo in SHIELDED_ALGOS:
+        shielded = cached_eval(cache, cache_path, os.path.join(out, "model.zip"), episodes, shield=True)
     return dict(
         seed=seed,
         algo=algo,
+        final_shielded=shielded,
+        final_shielded_misses=None if shielded is None else line_misses(shielded, LINE),
         patience=json.load(open(os.path.join(out, "hyperparameters.json"))).get("patience"),
         threads=threads,
         final=final,
@@ -146,20 +156,33 @@ def write_report(
         f"`{algo}_recipe.md`; early stopping as `sb3-crowd train`'s: {_patience_text(rows)}). Test: the paper's first {episodes} reference test cases, reporting only. Success / collision / "
         f"time (s) / paper reward; the paper's SARL invisible line: {bounds}." + (f" {note}" if note else ""),
         "",
-        "| seed | final model | meets the line | success ≥ 0.95 | time to 0.95 (s) | run wall-clock (s) | cloning (s) | env steps | torch threads |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| seed | final model | meets the line | shielded (`sb3-crowd eval --shield`) | meets the line shielded "
+        "| success ≥ 0.95 | time to 0.95 (s) | run wall-clock (s) | cloning (s) | env steps | torch threads |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+
+    def verdict(misses):
+        return "–" if misses is None else "yes" if not misses else "no (" + "; ".join(misses) + ")"
+
     for r in rows:
-        misses = "yes" if not r["final_misses"] else "no (" + "; ".join(r["final_misses"]) + ")"
         ttg = "not reached" if r["time_to_goal"] is None else f"{r['time_to_goal']:.0f}"
+        shielded = r.get("final_shielded")
         lines.append(
-            f"| {r['seed']} | {fmt(r['final'])} | {misses} | {'yes' if r['final']['success_rate'] >= SUCCESS_GOAL else 'no'} | "
+            f"| {r['seed']} | {fmt(r['final'])} | {verdict(r['final_misses'])} | "
+            f"{'–' if shielded is None else fmt(shielded)} | {verdict(r.get('final_shielded_misses'))} | "
+            f"{'yes' if r['final']['success_rate'] >= SUCCESS_GOAL else 'no'} | "
             f"{ttg} | {r['wall_clock']:.0f} | {r['pretrain_s'] or 0:.0f} | {r['timesteps']} | {r['threads']} |"
         )
     lines += [
         "",
         f"The final model met the line on {met} of {len(rows)} seeds and reached 0.95 success on {goal} of {len(rows)}.",
     ]
+    judged = [r for r in rows if r.get("final_shielded_misses") is not None]
+    if judged:
+        lines.append(
+            f"Under the one-step collision shield (`sb3_crowd.shield`, the same model) it met the line on "
+            f"{sum(not r['final_shielded_misses'] for r in judged)} of {len(judged)}."
+        )
     if times:
         lines.append(
             f"Time to 0.95 (the first validation whose selected model reaches it on the test cases): median "

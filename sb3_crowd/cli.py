@@ -73,6 +73,12 @@ def _add_eval(sub) -> None:
         help="value policies: plan with this discomfort penalty factor instead of the model's own "
         "(docs/training.md 'Planning with a discomfort penalty'); the reported reward stays the env's",
     )
+    p.add_argument(
+        "--shield",
+        action="store_true",
+        help="PPO, A2C, DQN models: never take an action whose next step collides, by what the robot "
+        "observes (sb3_crowd.shield; docs/training.md 'A collision shield for model-free policies')",
+    )
     p.add_argument("--json", dest="json_path", help="write the result row as JSON here")
     p.add_argument("--records", help="write every metric and per-episode records as JSON here")
     p.add_argument(
@@ -129,6 +135,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         if args.planning_discomfort is not None:
             print("sb3-crowd eval: error: --planning-discomfort needs a value policy (DVL), not ORCA", file=sys.stderr)
             return 2
+        if args.shield:
+            print(
+                "sb3-crowd eval: error: --shield needs a discrete-action PPO, A2C or DQN model, not ORCA",
+                file=sys.stderr,
+            )
+            return 2
         policy = ORCAPolicy(safety_space=args.safety_space)
         overrides["action_type"] = "velocity"
         name = "ORCA" + (f" (safety {args.safety_space:g} m)" if args.safety_space else "")
@@ -154,7 +166,17 @@ def _cmd_eval(args: argparse.Namespace) -> int:
                 return 2
             name += f" (planning discomfort {args.planning_discomfort:g})"
         overrides = {**model_env_kwargs(policy), **overrides}  # SAC: velocity actions
-        check_model_env(policy, env_config(args.env, **overrides), name=name)
+        config = env_config(args.env, **overrides)
+        check_model_env(policy, config, name=name)
+        if args.shield:
+            from sb3_crowd.shield import Shielded
+
+            try:
+                policy = Shielded(policy, config)
+            except (TypeError, ValueError) as exc:
+                print(f"sb3-crowd eval: error: --shield: {exc}", file=sys.stderr)
+                return 2
+            name += " (shielded)"
     metrics = evaluate(
         policy,
         args.env,

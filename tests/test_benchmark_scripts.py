@@ -7,6 +7,7 @@
   its row.
 - benchmarks/ppo_seeds.py (PPO's default run on fresh seeds): a tiny run, its test evaluations and
   the report's counts.
+- benchmarks/shield_study.py (the collision shield on trained models): both ways on val, the report.
 - benchmarks/sb3_recipes.py (the recipes of PPO, A2C, DQN, SAC): the choice among candidates' val
   curves, what the report says of the yml file, and its errors.
 """
@@ -122,6 +123,9 @@ def test_ppo_seeds_runs_a_seed_evaluates_it_and_keeps_rows_of_gone_runs(tmp_path
     text = (tmp_path / "ppo_seeds.md").read_text()
     met = int(not row["final_misses"])
     assert f"The final model met the line on {met} of 1 seeds" in text and "first 4 reference test cases" in text
+    # PPO's final model is also reported under the collision shield, judged against the same line
+    assert row["final_shielded_misses"] == study.line_misses(row["final_shielded"], study.LINE)
+    assert "Under the one-step collision shield" in text
     # a seed whose run directory is gone keeps its row
     import shutil
 
@@ -144,6 +148,28 @@ def test_the_fresh_seed_study_runs_another_algorithm_with_its_recipes_patience(t
     text = (tmp_path / "dqn_seeds.md").read_text()
     assert text.startswith("# DQN+SARL's default run on fresh seeds") and "zoo_configs/dqn.yml" in text
     assert "none (the recipe's patience 0)" in text
+
+
+def test_shield_study_reports_each_model_with_and_without_the_shield(tmp_path):
+    from stable_baselines3 import PPO
+
+    from sb3_crowd.vec_env import make_crowd_vec_env
+
+    path = tmp_path / "ppo.zip"
+    PPO("MultiInputPolicy", make_crowd_vec_env(n_envs=1, seed=0), n_steps=16, batch_size=16, seed=0).save(path)
+    study = _script("shield_study")
+    argv = ["--model", f"untrained={path}", "--made-by", "untrained=PPO(...).save", "--val-cases", "3"]
+    assert study.main([*argv, "--results", str(tmp_path), "--name", "s"]) == 0
+    report = json.loads((tmp_path / "s.json").read_text())
+    entry = report["models"]["untrained"]
+    assert set(entry) >= {"val"} and "test" not in entry  # no test cases without --test
+    assert entry["val"]["on"]["decisions"] > 0 and "decisions" not in entry["val"]["off"]
+    # the untrained policy walks into people; shielded, it does not collide where it need not
+    assert entry["val"]["on"]["collision_rate"] <= entry["val"]["off"]["collision_rate"]
+    text = (tmp_path / "s.md").read_text()
+    assert "| untrained | val (3) | on |" in text and "the test cases were not run" in text
+    with pytest.raises(SystemExit):
+        study.main(["--model", "no-path-given", "--results", str(tmp_path)])
 
 
 def _fake_run(out, points, finished=True):

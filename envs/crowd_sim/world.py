@@ -41,7 +41,7 @@ from crowd_sim.humans.orca import (
     human_orca_settings,
     preferred_velocities,  # noqa: F401  (imported from here by tests/benchmarks)
 )
-from crowd_sim.obstacles import as_polygons, obstacle_segments, swept_disc_overlaps, visible_segments
+from crowd_sim.obstacles import as_polygons, obstacle_segments, swept_disc_hits, swept_disc_overlaps, visible_segments
 from crowd_sim.scenarios import HumanSpec, robot_start
 
 # Event codes (``info["event"]`` names in EVENT_NAMES); the reward's case order is
@@ -297,6 +297,54 @@ def collision_check_velocities(config: CrowdNavConfig, human_vel: np.ndarray, hu
     ones they move with during it.
     """
     return human_vel if config.collision_check == "reference" else human_next_vel
+
+
+def observed_action_outcomes(
+    config: CrowdNavConfig, obs: Dict[str, np.ndarray], vel: np.ndarray
+) -> Tuple[np.ndarray, np.ndarray]:
+    """R(s, a) and the event code ``[b, A]`` of every candidate action, from what the robot observes.
+
+    ``obs``: a batch of observations (numpy): ``robot`` ``[b, 9]``, ``humans`` and ``humans_next``
+    ``[b, H, 5]``, ``humans_mask`` ``[b, H]``, and with obstacles ``obstacles`` ``[b, S, 4]`` and
+    ``obstacles_mask`` ``[b, S]``; ``vel``: each action's velocity ``[b, A, 2]``. The simulator's
+    own rule and ``config``'s settings (:func:`step_reward`, the collision check of
+    ``config.collision_check``, and the robot's disc swept along the step against the observed
+    edges, :func:`apply_obstacle_collisions`), at time 0. The one definition that the value
+    policies' lookahead and the collision shield (:mod:`sb3_crowd.shield`) both read.
+    """
+
+    def f64(x) -> np.ndarray:
+        return np.asarray(x, dtype=np.float64)
+
+    robot, humans = f64(obs["robot"]), f64(obs["humans"])
+    mask = np.asarray(obs["humans_mask"]) > 0.5
+    check_vel = f64(obs["humans_next"] if config.collision_check == "exact" else obs["humans"])[..., HUMAN.vel]
+    v = f64(vel)
+    reward, event, _ = step_reward(
+        config,
+        np.zeros(v.shape[:2]),
+        robot[:, None, ROBOT.pos],
+        v,
+        robot[:, None, ROBOT.goal],
+        robot[:, None, ROBOT.radius],
+        humans[:, None, :, HUMAN.pos],
+        check_vel[:, None],
+        humans[:, None, :, HUMAN.radius],
+        mask[:, None],
+    )
+    if "obstacles" in obs:
+        start = robot[:, None, ROBOT.pos]  # [b, 1, 2]
+        hit = swept_disc_hits(
+            start,
+            start + v * config.time_step,  # [b, A, 2]
+            robot[:, None, ROBOT.radius],
+            f64(obs["obstacles"])[:, None],  # [b, 1, S, 4]
+            np.asarray(obs["obstacles_mask"])[:, None] > 0.5,
+        )
+        result = {"reward": reward, "event": event, "terminated": np.zeros(event.shape, dtype=bool)}
+        apply_obstacle_collisions(config, result, hit)
+        reward, event = result["reward"], result["event"]
+    return reward, event
 
 
 def move_humans(

@@ -33,9 +33,8 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from crowd_sim.config import CrowdNavConfig
-from crowd_sim.fields import HUMAN, ROBOT
-from crowd_sim.obstacles import swept_disc_hits
-from crowd_sim.world import EVENT_COLLISION, EVENT_SUCCESS, action_table, apply_obstacle_collisions, step_reward
+from crowd_sim.fields import ROBOT
+from crowd_sim.world import EVENT_COLLISION, EVENT_SUCCESS, action_table, observed_action_outcomes
 from sb3_crowd.dvl import lookahead as compiled
 from sb3_crowd.extractors import (
     OBSTACLE_KEYS,
@@ -50,6 +49,8 @@ from sb3_crowd.extractors import (
 from sb3_crowd.paper import GAMMA
 from sb3_crowd.state import JOINT_STATE_DIM, SELF_STATE_DIM, _robot_frame, local_maps
 
+#: What :func:`~crowd_sim.world.observed_action_outcomes` reads of an observation.
+_OUTCOME_KEYS = ("robot", "humans", "humans_next", "humans_mask", *OBSTACLE_KEYS)
 #: Hidden sizes of the planning module f_v (its output layer of size 1 is added).
 PLANNING_DIMS = (150, 100, 100)
 #: Observations per lookahead forward pass (× 81 actions × humans rows); larger batches are split.
@@ -553,41 +554,10 @@ class ValuePolicy(BasePolicy):
         """R(s, a) ``[batch, A]`` and event codes from the simulator's reward function (numpy,
         float64: the one definition of the reward, called directly rather than copied), with
         :attr:`planning_config`'s reward settings."""
-        c = self.planning_config
-
-        def f64(x: th.Tensor) -> np.ndarray:
-            return x.detach().cpu().numpy().astype(np.float64)
-
-        robot, humans = f64(obs["robot"]), f64(obs["humans"])
-        mask = obs["humans_mask"].detach().cpu().numpy() > 0.5
-        check_vel = f64(obs["humans_next"] if c.collision_check == "exact" else obs["humans"])[..., HUMAN.vel]
-        v = f64(vel)
-        reward, event, _ = step_reward(
-            c,
-            np.zeros(v.shape[:2]),
-            robot[:, None, ROBOT.pos],
-            v,
-            robot[:, None, ROBOT.goal],
-            robot[:, None, ROBOT.radius],
-            humans[:, None, :, HUMAN.pos],
-            check_vel[:, None],
-            humans[:, None, :, HUMAN.radius],
-            mask[:, None],
-        )
-        if self.reads_obstacles:
-            # The simulator's robot-obstacle check, on the edges this observation holds: the
-            # robot's disc swept from its position along the action's step.
-            start = robot[:, None, ROBOT.pos]  # [b, 1, 2]
-            hit = swept_disc_hits(
-                start,
-                start + v * c.time_step,  # [b, A, 2]
-                robot[:, None, ROBOT.radius],
-                f64(obs["obstacles"])[:, None],  # [b, 1, S, 4]
-                obs["obstacles_mask"].detach().cpu().numpy()[:, None] > 0.5,
-            )
-            result = {"reward": reward, "event": event, "terminated": np.zeros(event.shape, dtype=bool)}
-            apply_obstacle_collisions(c, result, hit)
-            reward, event = result["reward"], result["event"]
+        obs_np = {k: v.detach().cpu().numpy() for k, v in obs.items() if k in _OUTCOME_KEYS}
+        if not self.reads_obstacles:
+            obs_np = {k: v for k, v in obs_np.items() if k not in OBSTACLE_KEYS}
+        reward, event = observed_action_outcomes(self.planning_config, obs_np, vel.detach().cpu().numpy())
         dev = vel.device
         return th.as_tensor(reward, dtype=vel.dtype, device=dev), th.as_tensor(event, device=dev)
 
