@@ -22,8 +22,9 @@ val are unchanged (docs/training.md "A collision shield for model-free policies"
     shielded = Shielded(PPO.load("runs/ppo/model.zip"), "CrowdNav/CircleCrossing-v0")
     evaluate(shielded, "CrowdNav/CircleCrossing-v0")
 
-:func:`safe_actions` is the mask alone, in sb3-contrib's convention (True: the action may be
-taken), e.g. for ``MaskablePPO.predict(obs, action_masks=...)``.
+:func:`safe_actions` (:func:`crowd_sim.world.safe_actions`) is the mask alone, in sb3-contrib's
+convention (True: the action may be taken). The envs give it as ``action_masks()``, so
+sb3-contrib's ``MaskablePPO`` trains with it (docs/training.md).
 """
 
 from __future__ import annotations
@@ -34,22 +35,9 @@ import numpy as np
 import torch as th
 
 from crowd_sim.config import CrowdNavConfig
-from crowd_sim.fields import ROBOT
-from crowd_sim.world import EVENT_COLLISION, action_table, action_velocities, observed_action_outcomes
+from crowd_sim.world import safe_actions
 
-
-def safe_actions(config: CrowdNavConfig, obs: Dict[str, np.ndarray]) -> np.ndarray:
-    """``[b, n_actions]`` bool: True where an action's step does not collide, by the simulator's
-    rule under what ``obs`` (a batch of observations) shows; a row where every action collides is
-    all True (the shield then leaves the policy's choice alone)."""
-    if config.action_type != "discrete":
-        raise ValueError(f"the collision shield masks discrete actions; the env has {config.action_type} actions")
-    robot = np.asarray(obs["robot"], dtype=np.float64)
-    vel, _ = action_velocities(config, action_table(config)[None], robot[:, ROBOT.theta, None])  # [b, A, 2]
-    _, event = observed_action_outcomes(config, obs, vel)
-    safe = event != EVENT_COLLISION
-    safe[~safe.any(axis=1)] = True
-    return safe
+__all__ = ["Shielded", "safe_actions"]
 
 
 class Shielded:

@@ -18,6 +18,9 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 from crowd_sim.config import CrowdNavConfig
 from crowd_sim.env import CrowdNavVectorEnv
 
+#: Methods of the batched env that return one row per world (``env_method`` splits them).
+PER_WORLD_METHODS = frozenset({"action_masks"})
+
 
 class CrowdNavSB3VecEnv(VecEnv):
     """SB3 view of a :class:`CrowdNavVectorEnv`; ``config`` is readable with ``get_attr``."""
@@ -69,7 +72,15 @@ class CrowdNavSB3VecEnv(VecEnv):
 
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> List[Any]:
         method = getattr(self.venv, method_name)
+        if method_name in PER_WORLD_METHODS:  # one call answers for every world: row i is world i's
+            rows = method(*method_args, **method_kwargs)
+            return [rows[i] for i in self._get_indices(indices)]
         return [method(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def action_masks(self) -> np.ndarray:
+        """``[n_envs, n_actions]``: each world's collision-free actions (sb3-contrib's
+        ``get_action_masks`` asks ``env_method("action_masks")``, which answers with these rows)."""
+        return self.venv.action_masks()
 
     def env_is_wrapped(self, wrapper_class, indices: VecEnvIndices = None) -> List[bool]:
         return [False for _ in self._get_indices(indices)]

@@ -145,3 +145,30 @@ def test_eval_shield_flag(ppo_model, tmp_path, capsys):
     assert "(shielded)" in capsys.readouterr().out
     assert main(["eval", "--model", "orca", "--episodes", "2", "--shield", "--no-progress"]) == 2
     assert "--shield needs a discrete-action PPO, A2C or DQN model, not ORCA" in capsys.readouterr().err
+
+
+def test_the_envs_give_the_mask_to_sb3_contribs_maskable_ppo():
+    """``action_masks()`` of the gymnasium env, the batched env and the SB3 adapter are the
+    shield's mask; MaskablePPO trains on them and its masked choice is the shielded one."""
+    sb3_contrib = pytest.importorskip("sb3_contrib")
+    from sb3_contrib.common.maskable.utils import get_action_masks, is_masking_supported
+
+    from sb3_crowd.vec_env import make_crowd_vec_env
+
+    config = env_config(ENV_ID)
+    env = gym.make(ENV_ID)
+    obs, _ = env.reset(seed=1)
+    np.testing.assert_array_equal(env.unwrapped.action_masks(), safe_actions(config, _batch(obs))[0])
+    venv = make_crowd_vec_env(ENV_ID, n_envs=4, seed=2)
+    obs = venv.reset()
+    assert is_masking_supported(venv)
+    masks = get_action_masks(venv)
+    assert masks.shape == (4, config.n_actions)
+    np.testing.assert_array_equal(masks, safe_actions(config, obs))
+    np.testing.assert_array_equal(venv.env_method("action_masks", indices=[2])[0], masks[2])
+    model = sb3_contrib.MaskablePPO("MultiInputPolicy", venv, n_steps=16, batch_size=32, n_epochs=1, seed=0)
+    model.learn(64)
+    obs = venv.reset()
+    masked, _ = model.predict(obs, action_masks=get_action_masks(venv), deterministic=True)
+    shielded, _ = Shielded(model, ENV_ID).predict(obs, deterministic=True)
+    np.testing.assert_array_equal(masked, shielded)

@@ -19,7 +19,7 @@ from gymnasium.vector.utils import batch_space
 from crowd_sim.config import OBSERVATION_BOUND, SPLIT_SIZE, SPLITS, CrowdNavConfig
 from crowd_sim.fields import HUMAN, ROBOT
 from crowd_sim.scenarios import HumanSpec, reference_rng, sample_humans
-from crowd_sim.world import COLLIDED_NONE, COLLISION_WITH_NAMES, EVENT_COLLISION, EVENT_NAMES, CrowdWorld
+from crowd_sim.world import COLLIDED_NONE, COLLISION_WITH_NAMES, EVENT_COLLISION, EVENT_NAMES, CrowdWorld, safe_actions
 
 _BIG = np.float32(OBSERVATION_BOUND)
 #: Scalar action types that need no array checks (bool, also an int, is refused by the full check).
@@ -325,6 +325,12 @@ class CrowdNavEnv(gym.Env):
     def _obs(self) -> Dict[str, np.ndarray]:
         return {k: v[0] for k, v in self.world.observation().items()}
 
+    def action_masks(self) -> np.ndarray:
+        """``[n_actions]`` bool: the actions whose next step does not collide, by what the robot
+        now observes (:func:`crowd_sim.world.safe_actions`; all True if every action does).
+        sb3-contrib's ``MaskablePPO`` reads it; discrete actions only."""
+        return safe_actions(self.config, self.world.observation())[0]
+
     def render(self):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to make()")
@@ -491,6 +497,11 @@ class CrowdNavVectorEnv(VectorEnv):
         if self._renderer is None:
             self._renderer = FrameRenderer(self.config)
         return np.stack([self._renderer.draw(self.world, i) for i in range(self.num_envs)])
+
+    def action_masks(self) -> np.ndarray:
+        """``[num_envs, n_actions]`` bool: each world's actions whose next step does not collide
+        (:meth:`CrowdNavEnv.action_masks`)."""
+        return safe_actions(self.config, self.world.observation())
 
     def close_extras(self, **kwargs: Any) -> None:
         if self._renderer is not None:

@@ -347,6 +347,22 @@ def observed_action_outcomes(
     return reward, event
 
 
+def safe_actions(config: CrowdNavConfig, obs: Dict[str, np.ndarray]) -> np.ndarray:
+    """``[b, n_actions]`` bool: True where a discrete action's step does not collide, by
+    :func:`observed_action_outcomes` on a batch of observations; a row where every action
+    collides is all True (nothing to choose between). sb3-contrib's ``action_masks`` convention:
+    the envs' ``action_masks()`` (``MaskablePPO``) and the collision shield
+    (:mod:`sb3_crowd.shield`) read it."""
+    if config.action_type != "discrete":
+        raise ValueError(f"the collision mask is over discrete actions; the env has {config.action_type} actions")
+    robot = np.asarray(obs["robot"], dtype=np.float64)
+    vel, _ = action_velocities(config, action_table(config)[None], robot[:, ROBOT.theta, None])  # [b, A, 2]
+    _, event = observed_action_outcomes(config, obs, vel)
+    safe = event != EVENT_COLLISION
+    safe[~safe.any(axis=1)] = True
+    return safe
+
+
 def move_humans(
     config: CrowdNavConfig, human_pos: np.ndarray, human_next_vel: np.ndarray
 ) -> Tuple[np.ndarray, np.ndarray]:
