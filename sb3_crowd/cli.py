@@ -785,6 +785,12 @@ def _add_export(sub) -> None:
         "beside the model file, else CrowdNav/CircleCrossing-v0); DVL models carry their own",
     )
     p.add_argument("--opset", type=int, default=None, help="ONNX opset (default: sb3_crowd.export.EXPORT_OPSET)")
+    p.add_argument(
+        "--shield",
+        action="store_true",
+        help="PPO, A2C, DQN models: the graph's action is the best one whose next step does not collide "
+        "(the collision shield of sb3-crowd eval --shield, inside the graph)",
+    )
     p.add_argument("--trust-model-file", action="store_true", help=TRUST_HELP)
     p.set_defaults(func=_cmd_export)
 
@@ -795,12 +801,16 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from sb3_crowd.export import EXPORT_OPSET, export_onnx
 
     opset = EXPORT_OPSET if args.opset is None else args.opset
-    path = export_onnx(args.model, args.out, opset=opset, trusted=args.trust_model_file or None, env=args.env)
+    path = export_onnx(
+        args.model, args.out, opset=opset, trusted=args.trust_model_file or None, env=args.env, shield=args.shield
+    )
     meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
     outputs = ", ".join(json.loads(meta["outputs"]))
     print(
         f"wrote {path} ({meta['algorithm']} {meta['method']}, {meta['policy_kind']}, {meta['action_type']} actions; "
-        f"opset {opset}; inputs robot, humans, humans_mask; outputs {outputs})"
+        f"opset {opset}; inputs robot, humans, humans_mask; outputs {outputs}"
+        + ("; shielded" if meta.get("shield") == "true" else "")
+        + ")"
     )
     return 0
 

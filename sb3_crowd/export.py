@@ -44,6 +44,10 @@ deterministic=True)`` does. Outputs by ``policy_kind`` and ``action_type`` (meta
   ``action`` int64 ``[batch]`` (argmax);
 - PPO, A2C on discrete actions (``"actor"``, discrete): ``action_logits`` ``[batch, n_actions]``
   and ``action`` int64 ``[batch]`` (the most probable action);
+- with ``shield=True`` (``sb3-crowd export --shield``, discrete actions only; metadata ``shield``):
+  ``action`` is the best of the actions whose step does not collide with a present human under
+  the humans' current velocities (all of them when every action collides), the one-step
+  collision shield of :mod:`sb3_crowd.shield` inside the graph; the scores stay unmasked;
 - SAC, PPO, A2C on velocity actions (``"actor"``, velocity): ``action`` float32 ``[batch, 2]`` in the
   env's action units ((vx, vy) m/s holonomic; (v, rotation) unicycle): SAC's tanh-squashed mean
   scaled to the action bounds, PPO's and A2C's mean clipped to them.
@@ -103,6 +107,7 @@ METADATA_KEYS = (
     "gamma",
     "bootstrap_terminal",
     "lookahead",
+    "shield",
     "n_actions",
     "action_table",
     "action_bounds",
@@ -184,13 +189,11 @@ def step_reward_torch(
     return reward, event, d_min
 
 
-def _lookahead_reward(
+def _lookahead_d_min(
     config: CrowdNavConfig, robot: th.Tensor, humans: th.Tensor, present: th.Tensor, vel: th.Tensor
-) -> Tuple[th.Tensor, th.Tensor]:
-    """R(s, a) ``[B, A]`` (float32) and the terminal flags of every action: :func:`step_reward_torch`
-    at time 0 with the humans' current velocities, in float64, in fewer operations (no event
-    codes; the humans' relative positions once per human, not per action). ``vel``: ``[A, 2]``
-    or ``[B, A, 2]``."""
+) -> th.Tensor:
+    """d_min ``[B, A]`` (float64, m): the smallest boundary distance to a present human over each
+    action's step, with the humans' current velocities (``inf`` without one; ``H`` >= 1)."""
     dt = config.time_step
     r64, h64, v64 = robot.double(), humans.double(), vel.double()
     rel_pos = h64[:, None, :, HUMAN.pos] - r64[:, None, None, ROBOT.pos]  # [B, 1, H, 2]
@@ -200,7 +203,19 @@ def _lookahead_reward(
     u = th.clamp(-(rel_pos * seg).sum(-1) / th.where(moving, seg_sq, th.ones_like(seg_sq)), 0.0, 1.0)
     closest = rel_pos + th.where(moving, u, th.zeros_like(u))[..., None] * seg
     gap = th.sqrt((closest * closest).sum(-1)) - h64[:, None, :, HUMAN.radius] - r64[:, None, ROBOT.radius, None]
-    d_min = th.where(present[:, None], gap, th.full_like(gap, math.inf)).amin(-1)  # [B, A] (H >= 1)
+    return th.where(present[:, None], gap, th.full_like(gap, math.inf)).amin(-1)
+
+
+def _lookahead_reward(
+    config: CrowdNavConfig, robot: th.Tensor, humans: th.Tensor, present: th.Tensor, vel: th.Tensor
+) -> Tuple[th.Tensor, th.Tensor]:
+    """R(s, a) ``[B, A]`` (float32) and the terminal flags of every action: :func:`step_reward_torch`
+    at time 0 with the humans' current velocities, in float64, in fewer operations (no event
+    codes; the humans' relative positions once per human, not per action). ``vel``: ``[A, 2]``
+    or ``[B, A, 2]``."""
+    dt = config.time_step
+    r64, v64 = robot.double(), vel.double()
+    d_min = _lookahead_d_min(config, robot, humans, present, vel)
     end = r64[:, None, ROBOT.pos] + v64 * dt - r64[:, None, ROBOT.goal]
     collision = d_min < 0
     success = th.sqrt((end * end).sum(-1)) < r64[:, None, ROBOT.radius]
@@ -655,7 +670,7 @@ class PolicyGraph(nn.Module):
     policy's modules are shared, not copied.
     """
 
-    def __init__(self, model: Any, config: CrowdNavConfig):
+    def __init__(self, model: Any, config: CrowdNavConfig, shield: bool = False):
         super().__init__()
         from gymnasium import spaces
 
@@ -691,6 +706,22 @@ class PolicyGraph(nn.Module):
             self.features = _Features(policy.pi_features_extractor)
             self.head = nn.Sequential(policy.mlp_extractor.policy_net, policy.action_net)
         self.output_names = OUTPUTS[(self.policy_kind, self.action_type)]
+        self.shield = bool(shield)
+        if self.shield:
+            if self.action_type != "discrete":
+                raise ValueError("the collision shield masks discrete actions; this model has velocity actions")
+            self.config = config
+            table = th.as_tensor(action_table(config), dtype=th.float64)
+            self.register_buffer("speed", table[None, :, 0])
+            self.register_buffer("angle", table[None, :, 1])
+
+    def _action_velocities(self, robot: th.Tensor) -> th.Tensor:
+        """Each action's velocity ``[B, A, 2]`` (float64), as :func:`crowd_sim.world.action_velocities`."""
+        if self.config.kinematics == "holonomic":
+            direction = self.angle.expand(robot.shape[0], -1)
+        else:
+            direction = th.remainder(robot[:, ROBOT.theta, None].double() + self.angle, 2 * np.pi)
+        return th.stack([self.speed * th.cos(direction), self.speed * th.sin(direction)], dim=2)
 
     def forward(self, robot: th.Tensor, humans: th.Tensor, humans_mask: th.Tensor):
         present = humans_mask > 0.5
@@ -701,6 +732,10 @@ class PolicyGraph(nn.Module):
             "humans_next": constant_velocity_next(humans, present, self.time_step),
         }
         out = self.head(self.features(obs))
+        if self.action_type == "discrete" and self.shield:  # sb3_crowd.shield: the best non-colliding action
+            collides = _lookahead_d_min(self.config, robot, humans, present, self._action_velocities(robot)) < 0
+            safe = ~collides | collides.all(dim=1, keepdim=True)
+            return out, th.argmax(th.where(safe, out, th.full_like(out, -math.inf)), dim=1)
         if self.action_type == "discrete":  # Q values or logits: the greedy action is the argmax
             return out, th.argmax(out, dim=1)
         if self.squash:  # SAC: tanh, then from [-1, 1] to the bounds (SB3's unscale_action)
@@ -783,6 +818,7 @@ def onnx_metadata(policy: ValuePolicy, source: str = "", opset: int = EXPORT_OPS
             "gamma": float(policy.gamma),
             "bootstrap_terminal": bool(policy.bootstrap_terminal),
             "lookahead": "linear",
+            "shield": None,
             "n_actions": c.n_actions,
             "action_table": action_table(c).tolist(),
             "action_bounds": None,
@@ -822,6 +858,7 @@ def policy_graph_metadata(graph: PolicyGraph, model: Any, config: CrowdNavConfig
             "gamma": float(model.gamma),
             "bootstrap_terminal": None,
             "lookahead": "none (humans_next: constant velocity)",
+            "shield": graph.shield if discrete else None,
             "n_actions": c.n_actions if discrete else None,
             "action_table": action_table(c).tolist() if discrete else None,
             "action_bounds": None if discrete else [graph.low.tolist(), graph.high.tolist()],
@@ -910,12 +947,15 @@ def export_onnx(
     trusted: Optional[bool] = None,
     env: Optional[str] = None,
     env_kwargs: Optional[Dict[str, Any]] = None,
+    shield: bool = False,
 ) -> Path:
     """Write ``model`` (a model, a model file path or a shipped name) as an ONNX file at ``out``.
 
     DVL value policies export with their lookahead (:class:`LookaheadGraph`); PPO, A2C, DQN and
     SAC models as their greedy action (:class:`PolicyGraph`) in the world of ``env`` and
-    ``env_kwargs`` (:func:`policy_env_config`; DVL models carry their own world, and refuse both). The graphs, inputs, outputs and
+    ``env_kwargs`` (:func:`policy_env_config`; DVL models carry their own world, and refuse both);
+    with ``shield``, a discrete-action model's ``action`` is its best action that does not collide
+    within the step (:mod:`sb3_crowd.shield`, inside the graph). The graphs, inputs, outputs and
     metadata: see the module docstring. With ``verify`` (default), onnx's checker validates the
     file and onnxruntime's results on the tracing inputs are compared with torch's. Returns the
     path written. Raises ``ValueError`` for a model of another algorithm, a network the exporter
@@ -932,13 +972,15 @@ def export_onnx(
     if model_algorithm_name(loaded) == "dvl":
         if env is not None or env_kwargs:
             raise ValueError("a DVL model carries its own world: export it without env or env_kwargs")
+        if shield:
+            raise ValueError("a value policy's lookahead already charges collisions: export it without shield")
         graph: nn.Module = LookaheadGraph(loaded.policy).cpu().eval()
         config = loaded.policy.crowd_config
         metadata = onnx_metadata(loaded.policy, source, opset)
         output_names = OUTPUT_NAMES
     else:
         config = policy_env_config(loaded, env, model if isinstance(model, (str, Path)) else None, env_kwargs)
-        graph = PolicyGraph(loaded, config).cpu().eval()
+        graph = PolicyGraph(loaded, config, shield=shield).cpu().eval()
         metadata = policy_graph_metadata(graph, loaded, config, source, opset)
         output_names = graph.output_names
     inputs = _example_inputs(config)

@@ -23,13 +23,13 @@ def _batch(obs):
     return {k: np.asarray(v)[None] for k, v in obs.items()}
 
 
-def _close_states(env_id, want=6, seed=0):
+def _close_states(env_id, want=6, seed=0, **env_kwargs):
     """(env, obs) pairs in which some actions collide and some do not: the robot walks straight at
     its goal through the crowd until that happens."""
-    config = env_config(env_id)
+    config = env_config(env_id, **env_kwargs)
     found = []
     for episode in range(40):
-        env = gym.make(env_id).unwrapped
+        env = gym.make(env_id, **env_kwargs).unwrapped
         obs, _ = env.reset(seed=seed + episode)
         for _ in range(60):
             safe = safe_actions(config, _batch(obs))[0]
@@ -76,15 +76,37 @@ def test_a_row_where_every_action_collides_is_left_alone():
 def ppo_model():
     from stable_baselines3 import PPO
 
+    from sb3_crowd.extractors import SARLExtractor
     from sb3_crowd.vec_env import make_crowd_vec_env
 
     th.manual_seed(0)
-    return PPO("MultiInputPolicy", make_crowd_vec_env(ENV_ID, n_envs=1, seed=0), n_steps=16, batch_size=16, seed=0)
+    env = make_crowd_vec_env(ENV_ID, n_envs=1, seed=0)
+    kwargs = dict(policy_kwargs=dict(features_extractor_class=SARLExtractor))
+    return PPO("MultiInputPolicy", env, n_steps=16, batch_size=16, seed=0, **kwargs)
 
 
-def test_a_shielded_policy_collides_only_where_every_action_does(ppo_model):
+@pytest.fixture(scope="module")
+def straight_model(ppo_model):
+    """A PPO model whose policy always takes the full-speed move straight up, from the start of
+    every circle-crossing case (0, -4) to its goal (0, 4): through the crowd at the centre."""
+    import copy as copying
+
+    model = copying.deepcopy(ppo_model)
+    table = action_table(env_config(ENV_ID))
+    up = int(np.argmin(np.abs(table[:, 1] - np.pi / 2) - table[:, 0]))
+    with th.no_grad():
+        model.policy.action_net.weight.zero_()
+        model.policy.action_net.bias.fill_(-10.0)
+        model.policy.action_net.bias[up] = 10.0
+    return model
+
+
+def test_a_shielded_policy_collides_only_where_every_action_does(straight_model):
     config = env_config(ENV_ID)
-    shielded = Shielded(ppo_model, ENV_ID)
+    from sb3_crowd.evaluation import evaluate
+
+    assert evaluate(straight_model, ENV_ID, 6, split="val", progress=False)["collision_rate"] > 0
+    shielded = Shielded(straight_model, ENV_ID)
     unavoidable = collisions = 0
     for seed in range(6):
         env = gym.make(ENV_ID).unwrapped
@@ -101,7 +123,7 @@ def test_a_shielded_policy_collides_only_where_every_action_does(ppo_model):
             if terminated or truncated:
                 break
     assert collisions == unavoidable
-    assert shielded.masked_steps > 0  # the untrained policy walks into people: the shield acted
+    assert shielded.masked_steps > 0  # the straight walk meets people: the shield acted
 
 
 def test_the_shield_keeps_the_policys_choice_when_it_is_safe(ppo_model):
@@ -172,3 +194,38 @@ def test_the_envs_give_the_mask_to_sb3_contribs_maskable_ppo():
     masked, _ = model.predict(obs, action_masks=get_action_masks(venv), deterministic=True)
     shielded, _ = Shielded(model, ENV_ID).predict(obs, deterministic=True)
     np.testing.assert_array_equal(masked, shielded)
+
+
+def test_the_shielded_export_acts_as_the_shield(straight_model, tmp_path):
+    """``export_onnx(..., shield=True)`` (``sb3-crowd export --shield``): the graph's action is the
+    shielded one, on states where some actions collide, and the controller drives with it; value
+    policies and velocity actions are refused."""
+    pytest.importorskip("onnxruntime")
+    import onnx
+
+    from sb3_crowd.deploy import Controller
+    from sb3_crowd.export import export_onnx, inference_session, session_outputs
+
+    path = export_onnx(straight_model, tmp_path / "shielded.onnx", shield=True)
+    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    assert meta["shield"] == "true"
+    plain = export_onnx(straight_model, tmp_path / "plain.onnx")
+    assert {p.key: p.value for p in onnx.load(str(plain)).metadata_props}["shield"] == "false"
+    config = env_config(ENV_ID, lookahead="linear")  # what the graph builds from positions and velocities
+    shielded = Shielded(straight_model, config)
+    session, plain_session = inference_session(path), inference_session(plain)
+    changed = 0
+    for _, obs in _close_states(ENV_ID, lookahead="linear"):
+        batch = {k: v for k, v in _batch(obs).items() if k in ("robot", "humans", "humans_mask")}
+        (_, action), (_, own) = session_outputs(session, batch), session_outputs(plain_session, batch)
+        assert int(action[0]) == int(shielded.predict(_batch(obs), deterministic=True)[0][0])
+        assert safe_actions(config, _batch(obs))[0, int(action[0])]
+        changed += int(action[0] != own[0])
+    assert changed > 0  # the straight walk heads into people: the graph's mask acted
+    controller = Controller.from_onnx(path)
+    controller.act((0.0, -4.0, np.pi / 2), (0.0, 0.0), (0.0, 4.0), [[0.0, -3.2]], 0.3, 0.0)
+    assert controller.last.status == "move"
+    # a human 0.8 m ahead: the straight move would touch them within the step, the graph turns away
+    assert controller.last.action != int(np.argmax(controller.last.action_logits))
+    with pytest.raises(ValueError, match="already charges collisions"):
+        export_onnx("sarl-invisible", tmp_path / "v.onnx", shield=True)
