@@ -441,6 +441,11 @@ def _add_render(sub) -> None:
     )
     p.add_argument("--safety-space", type=float, default=0.0, help="ORCA robot: extra virtual radius in m")
     p.add_argument(
+        "--shield",
+        action="store_true",
+        help="PPO, A2C, DQN models act under the one-step collision shield (as sb3-crowd eval --shield)",
+    )
+    p.add_argument(
         "--lookahead",
         choices=["true", "linear"],
         default=None,
@@ -499,6 +504,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
                 label_every=args.label_every,
                 fps=args.fps,
                 size=args.size,
+                shield=args.shield,
                 **overrides,
             )
     except VideoDependencyError as exc:

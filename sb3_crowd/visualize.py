@@ -661,6 +661,16 @@ def _config(env: Union[str, CrowdNavConfig], **overrides: Any) -> CrowdNavConfig
 
 
 # -- the command line's work -----------------------------------------------------------------------
+def _shielded(spec: PolicySpec, env: str, overrides: Dict[str, Any]) -> PolicySpec:
+    """``spec`` acting under the collision shield (ORCA, a baseline, stays as it is)."""
+    if spec.kind == "orca":
+        return spec
+    from sb3_crowd.shield import Shielded
+
+    config = _config(env, **{**spec.overrides, **overrides})
+    return PolicySpec(Shielded(spec.policy, config), f"{spec.label} (shielded)", spec.overrides, spec.kind)
+
+
 def render_to_file(
     out: Union[str, Path],
     *,
@@ -677,9 +687,11 @@ def render_to_file(
     label_every: Optional[float] = None,
     fps: Optional[float] = None,
     size: Optional[int] = None,
+    shield: bool = False,
     **overrides: Any,
 ) -> Dict[str, Any]:
-    """What ``sb3-crowd render`` does; checks every argument before loading any model."""
+    """What ``sb3-crowd render`` does; checks every argument before loading any model. With
+    ``shield``, every model (not ORCA) acts under :class:`sb3_crowd.shield.Shielded`."""
     chosen = [x is not None for x in (model, policy, compare)]
     if sum(chosen) != 1:
         raise ValueError("give exactly one of --model, --policy or --compare")
@@ -697,7 +709,11 @@ def render_to_file(
     _config(env, **overrides)  # unknown env id / field: fail before loading models
     if Path(out).suffix.lower() == ".mp4":
         _imageio_for_video()
+    if shield and value_map is not None:
+        raise ValueError("--value-map draws a value policy's Q values; --shield masks PPO, A2C and DQN models")
     specs = [resolve_policy(s, safety_space) for s in (compare or [model or policy])]
+    if shield:
+        specs = [_shielded(s, env, overrides) for s in specs]
     traces = [run_episode(s, env, case, split, attention=attention, **overrides) for s in specs]
     ext = Path(out).suffix.lower()
     if value_map is not None:

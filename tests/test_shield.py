@@ -229,3 +229,24 @@ def test_the_shielded_export_acts_as_the_shield(straight_model, tmp_path):
     assert controller.last.action != int(np.argmax(controller.last.action_logits))
     with pytest.raises(ValueError, match="already charges collisions"):
         export_onnx("sarl-invisible", tmp_path / "v.onnx", shield=True)
+
+
+def test_render_draws_the_shielded_policy(straight_model, tmp_path, capsys):
+    """``sb3-crowd render --shield``: the shielded model's episode (the straight walk no longer
+    ends in a collision on a case where it did), labelled as shielded; ORCA beside it stays as is."""
+    from sb3_crowd.cli import main
+    from sb3_crowd.visualize import render_to_file
+
+    path = tmp_path / "straight.zip"
+    straight_model.save(path)
+    plain = render_to_file(tmp_path / "plain.png", model=str(path), case=0, split="val")["traces"][0]
+    shielded = render_to_file(tmp_path / "shielded.png", model=str(path), case=0, split="val", shield=True)
+    trace = shielded["traces"][0]
+    assert plain.event == "collision" and trace.event != "collision"
+    assert trace.label.endswith("(shielded)")
+    argv = ["render", "--compare", "orca", str(path), "--shield", "--split", "val", "--out", str(tmp_path / "c.png")]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "(shielded)" in printed and "ORCA" in printed and "ORCA (shielded)" not in printed
+    with pytest.raises(ValueError, match="--value-map"):
+        render_to_file(tmp_path / "v.png", model=str(path), value_map=3, shield=True)
