@@ -379,6 +379,7 @@ def train(
         "episodes": int(model._episode_num),
         "wall_clock_s": clock.seconds()[0],
         "pretrain_s": model.wall_clock["pretrain"] or previous.get("pretrain_s", 0.0),
+        **({"planned_precision": model.planned_precision} if hasattr(model, "planned_precision") else {}),
         "selected": selected,
         "stopped_early": stop_index(history, patience) is not None,
         "confirmation": confirmation,
@@ -438,6 +439,7 @@ CHECKPOINT_KEYS = (
     "il_learning_rate",
     "il_batch_size",
     "il_safety_space",
+    "lookahead_precision",
 )
 
 

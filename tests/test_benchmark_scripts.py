@@ -8,6 +8,7 @@
 - benchmarks/ppo_seeds.py (PPO's default run on fresh seeds): a tiny run, its test evaluations and
   the report's counts.
 - benchmarks/shield_study.py (the collision shield on trained models): both ways on val, the report.
+- benchmarks/bench_lookahead_precision.py (float32 against bfloat16): every row and the agreement.
 - benchmarks/sb3_recipes.py (the recipes of PPO, A2C, DQN, SAC): the choice among candidates' val
   curves, what the report says of the yml file, and its errors.
 """
@@ -170,6 +171,20 @@ def test_shield_study_reports_each_model_with_and_without_the_shield(tmp_path):
     assert "| untrained | val (3) | on |" in text and "the test cases were not run" in text
     with pytest.raises(SystemExit):
         study.main(["--model", "no-path-given", "--results", str(tmp_path)])
+
+
+def test_the_precision_benchmark_times_both_precisions_and_their_agreement(tmp_path):
+    study = _script("bench_lookahead_precision")
+    argv = ["--models", "sarl-visible", "--repeats", "1", "--episodes", "4", "--rl-steps", "2", "--threads", "1"]
+    assert study.main([*argv, "--results", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "lookahead_precision.json").read_text())
+    whats = {r["what"] for r in report["rows"]}
+    assert whats == {"decision", "validation", "rl: action selection", "rl: gradient updates", "rl: whole stretch"}
+    assert all(r["float32"] > 0 and r["bfloat16"] > 0 for r in report["rows"])
+    agreement = report["agreement"]["sarl-visible"]
+    assert agreement["states"] > 0 and 0.5 < agreement["same_action"] <= 1.0
+    assert set(report["validation_metrics"]["sarl-visible"]) == {"float32", "bfloat16"}
+    assert "| sarl-visible | one validation (4 val cases) | 1 |" in (tmp_path / "lookahead_precision.md").read_text()
 
 
 def _fake_run(out, points, finished=True):

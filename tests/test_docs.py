@@ -499,7 +499,9 @@ def test_earlier_recipe_misses_claim():
         assert f"seed {seed} on {words} ({shown})" in text, (seed, words, shown)
 
 
-@pytest.mark.parametrize("setting, tag", [("invisible", ""), ("visible", ""), ("visible", "_v2")])
+@pytest.mark.parametrize(
+    "setting, tag", [("invisible", ""), ("visible", ""), ("visible", "_v2"), ("visible", "_v4_timing")]
+)
 def test_reliability_claim(setting, tag):
     """results/README.md's count of fresh seeds whose final model meets the line, and their time to
     quality, are what the reliability study's JSON holds (each study's own section)."""

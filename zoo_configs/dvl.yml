@@ -42,6 +42,9 @@ CrowdNav/CircleCrossing-v0:
 # It validates 8 times (not 16) on 250 val cases (not 500): on 5 dev seeds this met the line on dev
 # on 4 (the 16 x 500 schedule on 3) and cut the median time to quality by a third, validation by
 # three quarters (results/validation_cost_visible.md, the development split only).
+# Its decisions plan in float32 while it trains: bfloat16 (lookahead_precision) made runs about a
+# third faster and met the line on 5 dev seeds, but then on 8 of 10 fresh seeds, against this
+# entry's 9 of 10 (results/recipe_candidates_visible_precision.md, sarl_visible_reliability_v4_timing.md).
 CrowdNav/CircleCrossingVisible-v0:
   <<: *fast
   patience: 0

@@ -18,7 +18,7 @@ from stable_baselines3.common.utils import LinearSchedule, obs_as_tensor, polyak
 from torch.nn import functional as F
 
 from crowd_sim.config import CrowdNavConfig
-from sb3_crowd.dvl.policies import MultiInputPolicy, ValuePolicy
+from sb3_crowd.dvl.policies import MultiInputPolicy, ValuePolicy, resolve_lookahead_precision
 from sb3_crowd.hyperparams import check_ranges
 from sb3_crowd.paper import GAMMA
 
@@ -81,6 +81,15 @@ class DVL(OffPolicyAlgorithm):
     :param il_batch_size: minibatch size of that regression.
     :param il_safety_space: ORCA robot safety space for demonstrations (``None``: docs/settings.md's
         0.15 m invisible, 0 visible).
+    :param lookahead_precision: the precision of the value network's hidden layers in the
+        lookahead while :meth:`learn` runs: the ε-greedy decisions of the rollouts and the
+        validations inside it. ``"float32"`` (default), ``"bfloat16"`` (SARL and LM-SARL only;
+        about twice as fast where the CPU has bf16 instructions; its decisions differ from
+        float32's only between actions of nearly equal value) or ``"auto"`` (bfloat16 where it
+        applies and the device has bf16 instructions, float32 elsewhere:
+        :attr:`planned_precision` says which). The TD updates, imitation, every evaluation
+        outside :meth:`learn`, export and a loaded model plan in float32
+        (:meth:`~sb3_crowd.dvl.policies.ValueNetwork.lookahead_precision`).
     """
 
     #: The policy names DVL accepts: ``MultiInputPolicy`` (any crowd extractor) plus the policy of
@@ -88,6 +97,8 @@ class DVL(OffPolicyAlgorithm):
     policy_aliases: ClassVar[Dict[str, Type[BasePolicy]]] = {"MultiInputPolicy": MultiInputPolicy}
     policy: ValuePolicy
     exploration_schedule: Schedule
+    #: Files saved before the setting existed load with float32.
+    lookahead_precision: str = "float32"
 
     def __init__(
         self,
@@ -113,6 +124,7 @@ class DVL(OffPolicyAlgorithm):
         il_learning_rate: float = 1e-3,
         il_batch_size: int = 100,
         il_safety_space: Optional[float] = None,
+        lookahead_precision: str = "float32",
         replay_buffer_class: Optional[Type[ReplayBuffer]] = None,
         replay_buffer_kwargs: Optional[Dict[str, Any]] = None,
         stats_window_size: int = 100,
@@ -187,6 +199,7 @@ class DVL(OffPolicyAlgorithm):
         self.il_learning_rate = float(il_learning_rate)
         self.il_batch_size = int(il_batch_size)
         self.il_safety_space = il_safety_space
+        self.lookahead_precision = lookahead_precision
         self.pretrained = False
         self.exploration_rate = 0.0
         self._n_calls = 0
@@ -219,6 +232,7 @@ class DVL(OffPolicyAlgorithm):
             self.policy_kwargs["optimizer_class"] = cls
             self.policy_kwargs["optimizer_kwargs"] = {**kwargs, **self.policy_kwargs.get("optimizer_kwargs", {})}
         super()._setup_model()
+        resolve_lookahead_precision(self.lookahead_precision, self.policy.value_net)  # a bad setting fails here
         if self.averaging_tau is not None:  # part of the policy's state dict: saved and loaded with it
             with th.random.fork_rng(devices=[]):  # its throwaway init leaves the seeded RNG stream as it was
                 self.policy.value_net_average = self.policy.make_value_net().to(self.device)
@@ -416,16 +430,23 @@ class DVL(OffPolicyAlgorithm):
         """Imitation pretraining (once, if ``il_episodes > 0``), then deep V-learning."""
         start = time.perf_counter()
         try:
-            return super().learn(
-                total_timesteps=total_timesteps,
-                callback=callback,
-                log_interval=log_interval,
-                tb_log_name=tb_log_name,
-                reset_num_timesteps=reset_num_timesteps,
-                progress_bar=progress_bar,
-            )
+            with self.policy.value_net.lookahead_precision(self.planned_precision):
+                return super().learn(
+                    total_timesteps=total_timesteps,
+                    callback=callback,
+                    log_interval=log_interval,
+                    tb_log_name=tb_log_name,
+                    reset_num_timesteps=reset_num_timesteps,
+                    progress_bar=progress_bar,
+                )
         finally:
             self.wall_clock["learn"] += time.perf_counter() - start
+
+    @property
+    def planned_precision(self) -> str:
+        """The precision :meth:`learn` plans in on this machine (``lookahead_precision``, with
+        ``"auto"`` resolved)."""
+        return resolve_lookahead_precision(self.lookahead_precision, self.policy.value_net)
 
     @contextlib.contextmanager
     def averaged_value_net(self) -> Iterator["DVL"]:

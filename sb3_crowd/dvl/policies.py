@@ -22,7 +22,8 @@ human are evaluated exactly as before.
 
 from __future__ import annotations
 
-from typing import Any, Dict, Optional, Sequence, Tuple, Type
+import contextlib
+from typing import Any, Dict, Iterator, Optional, Sequence, Tuple, Type
 
 import numpy as np
 import torch as th
@@ -53,6 +54,12 @@ from sb3_crowd.state import JOINT_STATE_DIM, SELF_STATE_DIM, _robot_frame, local
 _OUTCOME_KEYS = ("robot", "humans", "humans_next", "humans_mask", *OBSTACLE_KEYS)
 #: Hidden sizes of the planning module f_v (its output layer of size 1 is added).
 PLANNING_DIMS = (150, 100, 100)
+#: The precisions the lookahead's hidden layers can run in (:meth:`ValueNetwork.lookahead_precision`).
+#: bfloat16 keeps float32's range with an 8-bit mantissa; CPUs with bf16 instructions (AVX512-BF16,
+#: AMX) multiply it about twice as fast as float32 (results/lookahead_precision.md).
+LOOKAHEAD_PRECISIONS = {"float32": th.float32, "bfloat16": th.bfloat16}
+#: The setting that picks a precision per network and machine (:func:`resolve_lookahead_precision`).
+AUTO_PRECISION = "auto"
 #: Observations per lookahead forward pass (× 81 actions × humans rows); larger batches are split.
 LOOKAHEAD_CHUNK = 32
 
@@ -228,8 +235,9 @@ class ValueNetwork(BaseModel):
             if _plain_attention(self):
                 # Everyone present (the usual decision): the masks' operations are identities.
                 everyone = bool(present.all())
-                features = th.cat([s, _attention_pool(ex, state, present, everyone)], dim=1)
-                value = _layers(self.planning, features).squeeze(-1)
+                with _hidden_precision(self.lookahead_dtype, state.device.type):
+                    features = th.cat([s, _attention_pool(ex, state, present, everyone)], dim=1)
+                    value = _layers(self.planning, features).squeeze(-1)
                 if everyone:
                     return value
                 obs = {"robot": robot_next.reshape(b * n_a, robot_next.shape[2]), "humans_mask": flat_mask}
@@ -241,6 +249,26 @@ class ValueNetwork(BaseModel):
             features = state
         obs = {"robot": robot_next.reshape(b * n_a, robot_next.shape[2]), "humans_mask": flat_mask}
         return self.value_of_features(obs, features)
+
+    #: The dtype of the lookahead's hidden layers (:meth:`lookahead_precision`); float32 outside it.
+    lookahead_dtype: th.dtype = th.float32
+
+    @contextlib.contextmanager
+    def lookahead_precision(self, precision: str) -> Iterator[None]:
+        """Within the block, :meth:`lookahead_values` runs the hidden layers of SARL's and
+        LM-SARL's attention value network in ``precision`` (a key of :data:`LOOKAHEAD_PRECISIONS`)
+        under ``torch.autocast``; the two layers with one output (the attention scores and V itself)
+        stay in float32, so V's values are not rounded to bfloat16's steps of about 0.001, which
+        would tie neighbouring actions. Everything else (``forward``, the TD updates, gradients)
+        is untouched. A ``ValueError`` for another network or an unknown precision.
+        """
+        dtype = check_lookahead_precision(precision, self)
+        previous = self.lookahead_dtype
+        self.lookahead_dtype = dtype
+        try:
+            yield
+        finally:
+            self.lookahead_dtype = previous
 
     def with_empty_crowds(self, obs: PyTorchObs, value: th.Tensor) -> th.Tensor:
         """``value`` ``[batch]`` with the rows of observations without humans set to
@@ -258,12 +286,66 @@ class ValueNetwork(BaseModel):
         return (obs["humans_mask"] > 0.5).any(dim=1)
 
 
+def check_lookahead_precision(precision: str, net: "ValueNetwork") -> th.dtype:
+    """The dtype of ``precision`` for ``net``'s lookahead, or a ``ValueError``: an unknown name, or
+    a reduced precision for a network other than SARL's or LM-SARL's attention (the only one whose
+    lookahead keeps its output layers in float32)."""
+    if precision not in LOOKAHEAD_PRECISIONS:
+        names = sorted([*LOOKAHEAD_PRECISIONS, AUTO_PRECISION])
+        raise ValueError(f"lookahead_precision must be one of {names}, got {precision!r}")
+    dtype = LOOKAHEAD_PRECISIONS[precision]
+    if dtype != th.float32 and not (_lookahead_kind(net.features_extractor) == "attention" and _plain_attention(net)):
+        raise ValueError(
+            f"lookahead_precision={precision!r} is for SARL's and LM-SARL's attention value networks, "
+            f"not {type(net.features_extractor).__name__}: use 'float32'"
+        )
+    return dtype
+
+
+def native_bfloat16(device_type: str = "cpu") -> bool:
+    """Whether ``device_type`` multiplies bfloat16 in hardware: a CPU with AVX512-BF16 or AMX (as
+    oneDNN, torch's CPU kernels, reports it), a CUDA GPU torch says supports it. Elsewhere torch
+    emulates bfloat16, more slowly than float32."""
+    try:
+        if device_type == "cuda":
+            return bool(th.cuda.is_available() and th.cuda.is_bf16_supported())
+        check = getattr(th.ops.mkldnn, "_is_mkldnn_bf16_supported", None)
+        return bool(device_type == "cpu" and th.backends.mkldnn.is_available() and check is not None and check())
+    except (RuntimeError, AttributeError):
+        return False
+
+
+def resolve_lookahead_precision(precision: str, net: "ValueNetwork") -> str:
+    """The precision ``net``'s lookahead runs in for the setting ``precision``: ``"auto"`` is
+    ``"bfloat16"`` for SARL's and LM-SARL's attention network on a device with
+    :func:`native_bfloat16`, ``"float32"`` for any other network or device; ``"float32"`` and
+    ``"bfloat16"`` are themselves (:func:`check_lookahead_precision`)."""
+    if precision == AUTO_PRECISION:
+        device = next(net.parameters()).device.type
+        fits = _lookahead_kind(net.features_extractor) == "attention" and _plain_attention(net)
+        return "bfloat16" if fits and native_bfloat16(device) else "float32"
+    check_lookahead_precision(precision, net)
+    return precision
+
+
+def _hidden_precision(dtype: th.dtype, device_type: str):
+    """``torch.autocast`` to ``dtype`` (nothing for float32)."""
+    if dtype == th.float32:
+        return contextlib.nullcontext()
+    return th.autocast(device_type, dtype=dtype)
+
+
 def _layers(sequence: nn.Sequential, x: th.Tensor) -> th.Tensor:
     """``sequence(x)`` for an :func:`~sb3_crowd.extractors.mlp`, its layers' functions called
-    directly (the same operations without a module call per layer)."""
+    directly (the same operations without a module call per layer). Under autocast
+    (:meth:`ValueNetwork.lookahead_precision`) a layer with one output runs in float32."""
     for layer in sequence:
         kind = type(layer)
         if kind is nn.Linear:
+            if layer.out_features == 1 and x.dtype != layer.weight.dtype:
+                with th.autocast(x.device.type, enabled=False):
+                    x = nn.functional.linear(x.to(layer.weight.dtype), layer.weight, layer.bias)
+                continue
             x = nn.functional.linear(x, layer.weight, layer.bias)
         elif kind is nn.ReLU:
             x = th.relu_(x) if layer.inplace else th.relu(x)
