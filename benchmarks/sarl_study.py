@@ -96,14 +96,17 @@ def study_seed(
     settings = json.load(open(os.path.join(out, "hyperparameters.json")))
     planning = settings.get("final_planning_discomfort_factor")
     il_only = cached_eval(cache, cache_path, history[0]["snapshot"], env_id, planning)
-    # Selection is recomputed from the curve with the current rule (every validated model is a
-    # snapshot), so a run made before a change of the rule is judged by the rule of this code.
-    from sb3_crowd.callbacks import selection_score
+    # Selection is recomputed from the curve with the current code of the run's rule (every
+    # validated model is a snapshot), so a run made before a change of the rule is judged by the
+    # rule of this code.
+    from sb3_crowd.callbacks import best_point
+    from sb3_crowd.training import selection_rule, validation_env_kwargs
 
-    selected, time_to_quality, cpu_to_quality, checked = None, None, None, []
-    for point in history:
-        if selected is None or selection_score(point) > selection_score(selected):
-            selected = point
+    world = None if settings.get("val_crowds") else validation_env_kwargs(settings.get("env_kwargs") or {})
+    rule = selection_rule(settings.get("selection", "score"), "sarl", env_id, world)
+    time_to_quality, cpu_to_quality, checked = None, None, []
+    for i, point in enumerate(history):
+        selected = best_point(history[: i + 1], *rule)
         metrics = cached_eval(cache, cache_path, selected["snapshot"], env_id, planning)
         checked.append(
             dict(
@@ -116,7 +119,7 @@ def study_seed(
         if meets(metrics, setting):
             time_to_quality, cpu_to_quality = point["wall_clock"], point.get("cpu_time")
             break
-    best = max(history, key=selection_score)["snapshot"]  # model.zip, for runs made with this rule
+    best = best_point(history, *rule)["snapshot"]  # model.zip, for runs made with this rule
     final = cached_eval(cache, cache_path, best, env_id, planning)
     final_linear = cached_eval(cache, cache_path, best, env_id, planning, lookahead="linear")
     return dict(
@@ -140,6 +143,8 @@ def study_seed(
         final_model=best,
         final_planning_discomfort_factor=planning,
         final_planning_s=summary.get("final_planning_s"),
+        selection=settings.get("selection", "score"),
+        validation_planning=settings.get("validation_planning", "training"),
     )
 
 
@@ -263,10 +268,23 @@ def planning_lines(rows: list) -> list:
 def planning_time_lines(rows: list) -> list:
     import statistics
 
+    lines = []
+    if any(r.get("selection") == "line_first" for r in rows):
+        lines += [
+            "The recipe's `selection` is `line_first`: `model.zip` is the best validated model by the score among "
+            "those whose val metrics clear the line, else the best of all; the time to quality below follows that rule.",
+            "",
+        ]
+    if all(r.get("validation_planning") == "final" for r in rows):
+        return lines + [
+            "Its validations plan with the factor already (`validation_planning: final`), as the model it ships: "
+            "at the end the run only sets the factor on `model.zip`, with no validation after the last.",
+            "",
+        ]
     seconds = [r["final_planning_s"] for r in rows if r.get("final_planning_s") is not None]
     if not seconds:
-        return []
-    return [
+        return lines
+    return lines + [
         "After its last validation each run sets the factor on `model.zip` and validates it once more on the "
         f"val cases (median {statistics.median(seconds):.0f} s, worst {max(seconds):.0f} s): not counted in the "
         "wall-clock or the time to quality below.",

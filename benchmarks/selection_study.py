@@ -261,10 +261,9 @@ def line_first_choice(seen: list, line: dict) -> dict:
     """The best point by :func:`~sb3_crowd.callbacks.selection_score` among those whose val metrics
     clear ``line``, or the best of all when none does: a run that held a model at the line on val
     ends with one."""
-    from sb3_crowd.callbacks import selection_score
+    from sb3_crowd.callbacks import best_point
 
-    clear = [p for p in seen if not line_misses(p, line)]
-    return max(clear or seen, key=selection_score)
+    return best_point(seen, "line_first", lambda point: line_misses(point, line))
 
 
 def compare(

@@ -166,6 +166,9 @@ class BudgetCallback(ValidationCallback):
         clock: Optional[TrainingClock] = None,
         averaging: Optional[Callable[[], ContextManager[Any]]] = None,
         crowds: Optional[Sequence[int]] = None,
+        selection: str = "score",
+        misses: Optional[Callable[[dict], list]] = None,
+        planning_discomfort_factor: Optional[float] = None,
         **env_overrides: Any,
     ):
         # eval_freq stays ValidationCallback's default: _on_step below replaces its step-based use
@@ -177,6 +180,9 @@ class BudgetCallback(ValidationCallback):
             verbose=verbose,
             averaging=averaging,
             crowds=crowds,
+            selection=selection,
+            misses=misses,
+            planning_discomfort_factor=planning_discomfort_factor,
             **env_overrides,
         )
         spec = Budget.of(budget)

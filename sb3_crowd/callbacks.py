@@ -86,6 +86,35 @@ def selection_score(point: Dict[str, Any]) -> tuple:
     return (SELECTION_SUCCESS_WEIGHT * point["success_rate"] + point["reward"], point["reward"])
 
 
+#: The rules that pick a run's model among its validation points (the recipe's ``selection``):
+#: ``"score"``, the best by :func:`selection_score`; ``"line_first"``, the best by it among the
+#: points whose val metrics clear the paper's target for the run (:func:`best_point`).
+SELECTIONS = ("score", "line_first")
+
+
+def best_point(
+    history: List[Dict[str, Any]], selection: str = "score", misses: Optional[Callable[[Dict[str, Any]], list]] = None
+) -> Optional[Dict[str, Any]]:
+    """The point of ``history`` whose model a run keeps (``None`` for an empty history).
+
+    ``selection="score"``: the best by :func:`selection_score`. ``"line_first"``: the best by it
+    among the points for which ``misses(point)`` is empty (the paper's target cleared on the val
+    split, e.g. :func:`sb3_crowd.paper.line_misses` with the SARL line), else among all. The score
+    trades a val case of success for 0.002 of reward, so it can prefer a fast model just under the
+    discomfort line to a slower one at the line; a run that held a model at the line on val then
+    ends with one (results/recipe_candidates_visible_selection.md)."""
+    if selection not in SELECTIONS:
+        raise ValueError(f"selection must be one of {', '.join(SELECTIONS)}, got {selection!r}")
+    if not history:
+        return None
+    if selection == "line_first":
+        if misses is None:
+            raise ValueError("selection='line_first' needs the target's misses(point)")
+        clear = [p for p in history if not misses(p)]
+        return max(clear or history, key=selection_score)
+    return max(history, key=selection_score)
+
+
 def stop_index(history: List[Dict[str, Any]], patience: Optional[int], pretrained_until: int = 0) -> Optional[int]:
     """The index of the validation after which a run with ``patience`` stops: the first one that
     ends ``patience`` validations in a row without a better :func:`selection_score` than the best
@@ -167,7 +196,12 @@ class ValidationCallback(BaseCallback):
     (:meth:`sb3_crowd.model_free.PolicyAveraging.averaged`; default: a DVL model's own
     ``averaged_value_net``, if any). ``crowds``: validate on each of these crowd sizes and select
     on the pooled metrics (:func:`validation_metrics`; each point then holds ``crowds``, the metrics
-    per size).
+    per size). ``selection`` and ``misses``: the rule that picks the best point
+    (:func:`best_point`; the early stopping's patience still counts by :func:`selection_score`).
+    ``planning_discomfort_factor``: validate with the policy planning with this discomfort factor
+    (restored afterwards; ``None``: as it plans while training), the factor the selected model
+    will plan with (``final_planning_discomfort_factor``), so selection sees the model it ships;
+    each point then records the factor.
     """
 
     def __init__(
@@ -183,9 +217,19 @@ class ValidationCallback(BaseCallback):
         averaging: Optional[Callable[[], ContextManager[Any]]] = None,
         crowds: Optional[Sequence[int]] = None,
         pretrained_until: int = 0,
+        selection: str = "score",
+        misses: Optional[Callable[[Dict[str, Any]], list]] = None,
+        planning_discomfort_factor: Optional[float] = None,
         **env_overrides: Any,
     ):
         super().__init__(verbose)
+        best_point([], selection, misses)  # a bad rule fails here, not at the first validation
+        if selection == "line_first" and misses is None:
+            raise ValueError("selection='line_first' needs the target's misses(point)")
+        self.selection, self.misses = selection, misses
+        self.planning_discomfort_factor = (
+            None if planning_discomfort_factor is None else float(planning_discomfort_factor)
+        )
         self.pretrained_until = int(pretrained_until)
         self.averaging = averaging
         self.crowds = tuple(int(c) for c in crowds) if crowds else None
@@ -203,11 +247,15 @@ class ValidationCallback(BaseCallback):
         self.save_dir = save_dir
         self.env_overrides = env_overrides
         self.best: Optional[Dict[str, Any]] = None
-        self.best_score = (-float("inf"), -float("inf"))
         self.history: List[Dict[str, Any]] = []
         self._last_eval = 0
         self._start = 0.0
         self._cpu_start = 0.0
+
+    @property
+    def best_score(self) -> tuple:
+        """:func:`selection_score` of :attr:`best` (minus infinity before the first validation)."""
+        return selection_score(self.best) if self.best is not None else (-float("inf"), -float("inf"))
 
     def _init_callback(self) -> None:
         if self.save_dir:
@@ -215,9 +263,7 @@ class ValidationCallback(BaseCallback):
             path = os.path.join(self.save_dir, "validation.jsonl")
             if os.path.exists(path):  # resuming: keep the curve and the best so far
                 self.history = _read_jsonl(path)
-                if self.history:
-                    self.best = max(self.history, key=selection_score)
-                    self.best_score = selection_score(self.best)
+                self.best = best_point(self.history, self.selection, self.misses)
         last = self.history[-1] if self.history else {}
         clock = getattr(self.model, "wall_clock", None)
         clock = clock if isinstance(clock, dict) else {}
@@ -256,15 +302,32 @@ class ValidationCallback(BaseCallback):
         # A model with averaging_tau is validated (and saved) as its average: DVL's averaged value
         # network, an SB3 algorithm's averaged policy (``averaging``, model_free.PolicyAveraging).
         averaged = self.averaging or getattr(self.model, "averaged_value_net", contextlib.nullcontext)
-        with averaged():
+        with averaged(), self._planning():
             self._validate(began)
         return self.history[-1]
+
+    @contextlib.contextmanager
+    def _planning(self):
+        """The policy plans with :attr:`planning_discomfort_factor` inside the block, if one is set."""
+        factor = self.planning_discomfort_factor
+        if factor is None:
+            yield
+            return
+        policy = self.model.policy
+        before = policy.planning_discomfort_factor
+        policy.set_planning_discomfort_factor(factor)
+        try:
+            yield
+        finally:
+            policy.set_planning_discomfort_factor(before)
 
     def _validate(self, began: float) -> None:
         metrics = validation_metrics(self.model, self.env_id, self.n_cases, crowds=self.crowds, **self.env_overrides)
         point = {k: metrics[k] for k in VALIDATION_KEYS}
         if "crowds" in metrics:
             point["crowds"] = metrics["crowds"]
+        if self.planning_discomfort_factor is not None:
+            point["planning_discomfort_factor"] = self.planning_discomfort_factor
         point.update(
             timesteps=int(self.num_timesteps),
             wall_clock=time.perf_counter() - self._start,
@@ -276,11 +339,9 @@ class ValidationCallback(BaseCallback):
         for k in (*HEADLINE_KEYS, "wall_clock"):
             if point[k] is not None:  # nav_time without a success
                 self.logger.record(f"val/{k}", point[k])
-        score = selection_score(point)
-        improved = score > self.best_score
-        if improved:
-            self.best_score = score
-            self.best = point
+        best = best_point(self.history, self.selection, self.misses)
+        improved = best is point
+        self.best = best
         if self.save_dir:
             if improved:
                 atomic_save(self.model, os.path.join(self.save_dir, "model.zip"))

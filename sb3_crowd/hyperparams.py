@@ -52,7 +52,21 @@ _BC_FLOATS = ("bc_learning_rate", "bc_safety_space", "bc_q_temperature")
 #: ``--val-freq``). ``val_crowds``: crowd sizes (human counts) to validate on, each on the
 #: ``val_cases``, selecting on the pooled metrics (absent: the env's own crowd, the test setting;
 #: for a model trained on varied crowds, :func:`sb3_crowd.callbacks.validation_metrics`).
-DVL_TRAIN_KEYS = ("final_planning_discomfort_factor", "patience", "val_cases", "validations", "val_crowds")
+#: ``selection``: the rule that picks the run's model among its validation points
+#: (:data:`sb3_crowd.callbacks.SELECTIONS`; absent: ``score``). ``validation_planning``: how the
+#: validations plan (:data:`VALIDATION_PLANNING`; absent: ``training``, as the model plans while
+#: it trains; ``final``: with ``final_planning_discomfort_factor``, as the selected model will).
+DVL_TRAIN_KEYS = (
+    "final_planning_discomfort_factor",
+    "patience",
+    "val_cases",
+    "validations",
+    "val_crowds",
+    "selection",
+    "validation_planning",
+)
+#: The values of a DVL entry's ``validation_planning`` (see :data:`DVL_TRAIN_KEYS`).
+VALIDATION_PLANNING = ("training", "final")
 _DVL_TRAIN_INTS = ("patience", "val_cases", "validations")
 #: Keys of SB3 algorithms' entries that are not SB3 constructor arguments:
 #: ``averaging_tau``, a Polyak average of the policy's parameters validated and saved in place of
@@ -418,6 +432,12 @@ def validate_entry(
             out[key] = as_float(key, value) if key in _BC_FLOATS else as_int(key, value)
         elif key in sb3_keys:
             out[key] = as_int(key, value) if key == "patience" else as_float(key, value)
+        elif key in ("selection", "validation_planning") and key in dvl_keys:
+            from sb3_crowd.callbacks import SELECTIONS
+
+            allowed = SELECTIONS if key == "selection" else VALIDATION_PLANNING
+            if value not in allowed:
+                raise ValueError(f"{where(key)} must be one of {', '.join(allowed)}, got {value!r}")
         elif key == "val_crowds" and key in dvl_keys:
             if value is not None:
                 out[key] = check_val_crowds(value, where(key))

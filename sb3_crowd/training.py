@@ -250,6 +250,18 @@ def train(
         init = dict(model=str(init_from), sha256=_sha256(init_path))
         params["il_episodes"] = 0  # the model's network replaces the imitation
     final_factor = params.pop("final_planning_discomfort_factor", None)
+    selection = params.pop("selection", None) or "score"
+    validation_planning = params.pop("validation_planning", None) or "training"
+    if validation_planning == "final" and final_factor is None:
+        raise ValueError(
+            f"{config_path(algo, config, policy)}: validation_planning 'final' needs the entry's "
+            "final_planning_discomfort_factor (the factor the selected model plans with)"
+        )
+    if selection == "line_first" and confirm:
+        raise ValueError("selection 'line_first' and confirm: the confirmation pass ranks by the score alone; use one")
+    # the target of the validation world: the five-human test setting, not a training crowd
+    val_world = None if val_crowds else validation_env_kwargs(params.get("env_kwargs") or {})
+    selection, misses = selection_rule(selection, policy, env_id, val_world)
     params.pop("patience", None)  # the CLI's default (recipe_patience); train() takes it as an argument
     policy_name = params.pop("policy")
     policy_kwargs = params.pop("policy_kwargs", None)
@@ -276,6 +288,9 @@ def train(
             policy_kwargs=policy_kwargs,
             **params,
             **({} if final_factor is None else {"final_planning_discomfort_factor": final_factor}),
+            # recorded only when not the default, so a run made before these existed resumes
+            **({} if selection == "score" else {"selection": selection}),
+            **({} if validation_planning == "training" else {"validation_planning": validation_planning}),
             val_freq=eval_freq,
             val_cases=int(val_cases),
             **({} if not val_crowds else {"val_crowds": list(val_crowds)}),
@@ -319,6 +334,11 @@ def train(
     model.set_logger(configure(os.path.join(out, "logs"), ["csv", "tensorboard"] + (["stdout"] if verbose > 1 else [])))
     from sb3_crowd.budget import BudgetCallback
 
+    selecting = dict(
+        selection=selection,
+        misses=misses,
+        planning_discomfort_factor=final_factor if validation_planning == "final" else None,
+    )
     validation = (
         ValidationCallback(
             env_id,
@@ -330,6 +350,7 @@ def train(
             patience=patience,
             keep_top=confirm,
             crowds=val_crowds,
+            **selecting,
             **validation_env_kwargs(env_kwargs),
         )
         if budget is None
@@ -341,6 +362,7 @@ def train(
             snapshots=snapshots,
             verbose=verbose,
             crowds=val_crowds,
+            **selecting,
             **validation_env_kwargs(env_kwargs),
         )
     )
@@ -363,7 +385,7 @@ def train(
         validation.init_callback(model)
     history = validation.history
     confirmation = confirm_selection(out, history, confirm, env_id, val_cases, env_kwargs, verbose, val_crowds)
-    selected = selected_point(history, confirmation)
+    selected = selected_point(history, confirmation, selection, misses)
     planning_s = None
     if final_factor is not None and selected is not None:
         began = time.perf_counter()
@@ -448,15 +470,68 @@ def _json(obj: Any) -> Any:
     return json.loads(json.dumps(obj, default=str))
 
 
+def paper_target(
+    method_name: Optional[str], env_id: Optional[str], env_kwargs: Optional[Dict[str, Any]] = None
+) -> Optional[tuple]:
+    """The paper's target for a run of ``method_name`` on ``env_id``, as ``(what, misses)``:
+    ``what`` describes it, ``misses(metrics)`` lists what ``metrics`` miss (``[]``: cleared). SARL:
+    the line of :data:`sb3_crowd.paper.SARL_LINE`; the other methods: their paper row within the
+    reproduce tolerance. ``None`` outside the paper's two settings, for a method the paper has no
+    row of, or when ``env_kwargs`` (the validation env's) change the world: a reward shaping and
+    more observation slots (``max_humans``) do not."""
+    from crowd_sim.config import TRAINING_REWARD_FIELDS
+    from sb3_crowd.evaluation import METRICS
+    from sb3_crowd.methods import methods
+    from sb3_crowd.paper import SARL_LINE, line_misses
+    from sb3_crowd.reproduce import SETTINGS, TOLERANCE, within_tolerance
+
+    setting = next((name for name, env in SETTINGS.items() if env == env_id), None)
+    method = methods().get(method_name or "")
+    if setting is None or method is None or set(env_kwargs or {}) - {*TRAINING_REWARD_FIELDS, "max_humans"}:
+        return None
+    if method.name == "sarl":
+        line = SARL_LINE[setting]
+        sign = {">=": "≥", "<=": "≤"}
+        bounds = ", ".join(f"{METRICS[k].label} {sign[op]} {bound:g}" for k, (op, bound) in line.items())
+        return f"the paper's SARL {setting} line ({bounds})", lambda metrics: line_misses(metrics, line)
+    if setting not in method.paper_rows:
+        return None
+    row = method.paper_rows[setting]
+    amounts = ", ".join(f"{METRICS[k].label} {direction}{amount:g}" for k, (direction, amount) in TOLERANCE.items())
+
+    def misses(metrics: Dict[str, Any]) -> list:
+        return [k for k, ok in within_tolerance(metrics, row).items() if not ok]
+
+    return f"the paper's {method.label} {setting} row within the tolerance ({amounts})", misses
+
+
+def selection_rule(
+    selection: str, method_name: Optional[str], env_id: Optional[str], env_kwargs: Optional[Dict[str, Any]] = None
+) -> tuple:
+    """A run's ``selection`` rule as :func:`sb3_crowd.callbacks.best_point` takes it:
+    ``(selection, misses)``, ``misses`` the :func:`paper_target`'s for ``"line_first"``, whose
+    ``env_kwargs`` are the validation world's (``None``: validation pools several crowds). Where
+    the paper has no target for it (another env, a changed world, pooled crowds),
+    ``"line_first"`` falls back to ``"score"`` with a warning."""
+    if selection != "line_first":
+        return selection, None
+    target = None if env_kwargs is None else paper_target(method_name, env_id, env_kwargs)
+    if target is None:
+        warnings.warn(
+            f"selection 'line_first': the paper has no target for {method_name} on {env_id} with these env "
+            "kwargs; selecting by the score alone",
+            stacklevel=3,
+        )
+        return "score", None
+    return selection, target[1]
+
+
 def selection_report(summary: Dict[str, Any]) -> list:
     """What a finished run tells its user, as lines: the selected model's metrics on the val split
     and, in the paper's two settings, whether they clear the paper's line there (SARL: the line of
     :data:`sb3_crowd.paper.SARL_LINE`; the other methods: the reproduce tolerance of their paper
     row). The val split is not the test set: ``sb3-crowd eval`` on the 500 test cases reports."""
     from sb3_crowd.evaluation import METRICS
-    from sb3_crowd.methods import methods
-    from sb3_crowd.paper import SARL_LINE, line_misses
-    from sb3_crowd.reproduce import SETTINGS, TOLERANCE, within_tolerance
 
     point = summary.get("selected")
     if not point:
@@ -476,28 +551,13 @@ def selection_report(summary: Dict[str, Any]) -> list:
     for humans, crowd in (point.get("crowds") or {}).items():
         each = ", ".join(f"{METRICS[k].label} {METRICS[k].format(crowd[k])}" for k in shown if k in crowd)
         lines.append(f"  {humans} humans: {each}")
-    setting = next((name for name, env_id in SETTINGS.items() if env_id == summary.get("env")), None)
-    method = methods().get(summary.get("method") or "")
-    from crowd_sim.config import TRAINING_REWARD_FIELDS
-
-    world_kwargs = set(summary.get("env_kwargs") or {}) - set(TRAINING_REWARD_FIELDS)  # a shaped reward: same world
-    if setting is None or method is None or world_kwargs:
+    world = None if point.get("crowds") else validation_env_kwargs(summary.get("env_kwargs") or {})
+    target = None if world is None else paper_target(summary.get("method"), summary.get("env"), world)
+    if target is None:
         return lines
-    sign = {">=": "≥", "<=": "≤"}
-    if method.name == "sarl":
-        line = SARL_LINE[setting]
-        misses = line_misses(point, line)
-        bounds = ", ".join(f"{METRICS[k].label} {sign[op]} {bound:g}" for k, (op, bound) in line.items())
-        verdict = "cleared" if not misses else "missed (" + "; ".join(misses) + ")"
-        what = f"the paper's SARL {setting} line ({bounds})"
-    elif setting in method.paper_rows:
-        ok = within_tolerance(point, method.paper_rows[setting])
-        verdict = "cleared" if all(ok.values()) else "missed (" + ", ".join(k for k, v in ok.items() if not v) + ")"
-        amounts = ", ".join(f"{METRICS[k].label} {direction}{amount:g}" for k, (direction, amount) in TOLERANCE.items())
-        what = f"the paper's {method.label} {setting} row within the tolerance ({amounts})"
-    else:
-        return lines
-    lines.append(f"{what} on the val split: {verdict}")
+    what, misses = target
+    missed = misses(point)
+    lines.append(f"{what} on the val split: " + ("cleared" if not missed else "missed (" + "; ".join(missed) + ")"))
     lines.append(f"the 500 test cases report it: sb3-crowd eval --model {summary['model']} --env {summary['env']}")
     return lines
 
@@ -540,14 +600,17 @@ def stopped_early(out: str, patience: Optional[int], pretrained_until: int = 0) 
     return os.path.exists(path) and stop_index(_read_jsonl(path), patience, pretrained_until) is not None
 
 
-def selected_point(history: list, confirmation: Optional[Dict[str, Any]]) -> Optional[Dict[str, Any]]:
+def selected_point(
+    history: list, confirmation: Optional[Dict[str, Any]], selection: str = "score", misses=None
+) -> Optional[Dict[str, Any]]:
     """The point of the model in ``model.zip``: the confirmation pass's choice (its metrics on all
-    the val cases it saw), else the best of ``history`` (``None`` without a validation)."""
-    from sb3_crowd.callbacks import selection_score
+    the val cases it saw), else the best of ``history`` by the run's ``selection`` rule
+    (:func:`sb3_crowd.callbacks.best_point`; ``None`` without a validation)."""
+    from sb3_crowd.callbacks import best_point
 
     if confirmation is not None:
         return confirmation["chosen"]
-    return max(history, key=selection_score) if history else None
+    return best_point(history, selection, misses)
 
 
 def plan_final_model(
@@ -563,7 +626,9 @@ def plan_final_model(
     """The recipe's ``final_planning_discomfort_factor``: ``out/model.zip`` (the selected model)
     then plans with discomfort penalty ``factor`` (its network unchanged), and is validated again
     on the same val cases (and ``crowds``, as the run validated). Returns the selected point with those val metrics, the factor, and the
-    metrics it was selected on (``selected_on``). Idempotent: a finished run rerun gives the same."""
+    metrics it was selected on (``selected_on``); a point validated planning with ``factor``
+    already (the recipe's ``validation_planning: final``) is returned as it is. Idempotent: a
+    finished run rerun gives the same."""
     from sb3_crowd.callbacks import atomic_save, validation_metrics
     from sb3_crowd.evaluation import VALIDATION_KEYS
     from sb3_crowd.models import load_model
@@ -574,6 +639,8 @@ def plan_final_model(
     # the saved file rebuilds its policy from policy_kwargs: the factor goes there too
     model.policy_kwargs = {**(model.policy_kwargs or {}), "planning_discomfort_factor": float(factor)}
     atomic_save(model, path)
+    if selected.get("planning_discomfort_factor") == float(factor) and "selected_on" not in selected:
+        return selected  # validated planning with it (validation_planning 'final'): nothing to measure again
     metrics = validation_metrics(model, env_id, val_cases, crowds=crowds, **validation_env_kwargs(env_kwargs))
     base = selected.get("selected_on", selected)
     point = {**base, **{k: metrics[k] for k in VALIDATION_KEYS}, **({"crowds": metrics["crowds"]} if crowds else {})}

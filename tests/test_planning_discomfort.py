@@ -180,6 +180,8 @@ def test_the_recipes_final_factor_is_set_on_the_selected_model(tmp_path):
             "il_episodes": 8,
             "il_epochs": 1,
             "final_planning_discomfort_factor": 3.0,
+            "validation_planning": "training",  # validated as trained, then measured again at 3
+            "selection": "score",
         },
         val_freq=128,
         val_cases=16,

@@ -42,13 +42,20 @@ CrowdNav/CircleCrossing-v0:
 # It validates 8 times (not 16) on 250 val cases (not 500): on 5 dev seeds this met the line on dev
 # on 4 (the 16 x 500 schedule on 3) and cut the median time to quality by a third, validation by
 # three quarters (results/validation_cost_visible.md, the development split only).
-# Its decisions plan in float32 while it trains: bfloat16 (lookahead_precision) made runs about a
-# third faster and met the line on 5 dev seeds, but then on 8 of 10 fresh seeds, against this
-# entry's 9 of 10 (results/recipe_candidates_visible_precision.md, sarl_visible_reliability_v4_timing.md).
+# Its validations plan with factor 8, as the model it ships (validation_planning), it keeps the best
+# val model that clears the paper's line (selection: line_first), and on a CPU with bf16 instructions
+# it plans in bfloat16 while it trains (lookahead_precision): replayed on the 5 dev seeds' runs these
+# met the line on dev on 5 and cut the median time to quality from 291 to 153 CPU s
+# (results/recipe_candidates_visible_selection.md, the development split only); then run once on
+# fresh seeds 340-349: 10 of 10 at the line on the test cases, time to quality median 94 s
+# (results/sarl_visible_reliability_v5.md).
 CrowdNav/CircleCrossingVisible-v0:
   <<: *fast
   patience: 0
   final_planning_discomfort_factor: 8.0
+  validation_planning: 'final'
+  selection: 'line_first'
+  lookahead_precision: 'auto'
   val_cases: 250
   validations: 8
 

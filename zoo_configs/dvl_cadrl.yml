@@ -76,6 +76,9 @@ CrowdNav/CircleCrossingVisible-v0:
   il_batch_size: 100
   patience: 0
   final_planning_discomfort_factor: 8.0
+  validation_planning: final
+  selection: line_first
+  lookahead_precision: auto
   val_cases: 250
   validations: 8
   env_kwargs: {human_num: 1, max_humans: 5}
