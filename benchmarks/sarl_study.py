@@ -26,6 +26,7 @@ import os
 import sys
 import time
 
+from sb3_crowd.callbacks import TARGET_SELECTIONS
 from sb3_crowd.paper import SARL_LINE, line_misses
 from sb3_crowd.reproduce import SETTINGS
 
@@ -269,9 +270,11 @@ def planning_time_lines(rows: list) -> list:
     import statistics
 
     lines = []
-    if any(r.get("selection") == "line_first" for r in rows):
+    selection = next((r.get("selection") for r in rows if r.get("selection") in TARGET_SELECTIONS), None)
+    if selection is not None:
+        score = "the score" if selection == "line_first" else "the score charged for discomfort (`comfort_score`)"
         lines += [
-            "The recipe's `selection` is `line_first`: `model.zip` is the best validated model by the score among "
+            f"The recipe's `selection` is `{selection}`: `model.zip` is the best validated model by {score} among "
             "those whose val metrics clear the line, else the best of all; the time to quality below follows that rule.",
             "",
         ]

@@ -257,13 +257,17 @@ def replanned_history(history: list, cache: "Cache", env_id: str, factor: float,
     return seen
 
 
-def line_first_choice(seen: list, line: dict) -> dict:
+def line_first_choice(seen: list, line: dict, discomfort_weight: float = None) -> dict:
     """The best point by :func:`~sb3_crowd.callbacks.selection_score` among those whose val metrics
     clear ``line``, or the best of all when none does: a run that held a model at the line on val
-    ends with one."""
+    ends with one. ``discomfort_weight``: a candidate score that also charges that weight times
+    the val discomfort frequency (success + reward - weight x discomfort)."""
     from sb3_crowd.callbacks import best_point
 
-    return best_point(seen, "line_first", lambda point: line_misses(point, line))
+    if discomfort_weight is None:
+        return best_point(seen, "line_first", lambda point: line_misses(point, line))
+    clear = [point for point in seen if not line_misses(point, line)] or seen
+    return max(clear, key=lambda p: p["success_rate"] + p["reward"] - discomfort_weight * p["discomfort_freq"])
 
 
 def compare(
@@ -279,6 +283,7 @@ def compare(
     full_run: list = None,
     report_name: str = None,
     policy: str = "sarl",
+    discomfort_weight: list = None,
 ) -> dict:
     """Candidate recipes side by side, paired by seed: each root's runs (one per seed, the same
     seeds), the model the default stopping rule picks (patience :data:`DEFAULT_PATIENCE`), judged
@@ -288,7 +293,9 @@ def compare(
     run's own validation curve) or a factor every validated model plans with while the stopping
     rule and the selection read the curve (:func:`replanned_history`). ``line_first``: the names
     of candidates that select with :func:`line_first_choice` instead of the score alone;
-    ``full_run``: those that do not stop early (every validation of the run is a candidate). Writes
+    ``full_run``: those that do not stop early (every validation of the run is a candidate);
+    ``discomfort_weight``: per candidate, ``None`` or the weight a line-first candidate's score
+    charges the val discomfort with (:func:`line_first_choice`). Writes
     ``results/<report_name>.{md,json}`` (default ``recipe_candidates_<setting>``)."""
     from sb3_crowd.training import DEFAULT_PATIENCE
 
@@ -298,8 +305,9 @@ def compare(
     table = {}
     planning = list(planning or [None] * len(names))
     select_planning = list(select_planning or [None] * len(names))
+    discomfort_weight = list(discomfort_weight or [None] * len(names))
     line_first_names, full_run_names = set(line_first or ()), set(full_run or ())
-    for name, root, factor, select_factor in zip(names, roots, planning, select_planning):
+    for name, root, factor, select_factor, weight in zip(names, roots, planning, select_planning, discomfort_weight):
         by_line = name in line_first_names
         run_rule = dict(rule, patience=None) if name in full_run_names else rule
         for seed, out, summary, cache in trained_runs(root, setting, seeds):
@@ -311,7 +319,7 @@ def compare(
                 )
             chosen, stop, _ = replay(history, run_rule, None)
             if by_line:
-                chosen = line_first_choice(history[: stop + 1], line)
+                chosen = line_first_choice(history[: stop + 1], line, weight)
 
             def judge(point, cache=cache, factor=factor):
                 return cache.evaluate(point["snapshot"], env_id, "train", DEV_FIRST_CASE, DEV_CASES, planning=factor)
@@ -328,6 +336,7 @@ def compare(
                 planning_discomfort_factor_at_evaluation=factor,
                 planning_discomfort_factor_at_selection=select_factor,
                 line_first=by_line,
+                discomfort_weight=weight,
                 full_run=name in full_run_names,
                 hyperparams=hyperparams,
                 model_step=chosen["timesteps"],
@@ -346,7 +355,11 @@ def compare(
         f"--roots {' '.join(roots)} --names {' '.join(names)}"
         + "".join(
             f" --{flag} {' '.join('-' if f is None else str(f) for f in factors)}"
-            for flag, factors in (("planning", planning), ("select-planning", select_planning))
+            for flag, factors in (
+                ("planning", planning),
+                ("select-planning", select_planning),
+                ("discomfort-weight", discomfort_weight),
+            )
             if any(f is not None for f in factors)
         )
         + "".join(
@@ -418,8 +431,10 @@ def compare(
         if first["full_run"]:
             after = "; no early stop: every validation of the run a candidate" + after
         if first["line_first"]:
+            weight = first.get("discomfort_weight")
+            score = "the score" if weight is None else f"success + reward - {weight:g} x discomfort"
             after = (
-                "; selection: the best by the score among the val points that clear the line (else among all)" + after
+                f"; selection: the best by {score} among the val points that clear the line (else among all)" + after
             )
         if select_factor is not None:
             after = (
@@ -762,6 +777,12 @@ def main(argv=None) -> int:
         help="compare: per candidate, '-' or the discomfort factor every validated model plans with for the selection",
     )
     parser.add_argument(
+        "--discomfort-weight",
+        nargs="+",
+        default=None,
+        help="compare: per candidate, '-' or the weight a --line-first candidate's score charges val discomfort with",
+    )
+    parser.add_argument(
         "--line-first",
         nargs="+",
         default=None,
@@ -805,11 +826,14 @@ def main(argv=None) -> int:
         if not args.roots or len(args.roots) != len(args.names or []):
             parser.error("compare needs --roots and as many --names")
         factors = {}
-        for flag in ("planning", "select_planning"):
+        for flag in ("planning", "select_planning", "discomfort_weight"):
             given = getattr(args, flag)
             if given is not None and len(given) != len(args.names):
                 parser.error(f"--{flag.replace('_', '-')} needs one entry per candidate ('-': as trained)")
             factors[flag] = None if given is None else [None if p == "-" else float(p) for p in given]
+        weighted = {n for n, w in zip(args.names, factors["discomfort_weight"] or []) if w is not None}
+        if weighted - set(args.line_first or ()):
+            parser.error("--discomfort-weight: only --line-first candidates take a weight")
         for flag in ("line_first", "full_run"):
             unknown = set(getattr(args, flag) or ()) - set(args.names)
             if unknown:

@@ -86,10 +86,32 @@ def selection_score(point: Dict[str, Any]) -> tuple:
     return (SELECTION_SUCCESS_WEIGHT * point["success_rate"] + point["reward"], point["reward"])
 
 
+#: The weight ``"line_first_comfort"`` charges the val discomfort frequency with: 0.01 more
+#: discomfort costs as much as 0.02 of mean reward, about 0.6 s of mean navigation time. Chosen on
+#: the development split (results/recipe_candidates_visible_discomfort.md): weight 1 kept calmer
+#: models on fewer seeds, 4 the same ones as 2.
+DISCOMFORT_SELECTION_WEIGHT = 2.0
+
+
+def comfort_score(point: Dict[str, Any]) -> tuple:
+    """:func:`selection_score` charged for discomfort: ``success + reward -``
+    :data:`DISCOMFORT_SELECTION_WEIGHT` ``x discomfort_freq``, then reward. The visible robot's
+    score alone prefers its fastest models, which pass closest to people."""
+    return (
+        SELECTION_SUCCESS_WEIGHT * point["success_rate"]
+        + point["reward"]
+        - DISCOMFORT_SELECTION_WEIGHT * point["discomfort_freq"],
+        point["reward"],
+    )
+
+
 #: The rules that pick a run's model among its validation points (the recipe's ``selection``):
 #: ``"score"``, the best by :func:`selection_score`; ``"line_first"``, the best by it among the
-#: points whose val metrics clear the paper's target for the run (:func:`best_point`).
-SELECTIONS = ("score", "line_first")
+#: points whose val metrics clear the paper's target for the run; ``"line_first_comfort"``, the
+#: best among those by :func:`comfort_score` (:func:`best_point`).
+SELECTIONS = ("score", "line_first", "line_first_comfort")
+#: The rules that need the paper's target for the run (``misses``).
+TARGET_SELECTIONS = ("line_first", "line_first_comfort")
 
 
 def best_point(
@@ -102,16 +124,17 @@ def best_point(
     split, e.g. :func:`sb3_crowd.paper.line_misses` with the SARL line), else among all. The score
     trades a val case of success for 0.002 of reward, so it can prefer a fast model just under the
     discomfort line to a slower one at the line; a run that held a model at the line on val then
-    ends with one (results/recipe_candidates_visible_selection.md)."""
+    ends with one (results/recipe_candidates_visible_selection.md). ``"line_first_comfort"``: the
+    same, by :func:`comfort_score` (results/recipe_candidates_visible_discomfort.md)."""
     if selection not in SELECTIONS:
         raise ValueError(f"selection must be one of {', '.join(SELECTIONS)}, got {selection!r}")
     if not history:
         return None
-    if selection == "line_first":
+    if selection in TARGET_SELECTIONS:
         if misses is None:
-            raise ValueError("selection='line_first' needs the target's misses(point)")
+            raise ValueError(f"selection={selection!r} needs the target's misses(point)")
         clear = [p for p in history if not misses(p)]
-        return max(clear or history, key=selection_score)
+        return max(clear or history, key=comfort_score if selection == "line_first_comfort" else selection_score)
     return max(history, key=selection_score)
 
 
@@ -224,8 +247,8 @@ class ValidationCallback(BaseCallback):
     ):
         super().__init__(verbose)
         best_point([], selection, misses)  # a bad rule fails here, not at the first validation
-        if selection == "line_first" and misses is None:
-            raise ValueError("selection='line_first' needs the target's misses(point)")
+        if selection in TARGET_SELECTIONS and misses is None:
+            raise ValueError(f"selection={selection!r} needs the target's misses(point)")
         self.selection, self.misses = selection, misses
         self.planning_discomfort_factor = (
             None if planning_discomfort_factor is None else float(planning_discomfort_factor)

@@ -268,11 +268,29 @@ def val_choice(runs: Sequence[str]) -> Tuple[str, List[Dict[str, Any]]]:
     return _best(points)["run"], points
 
 
-def _best(points: List[Dict[str, Any]]) -> Dict[str, Any]:
-    """The val point with the best :func:`sb3_crowd.callbacks.selection_score`; a tie goes to the first."""
-    from sb3_crowd.callbacks import selection_score
+SCORE_CHOICE = "val split: the best selection score of the seeds' models"
+LINE_FIRST_CHOICE = (
+    "val split: the best selection score among the seeds' models at the paper's target on val (else of all)"
+)
 
-    return points[max(range(len(points)), key=lambda i: (selection_score(points[i]), -i))]
+
+def _best(points: List[Dict[str, Any]], selection: str = "score", misses=None) -> Dict[str, Any]:
+    """The val point :func:`sb3_crowd.callbacks.best_point` keeps by ``selection`` (the rule that
+    chose each run's model among its validations); a tie goes to the first."""
+    from sb3_crowd.callbacks import best_point
+
+    return best_point(points, selection, misses)
+
+
+def _recorded_rule(rows: Dict[str, Any], method: str, setting: str) -> tuple:
+    """The ``(selection, misses)`` of the recipe the recorded rows were trained with (rows are kept
+    for one recipe only): ``line_first`` (``line_first_comfort``) then ships the best seed on val
+    among those at the paper's target there, as each run kept its best validation."""
+    from sb3_crowd.training import selection_rule, validation_env_kwargs
+
+    recipe = next(iter(rows.values()), {}).get("recipe") or {}
+    world = validation_env_kwargs(recipe.get("env_kwargs") or {}) if not recipe.get("val_crowds") else None
+    return selection_rule(recipe.get("selection", "score"), method, SETTINGS[setting], world)
 
 
 def ship(
@@ -282,6 +300,7 @@ def ship(
     dest: Optional[str] = None,
     variant: Optional[str] = None,
     candidates: Optional[List[Dict[str, Any]]] = None,
+    chosen_on: str = SCORE_CHOICE,
 ) -> str:
     """Copy a training run's selected model into the package's shipped models (for maintainers).
 
@@ -290,7 +309,7 @@ def ship(
     ``variant`` (:data:`sb3_crowd.models.SHIPPED_VARIANTS`), ``{method}-{setting}-{variant}.*``,
     whose run must have been trained with the variant's env kwargs. ``candidates``: the val points
     :func:`val_choice` chose the run among, kept in the metadata beside the run's recipe
-    (its ``hyperparameters.json``).
+    (its ``hyperparameters.json``), with ``chosen_on`` saying how.
     """
     import shutil
 
@@ -325,7 +344,7 @@ def ship(
         recipe=json.load(open(hp_path)) if os.path.exists(hp_path) else None,
     )
     if candidates is not None:
-        meta.update(chosen_on="val split: the best selection score of the seeds' models", candidates=candidates)
+        meta.update(chosen_on=chosen_on, candidates=candidates)
     if variant is not None:
         meta.update(variant=variant, env_kwargs=env_kwargs)
     with open(os.path.join(dest, f"{name}.json"), "w") as f:
@@ -372,9 +391,10 @@ def spread(rows: List[Dict[str, Any]], key: str) -> Optional[float]:
 
 
 def ship_best(out: str, setting: str, method: str, seeds: Sequence[int], runs_dir: str) -> Optional[str]:
-    """Ship the model of the seed whose recorded row (:data:`SEED_ROWS` in ``out``) scored best on
-    the val split among ``seeds`` (:func:`sb3_crowd.callbacks.selection_score`; a tie goes to the
-    first seed given), with every recorded seed's val point as its candidates. Returns the shipped
+    """Ship the model of the seed whose recorded row (:data:`SEED_ROWS` in ``out``) is the best on
+    the val split among ``seeds`` by the recipe's own ``selection`` (:func:`_recorded_rule`: the
+    score, or with ``line_first`` the best score among the seeds at the paper's target on val; a
+    tie goes to the first seed given), with every recorded seed's val point as its candidates. Returns the shipped
     path, or ``None`` when that seed's model is shipped already (its run directory may be gone: it
     was shipped when its row was recorded); then only the metadata's candidates are brought up to
     date. A ``FileNotFoundError`` when the best seed's run is gone and its model is not the shipped
@@ -391,9 +411,16 @@ def ship_best(out: str, setting: str, method: str, seeds: Sequence[int], runs_di
             points.append(dict(run=run, seed=seed, score=selection_score(val)[0], **val))
     if not points:
         raise ValueError(f"no recorded {setting} {method} seeds among {list(seeds)} in {out}")
-    best = _best(points)
+    selection, misses = _recorded_rule(rows, method, setting)
+    best = _best(points, selection, misses)
     if os.path.exists(os.path.join(best["run"], "summary.json")):
-        return ship(best["run"], method, setting, candidates=points)
+        from sb3_crowd.callbacks import DISCOMFORT_SELECTION_WEIGHT
+
+        comfort = LINE_FIRST_CHOICE.replace(
+            "selection score", f"success + reward - {DISCOMFORT_SELECTION_WEIGHT:g} x discomfort"
+        )
+        chosen_on = dict(line_first=LINE_FIRST_CHOICE, line_first_comfort=comfort).get(selection, SCORE_CHOICE)
+        return ship(best["run"], method, setting, candidates=points, chosen_on=chosen_on)
     meta_path = PRETRAINED_DIR / f"{method}-{setting}.json"
     meta = json.load(open(meta_path)) if meta_path.is_file() else {}
     if meta.get("seed") != best["seed"] or os.path.normpath(meta.get("run", "")) != best["run"]:

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any, Dict, Optional, Sequence
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_crowd.callbacks import CHECKPOINT, REPLAY_BUFFER
+from sb3_crowd.callbacks import CHECKPOINT, REPLAY_BUFFER, TARGET_SELECTIONS
 
 if TYPE_CHECKING:
     from sb3_crowd.budget import Budget
@@ -257,8 +257,10 @@ def train(
             f"{config_path(algo, config, policy)}: validation_planning 'final' needs the entry's "
             "final_planning_discomfort_factor (the factor the selected model plans with)"
         )
-    if selection == "line_first" and confirm:
-        raise ValueError("selection 'line_first' and confirm: the confirmation pass ranks by the score alone; use one")
+    if selection in TARGET_SELECTIONS and confirm:
+        raise ValueError(
+            f"selection {selection!r} and confirm: the confirmation pass ranks by the score alone; use one"
+        )
     # the target of the validation world: the five-human test setting, not a training crowd
     val_world = None if val_crowds else validation_env_kwargs(params.get("env_kwargs") or {})
     selection, misses = selection_rule(selection, policy, env_id, val_world)
@@ -509,16 +511,16 @@ def selection_rule(
     selection: str, method_name: Optional[str], env_id: Optional[str], env_kwargs: Optional[Dict[str, Any]] = None
 ) -> tuple:
     """A run's ``selection`` rule as :func:`sb3_crowd.callbacks.best_point` takes it:
-    ``(selection, misses)``, ``misses`` the :func:`paper_target`'s for ``"line_first"``, whose
-    ``env_kwargs`` are the validation world's (``None``: validation pools several crowds). Where
-    the paper has no target for it (another env, a changed world, pooled crowds),
-    ``"line_first"`` falls back to ``"score"`` with a warning."""
-    if selection != "line_first":
+    ``(selection, misses)``, ``misses`` the :func:`paper_target`'s for ``"line_first"`` and
+    ``"line_first_comfort"``, whose ``env_kwargs`` are the validation world's (``None``:
+    validation pools several crowds). Where the paper has no target for it (another env, a changed
+    world, pooled crowds), they fall back to ``"score"`` with a warning."""
+    if selection not in TARGET_SELECTIONS:
         return selection, None
     target = None if env_kwargs is None else paper_target(method_name, env_id, env_kwargs)
     if target is None:
         warnings.warn(
-            f"selection 'line_first': the paper has no target for {method_name} on {env_id} with these env "
+            f"selection {selection!r}: the paper has no target for {method_name} on {env_id} with these env "
             "kwargs; selecting by the score alone",
             stacklevel=3,
         )

@@ -444,6 +444,25 @@ def test_candidate_comparison_reports_each_candidates_time_to_quality(tmp_path):
     assert '- fast: {"n_timesteps": 90000}' in text
 
 
+def test_a_discomfort_weight_keeps_the_calmer_model_at_the_line():
+    """selection_study.py's line-first choice with --discomfort-weight: among the val points at the
+    visible line, success + reward - weight x discomfort; without it, the score alone."""
+    from sb3_crowd.paper import SARL_LINE
+
+    study = _script("selection_study")
+    point = dict(success_rate=0.996, collision_rate=0.004, timeout_rate=0.0, nav_time=9.6)
+    fast = dict(point, timesteps=1, discomfort_freq=0.036, reward=0.366)
+    calm = dict(point, timesteps=2, discomfort_freq=0.016, reward=0.356)
+    rude = dict(point, timesteps=3, discomfort_freq=0.06, reward=0.380)  # over the line's 0.04
+    line = SARL_LINE["visible"]
+    assert study.line_first_choice([fast, calm, rude], line)["timesteps"] == 1
+    assert study.line_first_choice([fast, calm, rude], line, 2.0)["timesteps"] == 2
+    assert study.line_first_choice([fast, calm, rude], line, 0.2)["timesteps"] == 1
+    assert study.line_first_choice([rude], line, 2.0)["timesteps"] == 3  # none at the line: the best of all
+    with pytest.raises(SystemExit):
+        study.main(["compare", "--roots", "a", "--names", "a", "--discomfort-weight", "2"])  # not line-first
+
+
 def test_the_crowd_study_reports_each_validation_crowd_of_a_run(tmp_path):
     """benchmarks/beyond_paper.py: a varied run validated on 5 and 20 humans shows both curves,
     and says what step 0 was (a run from a trained model has no imitation)."""

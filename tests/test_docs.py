@@ -590,7 +590,12 @@ def test_results_readme_tables_match_their_json():
     for row in st[2:]:
         c = cells(row)
         setting, metric = c[0].split(", ")
-        key, digits = {"success": ("success_rate", 3), "time (s)": ("nav_time", 2), "reward": ("reward", 3)}[metric]
+        key, digits = {
+            "success": ("success_rate", 3),
+            "time (s)": ("nav_time", 2),
+            "discomfort": ("discomfort_freq", 3),
+            "reward": ("reward", 3),
+        }[metric]
         for method, cell in zip(methods, c[1:]):
             vals = [float(r[key]) for r in recs if r["method"] == method and r["setting"] == setting]
             assert len(vals) == 3, (setting, method)

@@ -228,6 +228,39 @@ def test_val_choice_ships_the_seed_best_on_val(tmp_path):
         rp.val_choice([])
 
 
+def test_ship_follows_the_recipe_selection_rule(tmp_path, monkeypatch):
+    """A line_first recipe ships the best seed on val among those at the paper's line there, as each
+    of its runs kept its best validation at the line; a score recipe the best score."""
+    shipped = tmp_path / "pretrained"
+    shipped.mkdir()
+    monkeypatch.setattr("sb3_crowd.models.PRETRAINED_DIR", shipped)
+    runs = tmp_path / "runs"
+    fast = dict(success_rate=1.0, collision_rate=0.0, timeout_rate=0.0, nav_time=9.5, discomfort_freq=0.05, reward=0.37)
+    calm = dict(fast, nav_time=10.2, discomfort_freq=0.01, reward=0.34)  # lower score, at the visible line
+    for seed in (0, 1):
+        path = runs / f"visible_sarl_s{seed}"
+        path.mkdir(parents=True)
+        (path / "summary.json").write_text(json.dumps(dict(seed=seed, selected=[fast, calm][seed])))
+        (path / "model.zip").write_bytes(b"model")
+
+    def ships(selection, first=fast):
+        rows = {str(seed): dict(val=[first, calm][seed], recipe=dict(selection=selection)) for seed in (0, 1)}
+        out = tmp_path / f"{selection}_{first['discomfort_freq']}"
+        out.mkdir()
+        (out / rp.SEED_ROWS).write_text(json.dumps(dict(visible=dict(sarl=rows))))
+        rp.ship_best(str(out), "visible", "sarl", [0, 1], str(runs))
+        return json.loads((shipped / "sarl-visible.json").read_text())
+
+    assert ships("score")["seed"] == 0
+    meta = ships("line_first")
+    assert meta["seed"] == 1 and "paper's target" in meta["chosen_on"]
+    assert [p["seed"] for p in meta["candidates"]] == [0, 1]
+    at_line = dict(fast, discomfort_freq=0.035)  # the fast seed at the line too
+    assert ships("line_first", at_line)["seed"] == 0
+    meta = ships("line_first_comfort", at_line)
+    assert meta["seed"] == 1 and "2 x discomfort" in meta["chosen_on"]
+
+
 def test_ship_keeps_the_recipe_and_the_val_candidates(trained, tmp_path):
     root, _ = trained
     run, points = rp.val_choice([str(root / "runs" / "invisible_sarl_s0")])

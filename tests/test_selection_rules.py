@@ -20,6 +20,8 @@ AT_LINE = dict(
     success_rate=0.99, collision_rate=0.01, timeout_rate=0.0, nav_time=10.2, discomfort_freq=0.03, reward=0.34
 )
 SLOW = dict(success_rate=1.0, collision_rate=0.0, timeout_rate=0.0, nav_time=11.5, discomfort_freq=0.01, reward=0.30)
+#: At the line too, a little slower than AT_LINE (a lower score) and further from people.
+CALM = dict(AT_LINE, nav_time=10.4, discomfort_freq=0.01, reward=0.335)
 
 
 def visible_misses(point):
@@ -36,8 +38,21 @@ def test_line_first_keeps_the_best_model_at_the_line_and_score_the_best_score():
     assert best_point([], "line_first", visible_misses) is None
 
 
+def test_line_first_comfort_charges_the_score_for_discomfort():
+    history = [dict(SLOW, timesteps=0), dict(FAST, timesteps=1), dict(AT_LINE, timesteps=2), dict(CALM, timesteps=3)]
+    assert selection_score(history[2]) > selection_score(history[3])
+    assert callbacks.comfort_score(history[3]) > callbacks.comfort_score(history[2])
+    assert best_point(history, "line_first", visible_misses)["timesteps"] == 2
+    assert best_point(history, "line_first_comfort", visible_misses)["timesteps"] == 3
+    # none at the line: the best of all by the comfort score, not the fast one the score prefers
+    assert best_point(history[:2], "line_first", visible_misses)["timesteps"] == 1
+    assert best_point(history[:2], "line_first_comfort", visible_misses)["timesteps"] == 0
+    with pytest.raises(ValueError, match="needs the target's misses"):
+        best_point(history, "line_first_comfort")
+
+
 def test_bad_selection_rules_get_a_clear_error():
-    with pytest.raises(ValueError, match="selection must be one of score, line_first"):
+    with pytest.raises(ValueError, match="selection must be one of score, line_first, line_first_comfort"):
         best_point([dict(FAST)], "best")
     with pytest.raises(ValueError, match="needs the target's misses"):
         best_point([dict(FAST)], "line_first")
@@ -69,13 +84,21 @@ def _scripted_validation(monkeypatch, points):
     return seen
 
 
-@pytest.mark.parametrize("selection, kept", [("score", 1), ("line_first", 2)])
-def test_a_run_ships_the_model_its_rule_selects(tmp_path, monkeypatch, selection, kept):
+@pytest.mark.parametrize(
+    "selection, kept, flags",
+    [
+        ("score", 1, [True, True, False, False]),
+        ("line_first", 2, [True, True, True, False]),
+        ("line_first_comfort", 3, [True, False, True, True]),  # FAST is worse than SLOW by the comfort score
+    ],
+)
+def test_a_run_ships_the_model_its_rule_selects(tmp_path, monkeypatch, selection, kept, flags):
     """model.zip, the summary's point and the curve's ``best`` flags follow the recipe's rule, and
     the validations plan with the final factor (restored for training) under ``validation_planning: final``."""
-    seen = _scripted_validation(monkeypatch, [SLOW, FAST, AT_LINE])
+    seen = _scripted_validation(monkeypatch, [SLOW, FAST, AT_LINE, CALM])
     overrides = dict(
         TRAIN,
+        n_timesteps=384,
         final_planning_discomfort_factor=8.0,
         validation_planning="final",
         selection=selection,
@@ -85,9 +108,9 @@ def test_a_run_ships_the_model_its_rule_selects(tmp_path, monkeypatch, selection
         "dvl", "sarl", VISIBLE, str(out), overrides=overrides, val_freq=128, val_cases=2, progress_bar=False, verbose=0
     )
     history = summary["history"]
-    assert len(history) == 3 and seen == [8.0, 8.0, 8.0]
+    assert len(history) == 4 and seen == [8.0] * 4
     assert summary["selected"]["timesteps"] == history[kept]["timesteps"]
-    assert [p["best"] for p in history] == [True, True, kept == 2]
+    assert [p["best"] for p in history] == flags
     # validated with the final factor already: not measured again, no "selected_on"
     assert summary["selected"]["planning_discomfort_factor"] == 8.0 and "selected_on" not in summary["selected"]
     assert summary["selected"]["reward"] == history[kept]["reward"]
@@ -123,7 +146,7 @@ def test_validations_plan_as_the_model_trains_by_default(tmp_path, monkeypatch):
 @pytest.mark.parametrize(
     "overrides, message",
     [
-        (dict(selection="best"), "'selection' .* must be one of score, line_first, got 'best'"),
+        (dict(selection="best"), "'selection' .* must be one of score, line_first, line_first_comfort, got 'best'"),
         (dict(validation_planning="always"), "'validation_planning' .* must be one of training, final"),
         (dict(validation_planning="final"), "needs the entry's final_planning_discomfort_factor"),
     ],
@@ -135,8 +158,9 @@ def test_bad_selection_settings_get_a_clear_error(tmp_path, overrides, message):
 
 
 def test_line_first_and_the_confirmation_pass_are_not_combined(tmp_path):
-    with pytest.raises(ValueError, match="line_first' and confirm"):
-        train("dvl", "sarl", VISIBLE, str(tmp_path / "run"), overrides=dict(selection="line_first"), confirm=2)
+    for selection in ("line_first", "line_first_comfort"):
+        with pytest.raises(ValueError, match=f"{selection}' and confirm"):
+            train("dvl", "sarl", VISIBLE, str(tmp_path / "run"), overrides=dict(selection=selection), confirm=2)
 
 
 def test_line_first_without_a_paper_target_selects_by_the_score(tmp_path, monkeypatch):

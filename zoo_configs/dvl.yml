@@ -48,13 +48,17 @@ CrowdNav/CircleCrossing-v0:
 # met the line on dev on 5 and cut the median time to quality from 291 to 153 CPU s
 # (results/recipe_candidates_visible_selection.md, the development split only); then run once on
 # fresh seeds 340-349: 10 of 10 at the line on the test cases, time to quality median 94 s
-# (results/sarl_visible_reliability_v5.md).
+# (results/sarl_visible_reliability_v5.md). Among the val models at the line it keeps the best by
+# success + reward - 2 x discomfort (selection: line_first_comfort): replayed on two sets of five
+# dev seeds' runs (120-125 and 340-344, so the fresh seeds of this change are new ones) every seed
+# stayed at the line, the mean dev discomfort went from 0.024 and 0.023 to 0.019 and 0.022, the
+# collisions from 0.007 and 0.004 to 0.004 and 0.003 (results/recipe_candidates_visible_discomfort.md).
 CrowdNav/CircleCrossingVisible-v0:
   <<: *fast
   patience: 0
   final_planning_discomfort_factor: 8.0
   validation_planning: 'final'
-  selection: 'line_first'
+  selection: 'line_first_comfort'
   lookahead_precision: 'auto'
   val_cases: 250
   validations: 8

@@ -72,7 +72,7 @@ CrowdNav/CircleCrossingVisible-v0:
   patience: 0
   final_planning_discomfort_factor: 8.0
   validation_planning: final
-  selection: line_first
+  selection: line_first_comfort
   lookahead_precision: auto
   val_cases: 250
   validations: 8
