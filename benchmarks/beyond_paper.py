@@ -290,8 +290,7 @@ def study_obstacles(runs: str, results: str, train_policy: bool = False) -> None
             f"trained within 20 minutes (CPU time, see above): **{'met' if ok else 'not met'}**. "
             "One run, seed 0; its settings (`OBSTACLE_TRAIN_ARGS` in the script: 40k env steps, 500 "
             "imitation episodes, the 6 nearest edges) were set for the time budget before it ran and "
-            "not tuned on any split. It ran with `--out runs/obst14/k6` beside two other training jobs "
-            "and was copied into the study's folder, where the script reuses a finished run.",
+            "not tuned on any split." + (" " + provenance(trained["model"])).rstrip(),
             "",
         ]
     else:
@@ -407,9 +406,7 @@ def unicycle_section(runs: str, lines: list, doc: dict, commands: list) -> None:
         f"({uni['timesteps']} env steps"
         + ("; it stopped early, after four validations without a better model" if uni["stopped_early"] else "")
         + "). "
-        f"Goal: success >= 0.95: **{'met' if ok else 'not met'}**. It ran as `--out runs/uni17/s0 --seed 0` "
-        "beside another training job and was copied into the study's folder, where the script reuses a "
-        "finished run.",
+        f"Goal: success >= 0.95: **{'met' if ok else 'not met'}**." + (" " + provenance(uni["model"])).rstrip(),
         "",
     ]
     commands += [f"- unicycle training: `{uni['command']}`", f"- unicycle test: `{uni_row['command']}`"]
@@ -547,7 +544,7 @@ def figures(runs: str, results: str) -> None:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("parts", nargs="+", choices=["obstacles", "cross", "crowds", "figures"])
-    parser.add_argument("--runs", default="runs/study14", help="training runs and cached evaluations")
+    parser.add_argument("--runs", default="runs/study29", help="training runs and cached evaluations")
     parser.add_argument("--results", default="results")
     parser.add_argument(
         "--train-obstacle-policy", action="store_true", help="obstacles: train SARL+obstacles and add its row"

@@ -474,6 +474,27 @@ def intervals(metrics: Dict[str, Any], keys: Optional[Sequence[str]] = None) -> 
     return out
 
 
+def seed_interval(
+    values: Sequence[Optional[float]], rate: bool = False, confidence: float = CONFIDENCE
+) -> Optional[List[float]]:
+    """The ``confidence`` interval of the mean of one metric over training seeds (Student t with
+    ``n - 1`` degrees of freedom over the seeds' values, ``None`` ignored; ``None`` for fewer than
+    two values). ``rate``: the metric is a share, so the interval is clipped to [0, 1].
+
+    Every seed is evaluated on the same cases, so this is the spread of training, not of the
+    cases: it says where the recipe's mean on these cases lies, which is what a table comparing
+    the mean of a few seeds with the paper's one number needs. Three seeds give wide intervals
+    (t = 4.30 at 95%)."""
+    x = np.asarray([v for v in values if v is not None], dtype=float)
+    if len(x) < 2:
+        return None
+    from scipy.stats import t
+
+    half = float(t.ppf(0.5 + confidence / 2, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x)))
+    low, high = float(x.mean()) - half, float(x.mean()) + half
+    return [max(low, 0.0), min(high, 1.0)] if rate else [low, high]
+
+
 def format_interval(metric: Metric, ci: Optional[Sequence[float]], missing: str = "n/a") -> str:
     """``[low, high]`` with the metric's decimals: "[0.989, 1.000]"."""
     if ci is None:

@@ -12,8 +12,9 @@ on the validation cases), then evaluated with :func:`sb3_crowd.evaluation.evalua
 
 - ``table_invisible.md``, ``table_visible.md``: the paper's layout, ours beside the paper's number
   and the difference, whether each row is within the tolerance (:data:`TOLERANCE`), and the training
-  wall-clock; with one seed per method, a second table of each cell's 95% interval over the cases
-  (:func:`sb3_crowd.evaluation.intervals`; several seeds: mean ± std over seeds instead);
+  wall-clock (with several seeds, mean ± std over them); then a table of each cell's 95% interval:
+  over the cases for one seed (:func:`sb3_crowd.evaluation.intervals`), of the mean over the
+  seeds for several (:func:`seed_intervals`);
 - ``results.json``: ``{setting: {method: {success_rate, collision_rate, timeout_rate, nav_time,
   discomfort_freq, reward}}}`` (the mean over seeds when several were trained);
 - ``results.csv`` (one line per setting, method and seed) and ``figures/reproduce_<metric>.png``
@@ -541,20 +542,35 @@ def _brief(m: Dict[str, Any]) -> str:
     )
 
 
+def seed_intervals(rows: List[Dict[str, Any]]) -> Dict[str, Optional[List[float]]]:
+    """``{"<key>_ci": [low, high]}``: the 95% interval of the mean over the seeds' rows of each
+    metric (:func:`sb3_crowd.evaluation.seed_interval`, Student t over the seeds)."""
+    return {f"{k}_ci": evaluation.seed_interval([r[k] for r in rows], rate=evaluation.METRICS[k].rate) for k in METRICS}
+
+
 def _shown(entry: Dict[str, Any]) -> Dict[str, Any]:
     """What to print of a method: its one seed's row with the intervals over the cases, or with
-    several seeds the mean over them (the tables give the spread of seeds)."""
-    return entry["seeds"][0] if len(entry["seeds"]) == 1 else entry["mean"]
+    several seeds the mean over them with the interval of that mean over the seeds."""
+    rows = entry["seeds"]
+    return rows[0] if len(rows) == 1 else entry["mean"] | seed_intervals(rows)
 
 
 def _interval_lines(by_method: Dict[str, Any], cols: List[tuple], episodes: int) -> List[str]:
-    """A compact table of each cell's 95% interval over the cases, for single-seed results
-    (several seeds: the main table's ± std over seeds is the spread instead)."""
-    rows = [(m, e["seeds"][0]) for m, e in by_method.items() if len(e["seeds"]) == 1]
-    if len(rows) != len(by_method) or not all(f"{k}_ci" in r for _, r in rows for k, _, _ in cols):
+    """A compact table of each cell's 95% interval: over the cases for a method with one run, over
+    the seeds (of the mean, Student t) for a method with several."""
+    rows = [(m, _shown(e)) for m, e in by_method.items()]
+    if not all(f"{k}_ci" in r for _, r in rows for k, _, _ in cols):
         return []
+    n_seeds = max(len(e["seeds"]) for e in by_method.values())
+    head = (
+        f"95% intervals over the {episodes} cases (Wilson for rates, BCa bootstrap for means; docs/evaluation.md):"
+        if n_seeds == 1
+        else f"95% intervals of the mean over the {n_seeds} training seeds (Student t over the seeds' values on "
+        "these cases, rates clipped to [0, 1]; a method with one run, ORCA: over the "
+        f"{episodes} cases, Wilson for rates, BCa bootstrap for means; docs/evaluation.md):"
+    )
     lines = [
-        f"95% intervals over the {episodes} cases (Wilson for rates, BCa bootstrap for means; docs/evaluation.md):",
+        head,
         "",
         "| method (95% interval) | " + " | ".join(c[1] for c in cols) + " |",
         "|---|" + "---|" * len(cols),

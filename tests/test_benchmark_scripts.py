@@ -480,3 +480,14 @@ def test_the_crowd_study_reports_each_validation_crowd_of_a_run(tmp_path):
     (run / "validation.jsonl").write_text(json.dumps(dict(timesteps=0, **rates)) + "\n")
     lines = study.val_curve(str(run / "model.zip"))
     assert "the five-human val cases; step 0 is the imitation-only model): 0: 1.000 / 0.000 / 0.000." in lines[0]
+
+
+def test_the_beyond_paper_reports_say_where_a_copied_run_came_from(tmp_path):
+    """benchmarks/beyond_paper.py: a run put into the study's folder by hand says how in its
+    ``provenance.txt``, and the report says it; a run the script trained says nothing more."""
+    study = _script("beyond_paper")
+    model = tmp_path / "run" / "model.zip"
+    model.parent.mkdir()
+    assert study.provenance(str(model)) == ""
+    (model.parent / "provenance.txt").write_text("It ran as `--out runs/elsewhere` and was copied here.\n")
+    assert study.provenance(str(model)) == "It ran as `--out runs/elsewhere` and was copied here. "

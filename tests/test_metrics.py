@@ -406,10 +406,34 @@ def test_reproduce_brief_and_interval_table(tmp_path, orca20):
     ci = row["success_rate_ci"]
     assert f"| ORCA | [{ci[0]:.3f}, {ci[1]:.3f}] |" in rest
     assert set(json.loads((tmp_path / "results.json").read_text())["invisible"]["orca"]) == set(rp.METRICS)
-    # several seeds: no interval table (the main table has mean ± std over the seeds)
-    two = {"invisible": {"orca": dict(mean=rp.mean_row([row, row]), seeds=[dict(row, seed=0), dict(row, seed=1)])}}
+    # several seeds: the interval of the mean over the seeds (t over the seeds' values)
+    other = dict(row, success_rate=row["success_rate"] - 0.1, reward=row["reward"] + 0.02)
+    seeds = [dict(row, seed=0), dict(other, seed=1)]
+    two = {"invisible": {"sarl": dict(mean=rp.mean_row(seeds), seeds=seeds)}}
     rp.write_outputs(two, str(tmp_path), "cmd", 20, 1.0)
-    assert "95% intervals" not in (tmp_path / "table_invisible.md").read_text()
+    main_table, rest = (tmp_path / "table_invisible.md").read_text().split("95% intervals of the mean over the 2")
+    lo, hi = evaluation_seed_interval([row["success_rate"], other["success_rate"]], rate=True)
+    assert "± 0.050" in main_table and f"| SARL | [{lo:.3f}, {hi:.3f}] |" in rest
+    assert 0.0 <= lo < row["success_rate"] - 0.05 < hi <= 1.0
+
+
+def evaluation_seed_interval(values, rate):
+    from sb3_crowd.evaluation import seed_interval
+
+    return seed_interval(values, rate=rate)
+
+
+def test_seed_interval_is_the_t_interval_of_the_seed_mean():
+    from scipy import stats
+
+    from sb3_crowd.evaluation import seed_interval
+
+    values = [0.025, 0.039, 0.017]
+    expected = stats.t.interval(0.95, 2, loc=np.mean(values), scale=stats.sem(values))
+    np.testing.assert_allclose(seed_interval(values), expected)
+    assert seed_interval(values, rate=True)[0] == 0.0  # a share is clipped to [0, 1]
+    assert seed_interval([0.3, None, 0.5]) == seed_interval([0.3, 0.5])  # a seed without a value is left out
+    assert seed_interval([0.3]) is None and seed_interval([0.2, 0.2]) == [0.2, 0.2]
 
 
 def test_episodes_values_default_to_nan():
