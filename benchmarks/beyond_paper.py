@@ -420,6 +420,7 @@ def study_crowds(
     unicycle: bool = True,
     from_shipped: bool = False,
     val_crowds: tuple = (),
+    tag: str = "",
 ) -> None:
     """Writes ``crowd_variants`` (the unicycle row and the varied crowds of ``settings``), or with
     ``unicycle=False`` (``--no-unicycle``) ``crowd_variants_<settings>``: the varied crowds only.
@@ -427,13 +428,14 @@ def study_crowds(
     of its setting (``--init-from sarl-<setting>``: a curriculum, five humans then 1-20) instead of
     ORCA imitation; the report is then ``..._from_shipped``. ``val_crowds`` (``--val-crowds 5 20``):
     each varied run validates on those crowd sizes (the recipe key ``val_crowds``) instead of the
-    five-human val cases; the report is then ``..._val<sizes>``."""
+    five-human val cases; the report is then ``..._val<sizes>``. ``tag`` (``--tag``): appended to
+    the report's name, so a repeat of a study does not overwrite the report of a shipped model."""
     from sb3_crowd.paper import SARL_LINE, line_misses
 
     name = "crowd_variants" if unicycle else "crowd_variants_" + "_".join(settings)
     name += "_from_shipped" if from_shipped else ""
     crowds_tag = ("_val" + "_".join(str(c) for c in val_crowds)) if val_crowds else ""
-    name += crowds_tag
+    name += crowds_tag + tag
     lines = [
         "# SARL beyond the paper's training crowd: "
         + ("a unicycle robot, crowds of 1-20 humans" if unicycle else "crowds of 1-20 humans"),
@@ -444,6 +446,7 @@ def study_crowds(
         + (" --from-shipped" if from_shipped else "")
         + (f" --val-crowds {' '.join(str(c) for c in val_crowds)}" if val_crowds else "")
         + (f" --threads {TRAIN_THREADS[0]}" if TRAIN_THREADS[0] != 1 else "")
+        + (f" --tag {tag}" if tag else "")
         + "` (each row's own command is listed below).",
         "",
         machine().replace("The obstacle and cross-human-model studies ran", "The training runs ran"),
@@ -570,6 +573,9 @@ def main(argv=None) -> int:
         metavar="N",
         help="crowds: each varied run validates on these crowd sizes, pooled (the recipe key val_crowds)",
     )
+    parser.add_argument(
+        "--tag", default="", help="crowds: appended to the report's name (a repeat beside a shipped model's report)"
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the training runs (default 1)")
     parser.add_argument("--note", default=DEFAULT_NOTE, help="a sentence on what shared the machine, for the report")
     args = parser.parse_args(argv)
@@ -588,6 +594,7 @@ def main(argv=None) -> int:
                 unicycle=not args.no_unicycle,
                 from_shipped=args.from_shipped,
                 val_crowds=tuple(args.val_crowds),
+                tag=args.tag,
             )
         else:
             figures(args.runs, args.results)
